@@ -1,0 +1,36 @@
+# The README's commands. Every target creates .venv and installs the project into it when missing,
+# so a fresh machine with only Python 3.11 and pip needs nothing else.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: sweep test test-slow bench install clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## the main job: the default sweep (prints a table, writes results/)
+sweep: $(STAMP)
+	$(PY) -m experiments.sweep
+
+## the fast test suite (what CI runs)
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+## the slow learning tests
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+## benchmarks (print a table, write JSON under bench_results/)
+bench: $(STAMP)
+	$(PY) -m experiments.bench_env
+	$(PY) -m experiments.bench_ppo
+
+clean:
+	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -1,0 +1,34 @@
+"""Pure-functional environments with traced task parameters (see :mod:`envs.core` for the contract)."""
+
+from envs.core import (
+    LEFT,
+    NOT_REACHED,
+    RIGHT,
+    THROUGH,
+    AutoReset,
+    Environment,
+    EpisodeSummary,
+    State,
+    StepMetrics,
+    Trajectory,
+    batch_reset,
+    rollout,
+    run_episode,
+)
+from envs.navigation import Navigation1, NavParams
+
+REGISTRY = {"nav1": Navigation1}
+
+
+def make(name: str, **kwargs) -> Environment:
+    """Build a registered environment by name (``"nav1"``) with static options as keyword arguments."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown environment {name!r}; known: {sorted(REGISTRY)}")
+    return REGISTRY[name](**kwargs)
+
+
+__all__ = [
+    "LEFT", "NOT_REACHED", "RIGHT", "THROUGH", "AutoReset", "Environment", "EpisodeSummary", "NavParams",
+    "Navigation1", "State", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode",
+    "REGISTRY",
+]

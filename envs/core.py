@@ -1,0 +1,334 @@
+"""The environment contract every eieo-jax environment follows (DESIGN §3).
+
+Static vs traced
+----------------
+* An :class:`Environment` object is **static** configuration: shapes, horizon, world geometry constants,
+  flags that change code (e.g. ``persist_pid``). It is hashable by identity and closed over by ``jit``.
+* Its ``EnvParams`` (a ``flax.struct.dataclass`` defined per env) is **traced**: every leaf is an array, so
+  a sweep can ``vmap`` over barrier weight α, barrier mask / barrier scale and homotopy target without
+  recompiling. Build params with :meth:`Environment.make_params`, which validates names, shapes and values
+  *before* tracing and raises ``ValueError`` naming the bad value.
+
+Functional API (gymnax-style, one signature for every env)::
+
+    params = env.make_params(barrier_size=7.0, homotopy="left")
+    state  = env.reset(key, params)            # -> State
+    state  = env.step(state, action, params)   # -> State, pure, no Python branching on traced values
+
+``State.terminated`` (the MDP ended: goal, crash, out of the world) and ``State.truncated`` (time limit) are
+kept apart. Auto-reset lives in one wrapper, :class:`AutoReset`, never in an env's ``step``.
+
+Barriers are data. An env describes its barrier set ``S_b`` as ``n_cells`` cells; ``EnvParams`` carries
+``barrier_alpha`` (penalty applied is ``α·M``) and ``barrier_mask: bool[n_cells]`` (the barrier-set
+curriculum), plus whatever continuous scale the env grows. The relaxed task is ``alpha = 0`` or an all-false
+mask, never a zero-size geometry.
+
+Oracles (needed by Algorithm 2 and by the evaluation metrics), both pure and jittable:
+
+* :meth:`Environment.trajectory_collides` — does a trajectory visit the cells of a given sub-mask?
+* :meth:`Environment.homotopy_class` — which side of each barrier did a trajectory pass
+  (:data:`NOT_REACHED`, :data:`LEFT`, :data:`RIGHT` or :data:`THROUGH` per barrier)?
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+# Homotopy-class codes, one per barrier (int32).
+NOT_REACHED = 0  # the trajectory never crossed the barrier's line
+LEFT = 1  # passed on the −x side of the barrier
+RIGHT = 2  # passed on the +x side of the barrier
+THROUGH = 3  # crossed the line within the barrier's extent
+CLASS_NAMES = {NOT_REACHED: "none", LEFT: "left", RIGHT: "right", THROUGH: "through"}
+
+
+def float_dtype():
+    """The default float dtype: float32, or float64 when ``jax_enable_x64`` is on."""
+    return jnp.zeros(()).dtype if jax.config.jax_enable_x64 else jnp.float32
+
+
+@struct.dataclass
+class StepMetrics:
+    """Small typed per-step metrics every env reports.
+
+    collided: bool[]              the agent overlapped an *active, penalised* barrier cell at this step.
+    homotopy_class: i32[N_BAR]    class of the episode so far, per barrier (codes above; ``NOT_REACHED``
+                                  until the agent crosses that barrier's line).
+    """
+
+    collided: jax.Array
+    homotopy_class: jax.Array
+
+
+@struct.dataclass
+class State:
+    """What ``reset``/``step`` return.
+
+    obs: f[OBS]            observation after the step (after an auto-reset, the first obs of the new episode).
+    reward: f[]            reward of the last step (0 after ``reset``).
+    terminated: bool[]     the episode ended by the MDP (goal, out of world, crash).
+    truncated: bool[]      the episode hit the time limit without terminating.
+    env_state: pytree      the env's internal state (car, controller, step counter, physics...).
+    key: PRNGKey           for envs whose step is stochastic; deterministic envs carry it untouched.
+    metrics: StepMetrics   typed per-step metrics.
+    final_obs: f[OBS]      the observation the step actually reached, before any auto-reset (equal to ``obs``
+                           without the wrapper); needed to bootstrap through truncation.
+    """
+
+    obs: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    env_state: Any
+    key: jax.Array
+    metrics: StepMetrics
+    final_obs: jax.Array
+
+    @property
+    def done(self) -> jax.Array:
+        return jnp.logical_or(self.terminated, self.truncated)
+
+
+@struct.dataclass
+class Trajectory:
+    """A fixed-length trajectory for the oracles.
+
+    pose: f[T, 3]   (x, y, heading) of the agent after each step.
+    valid: bool[T]  False for padding after the episode ended.
+    """
+
+    pose: jax.Array
+    valid: jax.Array
+
+
+class Environment(abc.ABC):
+    """Static environment configuration plus pure ``reset``/``step``; see the module docstring."""
+
+    #: dimension of the observation vector
+    obs_size: int
+    #: dimension of the (continuous) action vector
+    action_size: int
+    #: episode time limit (steps)
+    max_steps: int
+    #: number of barrier cells (length of ``EnvParams.barrier_mask``)
+    n_cells: int
+    #: number of separate barriers (length of ``StepMetrics.homotopy_class``)
+    n_barriers: int
+    #: action bounds, broadcast to ``[action_size]``; the policy's actions are clipped to them
+    action_low: float
+    action_high: float
+
+    # ---- params ------------------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def default_params(self) -> Any:
+        """The target task's ``EnvParams`` (full barrier, α = 1)."""
+
+    def make_params(self, **overrides) -> Any:
+        """``default_params()`` with validated overrides; raises ``ValueError`` naming a bad name or value."""
+        params = self.default_params()
+        valid = set(params.__dataclass_fields__)
+        unknown = sorted(set(overrides) - valid)
+        if unknown:
+            raise ValueError(
+                f"{type(self).__name__}: unknown parameter(s) {unknown}; valid names are {sorted(valid)}"
+            )
+        converted = {name: self._convert_param(name, value) for name, value in overrides.items()}
+        return params.replace(**converted)
+
+    def _convert_param(self, name: str, value) -> jax.Array:
+        """Convert and validate one override; envs extend this for names with special values."""
+        default = getattr(self.default_params(), name)
+        arr = jnp.asarray(value, dtype=default.dtype)
+        if arr.shape != default.shape:
+            raise ValueError(
+                f"{type(self).__name__}: parameter {name!r} must have shape {default.shape}, got {arr.shape}"
+            )
+        return arr
+
+    # ---- dynamics ----------------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def reset(self, key: jax.Array, params: Any) -> State:
+        """Start an episode."""
+
+    @abc.abstractmethod
+    def step(self, state: State, action: jax.Array, params: Any) -> State:
+        """Advance one step. ``action: f[action_size]``, already clipped or not (envs clip what they need)."""
+
+    def carry_over(self, previous: Any, fresh: Any) -> Any:
+        """Auto-reset hook: what of the finished episode's ``env_state`` survives into the new one.
+
+        Default: nothing (``fresh``). The navigation envs use it to emulate the reference's PID controller
+        that persists across episodes (``persist_pid=True``)."""
+        del previous
+        return fresh
+
+    def check_action(self, action: jax.Array) -> None:
+        """Raise at trace time if the action has the wrong shape (shapes are static even under jit)."""
+        if jnp.shape(action) != (self.action_size,):
+            raise ValueError(
+                f"{type(self).__name__}.step: action must have shape ({self.action_size},), "
+                f"got {jnp.shape(action)}"
+            )
+
+    # ---- oracles -----------------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def pose(self, state: State) -> jax.Array:
+        """``f[3]`` (x, y, heading) of the agent, the point recorded in a :class:`Trajectory`."""
+
+    @abc.abstractmethod
+    def trajectory_collides(self, traj: Trajectory, params: Any, mask: jax.Array | None = None) -> jax.Array:
+        """``bool[]``: does any valid pose of ``traj`` collide with a cell of ``mask`` (default
+        ``params.barrier_mask``)? Geometry (sizes) comes from ``params``; α is ignored."""
+
+    @abc.abstractmethod
+    def homotopy_class(self, traj: Trajectory, params: Any, mask: jax.Array | None = None) -> jax.Array:
+        """``i32[n_barriers]``: which side of each barrier (restricted to the cells of ``mask``, default all
+        cells) ``traj`` passed, as the codes ``NOT_REACHED``/``LEFT``/``RIGHT``/``THROUGH``."""
+
+
+class AutoReset(Environment):
+    """Wraps an env so that a finished episode restarts inside ``step``.
+
+    The returned ``State`` keeps the finished step's ``reward``, ``terminated``, ``truncated``, ``metrics``
+    and ``final_obs``; ``obs`` and ``env_state`` are those of the new episode (passed through
+    ``env.carry_over``)."""
+
+    def __init__(self, env: Environment):
+        self.env = env
+        for name in ("obs_size", "action_size", "max_steps", "n_cells", "n_barriers", "action_low", "action_high"):
+            setattr(self, name, getattr(env, name))
+
+    def default_params(self):
+        return self.env.default_params()
+
+    def make_params(self, **overrides):
+        return self.env.make_params(**overrides)
+
+    def reset(self, key, params):
+        return self.env.reset(key, params)
+
+    def step(self, state, action, params):
+        stepped = self.env.step(state, action, params)
+        key, reset_key = jax.random.split(stepped.key)
+        fresh = self.env.reset(reset_key, params)
+        fresh_env_state = self.env.carry_over(stepped.env_state, fresh.env_state)
+        done = stepped.done
+        pick = lambda new, old: jnp.where(done, new, old)  # noqa: E731
+        return stepped.replace(
+            obs=pick(fresh.obs, stepped.obs),
+            env_state=jax.tree.map(pick, fresh_env_state, stepped.env_state),
+            key=key,
+        )
+
+    def carry_over(self, previous, fresh):
+        return self.env.carry_over(previous, fresh)
+
+    def pose(self, state):
+        return self.env.pose(state)
+
+    def trajectory_collides(self, traj, params, mask=None):
+        return self.env.trajectory_collides(traj, params, mask)
+
+    def homotopy_class(self, traj, params, mask=None):
+        return self.env.homotopy_class(traj, params, mask)
+
+
+# ---- rollout helpers ---------------------------------------------------------------------------------------
+
+Policy = Callable[[jax.Array, jax.Array], jax.Array]  # (obs f[OBS], key) -> action f[ACT]
+
+
+@struct.dataclass
+class EpisodeSummary:
+    """Reduced result of one episode (see :func:`run_episode`).
+
+    ret: f[]                 undiscounted return.
+    length: i32[]            number of steps taken.
+    collided: bool[]         any step collided with an active barrier cell.
+    n_collisions: i32[]      number of colliding steps.
+    homotopy_class: i32[NB]  class at the end of the episode, per barrier.
+    terminated: bool[]       ended by the MDP (not by the time limit).
+    """
+
+    ret: jax.Array
+    length: jax.Array
+    collided: jax.Array
+    n_collisions: jax.Array
+    homotopy_class: jax.Array
+    terminated: jax.Array
+
+
+def run_episode(
+    env: Environment, policy: Policy, key: jax.Array, params: Any, record: bool = False
+) -> tuple[EpisodeSummary, Trajectory | None]:
+    """Run one episode of at most ``env.max_steps`` steps (``env`` must not auto-reset).
+
+    Steps after the end are computed but masked out, so the shapes are static. ``record`` (static) also
+    returns the :class:`Trajectory` of poses (``f[max_steps, 3]``)."""
+    reset_key, policy_key = jax.random.split(key)
+    state = env.reset(reset_key, params)
+    zero_i = jnp.zeros((), jnp.int32)
+    init = (state, EpisodeSummary(
+        ret=jnp.zeros((), state.reward.dtype), length=zero_i, collided=jnp.zeros((), bool),
+        n_collisions=zero_i, homotopy_class=state.metrics.homotopy_class, terminated=jnp.zeros((), bool),
+    ), jnp.zeros((), bool))
+
+    def body(carry, step_key):
+        state, acc, finished = carry
+        action = policy(state.obs, step_key)
+        nxt = env.step(state, action, params)
+        live = jnp.logical_not(finished)
+        acc = EpisodeSummary(
+            ret=acc.ret + jnp.where(live, nxt.reward, 0.0),
+            length=acc.length + live.astype(jnp.int32),
+            collided=acc.collided | (live & nxt.metrics.collided),
+            n_collisions=acc.n_collisions + (live & nxt.metrics.collided).astype(jnp.int32),
+            homotopy_class=jnp.where(live, nxt.metrics.homotopy_class, acc.homotopy_class),
+            terminated=jnp.where(live, nxt.terminated, acc.terminated),
+        )
+        pose = env.pose(nxt)
+        state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), nxt, state)
+        return (state, acc, finished | nxt.done), (pose, live)
+
+    keys = jax.random.split(policy_key, env.max_steps)
+    (_, summary, _), (poses, valid) = jax.lax.scan(body, init, keys)
+    traj = Trajectory(pose=poses, valid=valid) if record else None
+    return summary, traj
+
+
+def batch_reset(env: Environment, keys: jax.Array, params: Any) -> State:
+    """``reset`` vmapped over ``keys: [B]`` and over ``params`` when its leaves have a leading ``B`` axis
+    (pass ``params`` unbatched to share it)."""
+    return jax.vmap(env.reset, in_axes=(0, _axes_of(params, keys.shape[0])))(keys, params)
+
+
+def rollout(
+    env: Environment, policy: Policy, state: State, params: Any, key: jax.Array, n_steps: int
+) -> tuple[State, State]:
+    """Step a batch of auto-resetting envs ``n_steps`` times (``n_steps`` static) under a shared policy.
+
+    ``state``: a batched ``State`` (leading axis ``B``); ``params``: shared or batched ``EnvParams``;
+    ``policy(obs f[B, OBS], key) -> action f[B, ACT]``. Returns ``(final_state, per-step states)`` with the
+    per-step states stacked ``[n_steps, B, ...]``. Wrap ``env`` in :class:`AutoReset` for continuing rollouts."""
+    batch = state.obs.shape[0]
+    step = jax.vmap(env.step, in_axes=(0, 0, _axes_of(params, batch)))
+
+    def body(state, step_key):
+        nxt = step(state, policy(state.obs, step_key), params)
+        return nxt, nxt
+
+    return jax.lax.scan(body, state, jax.random.split(key, n_steps))
+
+
+def _axes_of(params: Any, batch: int):
+    """``0`` for params batched along a leading axis of size ``batch`` (every leaf), else ``None``."""
+    leaves = jax.tree.leaves(params)
+    batched = leaves and all(jnp.ndim(x) > 0 and jnp.shape(x)[0] == batch for x in leaves)
+    # A scalar leaf can never be batched, so "every leaf has a leading B axis" decides unambiguously for
+    # params that contain at least one scalar field (all our EnvParams do).
+    return 0 if batched else None
