@@ -1,0 +1,148 @@
+"""Pure loss functions: GAE, the PPO2 loss of the reference, and the baselines' extra terms.
+
+Every baseline is an *extra term* of the one PPO loss with a traced coefficient (DESIGN §4): L²-SP, BSS and the
+entropy bonus. A coefficient of 0 turns a term off without changing the program.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+LOG_2PI_E = math.log(2 * math.pi * math.e)
+
+
+# ---- distributions ----------------------------------------------------------------------------------------
+
+def gaussian_log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
+    """Diagonal Gaussian log-density. ``mean, action: f[..., A]``, ``log_std: f[A]`` -> ``f[...]``."""
+    z = (action - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi), axis=-1)
+
+
+def gaussian_entropy(log_std: jax.Array) -> jax.Array:
+    """``Σ (log σ + ½ ln 2πe)`` — state-independent, ``f[]``."""
+    return jnp.sum(log_std + 0.5 * LOG_2PI_E)
+
+
+# ---- advantages -------------------------------------------------------------------------------------------
+
+def gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    next_values: jax.Array,
+    dones: jax.Array,
+    gamma: jax.Array,
+    lam: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation, time-major.
+
+    rewards, values, dones: ``f[T, ...]`` — reward of step t, V(s_t), and 1 where the episode ended at step t.
+    next_values: ``f[T, ...]`` — the value to bootstrap from after step t, already zero where the reference does
+        not bootstrap (terminal, and by default also time-limit ends); ``V(s_{t+1})`` otherwise.
+    Returns ``(advantages, returns)``, both ``f[T, ...]``, with ``returns = advantages + values``.
+    """
+    deltas = rewards + gamma * next_values - values
+    continues = 1.0 - dones
+
+    def backward(carry, x):
+        delta, cont = x
+        adv = delta + gamma * lam * cont * carry
+        return adv, adv
+
+    _, adv = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True)
+    return adv, adv + values
+
+
+# ---- PPO --------------------------------------------------------------------------------------------------
+
+@struct.dataclass
+class PPOBatch:
+    """One minibatch of stored transitions, ``[N, ...]``.
+
+    obs f[N, OBS]; action f[N, A] (unclipped sample); log_prob f[N] (under the behaviour policy);
+    value f[N] (V_old); advantage f[N] (GAE); ret f[N] (GAE return = advantage + V_old).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    advantage: jax.Array
+    ret: jax.Array
+
+
+@struct.dataclass
+class LossTerms:
+    """Scalars reported per update (means over minibatches)."""
+
+    total: jax.Array
+    policy: jax.Array
+    value: jax.Array
+    entropy: jax.Array
+    l2sp: jax.Array
+    bss: jax.Array
+    approx_kl: jax.Array
+    clip_frac: jax.Array
+
+
+def ppo_terms(
+    mean: jax.Array,
+    log_std: jax.Array,
+    value: jax.Array,
+    batch: PPOBatch,
+    clip_eps: jax.Array,
+    vf_clip: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The reference PPO2 terms (SPEC §1.1) for one minibatch.
+
+    Advantages are normalised **per minibatch** (mean/std, +1e-8); the value loss is clipped around V_old by
+    ``vf_clip`` and halved. Returns ``(policy_loss, value_loss, approx_kl, clip_frac)``."""
+    log_prob = gaussian_log_prob(mean, log_std, batch.action)
+    adv = (batch.advantage - batch.advantage.mean()) / (batch.advantage.std() + 1e-8)
+    ratio = jnp.exp(log_prob - batch.log_prob)
+    policy_loss = jnp.mean(jnp.maximum(-adv * ratio, -adv * jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)))
+    v_clipped = batch.value + jnp.clip(value - batch.value, -vf_clip, vf_clip)
+    value_loss = 0.5 * jnp.mean(jnp.maximum((value - batch.ret) ** 2, (v_clipped - batch.ret) ** 2))
+    approx_kl = 0.5 * jnp.mean((log_prob - batch.log_prob) ** 2)
+    clip_frac = jnp.mean((jnp.abs(ratio - 1.0) > clip_eps).astype(value.dtype))
+    return policy_loss, value_loss, approx_kl, clip_frac
+
+
+# ---- baselines as loss terms ------------------------------------------------------------------------------
+
+def l2sp_penalty(params: Any, anchor: Any, alpha: jax.Array, beta: jax.Array) -> jax.Array:
+    """L²-SP as the reference Nav1 code (SPEC §8.1): ``α·Σ_v mean((θ_v − θ⁰_v)²) + β·Σ_v mean(θ_v²)``.
+
+    The sums run over every parameter tensor (both towers, both heads and ``log_std``); "mean" is the
+    per-tensor mean, as TF's ``mean_squared_error``. ``anchor`` (θ⁰) must have the structure of ``params``."""
+    dist = sum(jnp.mean((p - a) ** 2) for p, a in zip(jax.tree.leaves(params), jax.tree.leaves(anchor)))
+    decay = sum(jnp.mean(p**2) for p in jax.tree.leaves(params))
+    return alpha * dist + beta * decay
+
+
+def smallest_singular_values_sq(features: jax.Array, k: int = 1) -> jax.Array:
+    """The squares of the ``k`` smallest of the ``min(N, H)`` singular values of ``features: f[N, H]``
+    (``f[k]``, ascending).
+
+    Computed as the smallest eigenvalues ``uᵀ G u`` of the smaller Gram matrix (``F Fᵀ`` or ``Fᵀ F``) with the
+    eigenvectors ``u`` held constant: by the envelope theorem that has exactly the gradient of ``σ²``, stays
+    finite for repeated singular values, and ``eigh`` of a Gram matrix is about 2× cheaper on CPU than an SVD."""
+    wide = features.shape[0] <= features.shape[1]  # static
+    mat = features.T if wide else features  # σ² are the eigenvalues of matᵀ mat
+    _, vecs = jnp.linalg.eigh(mat.T @ mat)  # ascending eigenvalues
+    u = jax.lax.stop_gradient(vecs[:, :k])
+    return jnp.sum((mat @ u) ** 2, axis=0)
+
+
+def bss_penalty(features: tuple[jax.Array, ...], eta: jax.Array, k: int = 1) -> jax.Array:
+    """Batch Spectral Shrinkage (SPEC §8.2): ``η·Σ_F Σ_{i ≤ k} σ_i(F)²`` over the smallest singular values of
+    each feature matrix ``F: f[N, H]`` (the last hidden layers of the policy and value towers).
+
+    The reference's BSS also adds ``5e-4·Σ mean(θ²)``: pass ``l2sp_beta = 5e-4`` for that part. If the
+    eigendecomposition misbehaves (non-finite features), the trainer marks the run failed instead of crashing."""
+    return eta * sum(jnp.sum(smallest_singular_values_sq(f, k)) for f in features)

@@ -1,0 +1,119 @@
+"""The transfer methods of the paper as data: initial parameters, loss-term coefficients, architecture.
+
+Every method is a :class:`Method` preset turned into a traced :class:`~eieo_jax.ppo.Run` by :func:`make_run`.
+Methods that share a network architecture (``Method.network``) share one compiled program: Fine-tune, L²-SP,
+BSS, entropy bonus, Ours and Random all use the reference MLP; PNN, deeper and dropout have their own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+import jax
+import jax.numpy as jnp
+
+from eieo_jax.networks import NetworkConfig, make_network, pnn_from_source
+from eieo_jax.ppo import Curriculum, Hyperparams, Run, Trainer
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A transfer method.
+
+    name: identifier used by the sweep. from_source: start from the source policy (else fresh parameters).
+    hp: hyperparameter overrides (:class:`~eieo_jax.ppo.Hyperparams`). network: architecture (a different
+    architecture is a different compiled program). curriculum: uses the Ease-In-Ease-Out stage table.
+    """
+
+    name: str
+    from_source: bool = True
+    hp: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    network: NetworkConfig = NetworkConfig()
+    curriculum: bool = False
+    description: str = ""
+
+
+METHODS: dict[str, Method] = {m.name: m for m in [
+    Method("ours", curriculum=True, description="Ease-In-Ease-Out: relax the barrier, then a curriculum"),
+    Method("finetune", description="naive fine-tuning of the source on the target"),
+    Method("l2sp", hp=dict(l2sp_alpha=0.01, l2sp_beta=5e-4),
+           description="L²-SP: 0.01·Σ mean((θ−θ_src)²) + 5e-4·Σ mean(θ²)"),
+    Method("bss", hp=dict(bss_eta=1e-3, l2sp_beta=5e-4),
+           description="BSS: 0.001·Σ σ_min(F)² (policy and value features) + 5e-4·Σ mean(θ²)"),
+    Method("entropy", hp=dict(ent_coef=0.05), description="fine-tune with entropy bonus 0.05"),
+    Method("pnn", network=NetworkConfig(kind="pnn"),
+           description="progressive net: frozen source column, laterals inside the tanh, new heads"),
+    Method("deeper", network=NetworkConfig(hidden=(64, 64, 64, 64)),
+           description="fine-tune a 4×64 network (its source is trained with the same architecture)"),
+    Method("dropout", network=NetworkConfig(dropout=0.5),
+           description="fine-tune with dropout 0.5 on the hidden layers (off at evaluation)"),
+    Method("random", from_source=False, description="train from scratch on the target (reference)"),
+]}
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; known methods: {sorted(METHODS)}")
+    return METHODS[name]
+
+
+def initial_params(trainer: Trainer, key: jax.Array, method: Method, source_params: Any | None) -> Any:
+    """The parameters a method starts from. For PNN: a fresh network whose source column is the source's
+    hidden layers. ``source_params`` must come from a network with the trainer's hidden sizes."""
+    fresh = trainer.network.init(key, trainer.env.obs_size)
+    if not method.from_source:
+        return fresh
+    if source_params is None:
+        raise ValueError(f"method {method.name!r} starts from a source policy: pass source_params")
+    if trainer.network.config.kind == "pnn":
+        return pnn_from_source(fresh, source_params)
+    if jax.tree.structure(fresh) != jax.tree.structure(source_params) or any(
+            a.shape != b.shape for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves(source_params))):
+        raise ValueError(f"source_params do not match the network of method {method.name!r} "
+                         f"({trainer.network.config}); train the source with the same architecture")
+    return source_params
+
+
+def make_run(
+    trainer: Trainer,
+    key: jax.Array,
+    method: Method | str,
+    target: Any,
+    target_threshold: float = float("inf"),
+    source_params: Any | None = None,
+    curriculum: Curriculum | None = None,
+    **hp_overrides: float,
+) -> Run:
+    """Build the traced :class:`Run` of one method. ``curriculum`` defaults to training on ``target`` alone;
+    it must have ``trainer.config.n_stages`` rows."""
+    method = get_method(method) if isinstance(method, str) else method
+    if method.network != trainer.network.config:
+        raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
+                         f"{trainer.network.config}; build a trainer per architecture")
+    params = initial_params(trainer, key, method, source_params)
+    if curriculum is None:
+        curriculum = Curriculum.single(target)
+        if trainer.config.n_stages > 1:
+            curriculum = pad_curriculum(curriculum, trainer.config.n_stages)
+    if curriculum.thresholds.shape != (trainer.config.n_stages,):
+        raise ValueError(f"curriculum has {curriculum.thresholds.shape[0]} rows, the trainer expects "
+                         f"n_stages = {trainer.config.n_stages}")
+    hp = Hyperparams.make(**{**method.hp, **hp_overrides})
+    return Run(init_params=params, anchor_params=params, curriculum=curriculum, target=target,
+               target_threshold=jnp.asarray(target_threshold, jnp.float32), hp=hp)
+
+
+def pad_curriculum(curriculum: Curriculum, n_rows: int) -> Curriculum:
+    """Pad a table to ``n_rows`` by repeating its last row (never reached: ``n_stages`` is unchanged)."""
+    k = curriculum.thresholds.shape[0]
+    if k > n_rows:
+        raise ValueError(f"curriculum has {k} stages, more than the {n_rows} rows of the program")
+    idx = jnp.minimum(jnp.arange(n_rows), k - 1)
+    return Curriculum(stages=jax.tree.map(lambda x: x[idx], curriculum.stages),
+                      thresholds=curriculum.thresholds[idx], n_stages=curriculum.n_stages)
+
+
+def stack_runs(runs: list[Run]) -> Run:
+    """Stack runs along a new leading axis for ``vmap``."""
+    return jax.tree.map(lambda *x: jnp.stack(x), *runs)

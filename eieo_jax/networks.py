@@ -1,0 +1,197 @@
+"""Actor-critic networks: the reference MLP policy and the architecture baselines (deeper, dropout, PNN).
+
+Every variant has the same interface, so one ``train`` signature serves them all::
+
+    net = make_network(NetworkConfig(...), action_size)
+    params = net.init(key, obs_size)                       # a pytree of arrays
+    out = net.apply(params, obs, key=key, train=True)      # -> NetOutput
+
+The reference "MlpPolicy" (SPEC §1.1): separate policy and value towers, each ``Linear–tanh`` ×2 with 64 units,
+orthogonal weights (gain √2, biases 0), policy head gain 0.01, value head gain 1, a state-independent
+``log_std`` initialised to 0. The reference also builds an unused ``q`` head; we omit it (it only adds two
+constant tensors to the L²-SP sums and never affects the policy).
+
+``NetworkConfig`` is **static** (it changes shapes and code); two configs that are equal share a compiled
+program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Literal, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Static network architecture.
+
+    hidden: widths of each tower's hidden layers ((64, 64) reference; (64, 64, 64, 64) the "deeper" baseline).
+    kind: "mlp" or "pnn" (progressive network: a frozen source column plus a new column with laterals).
+    dropout: drop probability on the hidden layers while training (0.5 for the dropout baseline); off at
+        evaluation. Applied in the rollouts and in the loss (the network is in training mode for both).
+    dropout_on_input: the reference quirk (SPEC §2.7): dropout on the raw observation instead of the hidden
+        layers.
+    dropout_at_eval: the reference quirk: dropout also active in deterministic evaluation.
+    pnn_lateral: "inside" — ``h_i = tanh(W h_{i−1} + b + h_i^old)`` (the Nav1 reference, default) — or
+        "after" — ``h_i = tanh(W h_{i−1} + b) + h_i^old`` (the Ant/Feeding reference).
+    pnn_freeze_source: True (default, the standard PNN and the Ant/Feeding reference) stops gradients into the
+        source column; False trains it too, as the Nav1 reference did by accident (SPEC §8.3).
+    """
+
+    hidden: tuple[int, ...] = (64, 64)
+    kind: Literal["mlp", "pnn"] = "mlp"
+    dropout: float = 0.0
+    dropout_on_input: bool = False
+    dropout_at_eval: bool = False
+    pnn_lateral: Literal["inside", "after"] = "inside"
+    pnn_freeze_source: bool = True
+
+    def __post_init__(self):
+        if self.kind not in ("mlp", "pnn"):
+            raise ValueError(f"NetworkConfig.kind must be 'mlp' or 'pnn', got {self.kind!r}")
+        if not self.hidden or any(int(h) <= 0 for h in self.hidden):
+            raise ValueError(f"NetworkConfig.hidden must be positive widths, got {self.hidden!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"NetworkConfig.dropout must be in [0, 1), got {self.dropout!r}")
+        if self.pnn_lateral not in ("inside", "after"):
+            raise ValueError(f"NetworkConfig.pnn_lateral must be 'inside' or 'after', got {self.pnn_lateral!r}")
+        if self.kind == "pnn" and self.dropout > 0:
+            raise ValueError("dropout is not supported together with kind='pnn'")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+
+@struct.dataclass
+class NetOutput:
+    """mean: f[..., ACT]; log_std: f[ACT]; value: f[...]; features: (pi f[..., H], vf f[..., H]) the last hidden
+    layer of each tower (post-activation), used by BSS."""
+
+    mean: jax.Array
+    log_std: jax.Array
+    value: jax.Array
+    features: tuple[jax.Array, jax.Array]
+
+
+def _dense(features: int, gain: float, name: str | None = None) -> nn.Dense:
+    return nn.Dense(features, kernel_init=nn.initializers.orthogonal(gain), bias_init=nn.initializers.zeros,
+                    name=name)
+
+
+class Tower(nn.Module):
+    """``Linear–tanh`` stack; optional dropout on the hidden layers; optional PNN laterals.
+
+    ``laterals``: the old column's activations, one ``f[..., H_i]`` per layer, or None."""
+
+    hidden: Sequence[int]
+    dropout: float = 0.0
+    lateral: str = "inside"
+
+    @nn.compact
+    def __call__(self, x, laterals=None, deterministic: bool = True):
+        activations = []
+        for i, width in enumerate(self.hidden):
+            pre = _dense(width, math.sqrt(2.0), name=f"fc{i}")(x)
+            if laterals is not None and self.lateral == "inside":
+                x = jnp.tanh(pre + laterals[i])
+            elif laterals is not None:
+                x = jnp.tanh(pre) + laterals[i]
+            else:
+                x = jnp.tanh(pre)
+            if self.dropout > 0:
+                x = nn.Dropout(self.dropout)(x, deterministic=deterministic)
+            activations.append(x)
+        return activations
+
+
+class ActorCritic(nn.Module):
+    """The reference MLP policy (and the deeper/dropout variants)."""
+
+    action_size: int
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs, train: bool = False):
+        cfg = self.config
+        drop_hidden = 0.0 if cfg.dropout_on_input else cfg.dropout
+        deterministic = not (train or cfg.dropout_at_eval)
+        if cfg.dropout_on_input and cfg.dropout > 0:
+            obs = nn.Dropout(cfg.dropout)(obs, deterministic=deterministic)
+        pi = Tower(cfg.hidden, drop_hidden, name="pi")(obs, deterministic=deterministic)[-1]
+        vf = Tower(cfg.hidden, drop_hidden, name="vf")(obs, deterministic=deterministic)[-1]
+        return _heads(self, pi, vf)
+
+
+class PNNActorCritic(nn.Module):
+    """Two-column progressive network (SPEC §8.3): ``source`` column (hidden layers of the source policy, heads
+    dropped) feeding lateral connections into a fresh ``new`` column with fresh heads."""
+
+    action_size: int
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs, train: bool = False):
+        cfg = self.config
+        out = []
+        for tower in ("pi", "vf"):
+            old = Tower(cfg.hidden, name=f"source_{tower}")(obs)
+            if cfg.pnn_freeze_source:
+                old = [jax.lax.stop_gradient(h) for h in old]
+            out.append(Tower(cfg.hidden, lateral=cfg.pnn_lateral, name=tower)(obs, laterals=old)[-1])
+        return _heads(self, *out)
+
+
+def _heads(module: nn.Module, pi, vf) -> NetOutput:
+    mean = _dense(module.action_size, 0.01, name="pi_head")(pi)
+    value = _dense(1, 1.0, name="vf_head")(vf)[..., 0]
+    log_std = module.param("log_std", nn.initializers.zeros, (module.action_size,))
+    return NetOutput(mean=mean, log_std=log_std, value=value, features=(pi, vf))
+
+
+@dataclasses.dataclass(frozen=True)
+class Network:
+    """A network factory bound to a static config: ``init`` and ``apply`` on plain param pytrees."""
+
+    config: NetworkConfig
+    action_size: int
+
+    @property
+    def module(self) -> nn.Module:
+        cls = PNNActorCritic if self.config.kind == "pnn" else ActorCritic
+        return cls(self.action_size, self.config)
+
+    @property
+    def uses_rng(self) -> bool:
+        return self.config.dropout > 0
+
+    def init(self, key: jax.Array, obs_size: int) -> Any:
+        """Fresh parameters (reference initialisation)."""
+        return self.module.init({"params": key}, jnp.zeros((1, obs_size)))["params"]
+
+    def apply(self, params: Any, obs: jax.Array, key: jax.Array | None = None, train: bool = False) -> NetOutput:
+        """``obs: f[..., OBS]``. ``key`` is needed only when dropout is active (train or dropout_at_eval)."""
+        rngs = {"dropout": key} if (self.uses_rng and key is not None) else None
+        return self.module.apply({"params": params}, obs, train=train, rngs=rngs)
+
+
+def make_network(config: NetworkConfig, action_size: int) -> Network:
+    return Network(config, int(action_size))
+
+
+def pnn_from_source(pnn_params: Any, source_params: Any) -> Any:
+    """Copy the source MLP's hidden layers into the PNN's ``source_*`` columns (heads are dropped).
+
+    ``pnn_params``: freshly initialised PNN params; ``source_params``: MLP params with the same ``hidden``."""
+    out = dict(pnn_params)
+    for tower in ("pi", "vf"):
+        src, dst = source_params[tower], pnn_params[f"source_{tower}"]
+        if jax.tree.structure(src) != jax.tree.structure(dst) or any(
+            a.shape != b.shape for a, b in zip(jax.tree.leaves(src), jax.tree.leaves(dst))
+        ):
+            raise ValueError(f"source tower {tower!r} does not match the PNN column (different hidden sizes?)")
+        out[f"source_{tower}"] = src
+    return out

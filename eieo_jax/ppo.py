@@ -1,0 +1,457 @@
+"""PPO as one pure, vmappable training function (DESIGN §4), with the curriculum stage inside the loop.
+
+    trainer = make_train(env, PPOConfig(...))           # static: shapes, code, architecture
+    out = trainer.train(key, run)                       # run: Run, a pytree of traced per-run settings
+    outs = jax.jit(jax.vmap(trainer.train))(keys, runs) # a grid of runs, one program
+
+Static vs traced
+----------------
+:class:`PPOConfig` (static, hashable) holds only what changes shapes or code: number of envs, rollout length,
+minibatches, epochs, network architecture, total budget, number of curriculum stages ``K``, eval episodes.
+:class:`Run` (traced, every leaf an array) holds what a sweep varies: initial parameters, L²-SP anchor, the
+curriculum table (``K`` stages of ``EnvParams`` plus thresholds), the target task and its threshold, and the
+:class:`Hyperparams` (learning rate, PPO coefficients, loss-term coefficients). Any mix of runs that share a
+``PPOConfig`` compiles once.
+
+Semantics (SPEC §1.1, the reference's stable-baselines PPO2): rollouts of ``n_steps`` per env, GAE, ``n_epochs``
+passes over ``n_minibatches`` shuffled minibatches, per-minibatch advantage normalisation, clipped surrogate and
+clipped value loss, global grad-norm clipping then Adam (eps 1e-5), unclipped sampled actions stored and
+clipped actions sent to the env, episode ends (time limits included) treated as terminal unless
+``bootstrap_truncation``. After every update, a deterministic evaluation (``clip(mean)``) under the target task
+and, when ``K > 1``, under the current stage; a stage whose evaluation return reaches its threshold hands over
+to the next stage with a fresh optimiser state and freshly reset training envs (as a new ``learn()`` call did).
+
+Counting (DESIGN §4): ``steps`` counts exactly the env steps consumed by training, from the initial parameters
+on, across all stages; evaluation steps are not counted. Per-update records are reduced scalars, so memory is
+flat in the budget.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from eieo_jax import losses
+from eieo_jax.networks import Network, NetworkConfig, make_network
+from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode
+
+# ---- configuration ------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Static PPO configuration (changes shapes or code). Defaults are the reference's (SPEC §1.1).
+
+    n_envs: parallel training envs per run (1 in the reference).
+    n_steps: rollout length per env per update (128).
+    n_minibatches, n_epochs: minibatches per epoch (4) and epochs per update (4).
+    total_steps: env-step budget per run; ``n_updates = total_steps // (n_envs·n_steps)``.
+    network: the architecture (:class:`~eieo_jax.networks.NetworkConfig`).
+    n_stages: length ``K`` of the curriculum table in :class:`Run` (1 = plain training on one task).
+    eval_episodes: deterministic evaluation episodes per update (1 for deterministic envs).
+    bootstrap_truncation: bootstrap V(final obs) at time-limit ends (the reference does not).
+    bss_k: number of smallest singular values BSS penalises (1).
+    with_bss: compute the BSS term at all (False drops the eigendecompositions from a program in which no run uses BSS).
+    adam_eps: Adam epsilon (1e-5).
+    """
+
+    n_envs: int = 1
+    n_steps: int = 128
+    n_minibatches: int = 4
+    n_epochs: int = 4
+    total_steps: int = 256_000
+    network: NetworkConfig = NetworkConfig()
+    n_stages: int = 1
+    eval_episodes: int = 1
+    bootstrap_truncation: bool = False
+    bss_k: int = 1
+    with_bss: bool = True
+    adam_eps: float = 1e-5
+
+    def __post_init__(self):
+        for name in ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "bss_k"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.batch_size % self.n_minibatches:
+            raise ValueError(
+                f"PPOConfig: n_envs·n_steps = {self.batch_size} is not divisible by n_minibatches = "
+                f"{self.n_minibatches}")
+        if self.total_steps < self.batch_size:
+            raise ValueError(f"PPOConfig.total_steps = {self.total_steps} is less than one update "
+                             f"(n_envs·n_steps = {self.batch_size})")
+        if self.bss_k > self.minibatch_size:
+            raise ValueError(f"PPOConfig.bss_k = {self.bss_k} exceeds the minibatch size {self.minibatch_size}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.n_envs * self.n_steps
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.n_minibatches
+
+    @property
+    def n_updates(self) -> int:
+        return self.total_steps // self.batch_size
+
+
+@struct.dataclass
+class Hyperparams:
+    """Traced per-run scalars (reference defaults). The loss is
+
+    ``policy − ent_coef·H + vf_coef·value + l2sp_alpha·Σ mean((θ−θ⁰)²) + l2sp_beta·Σ mean(θ²) + bss_eta·Σ σ_min²``.
+    """
+
+    learning_rate: jax.Array
+    gamma: jax.Array
+    gae_lambda: jax.Array
+    clip_eps: jax.Array
+    vf_clip: jax.Array
+    vf_coef: jax.Array
+    ent_coef: jax.Array
+    max_grad_norm: jax.Array
+    l2sp_alpha: jax.Array
+    l2sp_beta: jax.Array
+    bss_eta: jax.Array
+
+    @classmethod
+    def make(cls, **overrides) -> "Hyperparams":
+        """Reference defaults with overrides; unknown names raise ``ValueError``."""
+        defaults = dict(learning_rate=1e-3, gamma=0.99, gae_lambda=0.95, clip_eps=0.2, vf_clip=0.2, vf_coef=0.5,
+                        ent_coef=0.01, max_grad_norm=0.5, l2sp_alpha=0.0, l2sp_beta=0.0, bss_eta=0.0)
+        unknown = sorted(set(overrides) - set(defaults))
+        if unknown:
+            raise ValueError(f"unknown hyperparameter(s) {unknown}; valid names are {sorted(defaults)}")
+        defaults.update(overrides)
+        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in defaults.items()})
+
+
+@struct.dataclass
+class Curriculum:
+    """A table of ``K`` stages (stage 0 the relaxed task, stage ``n_stages − 1`` the target).
+
+    stages: ``EnvParams`` whose leaves have a leading ``[K]`` axis.
+    thresholds: f[K] — deterministic-eval return at which a stage hands over to the next (the last is unused).
+    n_stages: i32[] — real stages (≤ K); rows past it pad the table and are never reached.
+    """
+
+    stages: Any
+    thresholds: jax.Array
+    n_stages: jax.Array
+
+    @classmethod
+    def single(cls, env_params: Any) -> "Curriculum":
+        """Train on one task (``K = 1``)."""
+        return cls(stages=jax.tree.map(lambda x: jnp.asarray(x)[None], env_params),
+                   thresholds=jnp.full((1,), jnp.inf, jnp.float32), n_stages=jnp.asarray(1, jnp.int32))
+
+
+@struct.dataclass
+class Run:
+    """Traced per-run settings (vmap over a batch of these).
+
+    init_params: network params to start from (source policy or fresh).
+    anchor_params: θ⁰ of L²-SP (the source; same structure as ``init_params``).
+    curriculum: the training tasks (:class:`Curriculum`).
+    target: ``EnvParams`` of the target task, evaluated after every update.
+    target_threshold: f[] — the first update whose target return reaches it is recorded in ``solved_at``.
+    hp: :class:`Hyperparams`.
+    """
+
+    init_params: Any
+    anchor_params: Any
+    curriculum: Curriculum
+    target: Any
+    target_threshold: jax.Array
+    hp: Hyperparams
+
+
+# ---- state and outputs ----------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class TrainState:
+    """The carry of the update loop (one run).
+
+    params, opt_state: network parameters and Adam state. env: batched training ``State`` ``[n_envs]``.
+    key: PRNG key. stage: i32[] current curriculum stage. steps: i32[] env steps consumed. failed: bool[] a
+    non-finite loss or gradient was met (updates stop). best_params, best_return: the best target evaluation so
+    far and its params. solved_at: i32[] env steps at the first target evaluation ≥ threshold (−1: not yet).
+    """
+
+    params: Any
+    opt_state: Any
+    env: State
+    key: jax.Array
+    stage: jax.Array
+    steps: jax.Array
+    failed: jax.Array
+    best_params: Any
+    best_return: jax.Array
+    solved_at: jax.Array
+
+
+@struct.dataclass
+class UpdateRecord:
+    """Reduced metrics of one update (entry 0: the evaluation before any training).
+
+    steps: env steps consumed after the update. stage: the stage trained on. stage_return: deterministic return
+    under that stage (equals ``target.ret`` when ``K = 1``). advanced: the run moved to the next stage after this
+    update. target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation (mean over episodes for
+    floats, any/last for flags). losses: :class:`~eieo_jax.losses.LossTerms`. failed: the run has failed.
+    """
+
+    steps: jax.Array
+    stage: jax.Array
+    stage_return: jax.Array
+    advanced: jax.Array
+    target: EpisodeSummary
+    losses: losses.LossTerms
+    failed: jax.Array
+
+
+@struct.dataclass
+class TrainOutput:
+    """history: ``UpdateRecord`` with a leading ``[n_updates + 1]`` axis; final: the last ``TrainState``."""
+
+    history: UpdateRecord
+    final: TrainState
+
+
+@struct.dataclass
+class Transition:
+    """Rollout storage, ``[T, n_envs, ...]``."""
+
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    truncated: jax.Array
+    final_obs: jax.Array
+
+
+# ---- the trainer ----------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """``make_train``'s result: pure functions closed over a static env and config.
+
+    ``train(key, run)`` runs the whole budget; ``init`` and ``updates`` split it into chunks (for progress
+    reporting from the host) without changing the result: ``train == updates(init(...), n_updates)``.
+    """
+
+    env: Environment
+    config: PPOConfig
+    network: Network
+
+    # -- public API --
+    def init(self, key: jax.Array, run: Run) -> tuple[TrainState, UpdateRecord]:
+        """Initial state and the record of the evaluation before any training (``steps = 0``)."""
+        key, env_key, eval_key = jax.random.split(key, 3)
+        stage_params = self._stage_params(run, jnp.zeros((), jnp.int32))
+        state = TrainState(
+            params=run.init_params,
+            opt_state=self._optimizer(run.hp).init(run.init_params),
+            env=self._reset_envs(env_key, stage_params),
+            key=key,
+            stage=jnp.zeros((), jnp.int32),
+            steps=jnp.zeros((), jnp.int32),
+            failed=jnp.zeros((), bool),
+            best_params=run.init_params,
+            best_return=jnp.asarray(-jnp.inf, jnp.float32),
+            solved_at=jnp.asarray(-1, jnp.int32),
+        )
+        zero = jnp.zeros((), jnp.float32)
+        no_losses = losses.LossTerms(*(zero,) * len(dataclasses.fields(losses.LossTerms)))
+        return self._evaluate_and_advance(state, run, eval_key, no_losses, may_advance=False)
+
+    def updates(self, state: TrainState, run: Run, n: int) -> tuple[TrainState, UpdateRecord]:
+        """``n`` (static) PPO updates; records stacked ``[n]``."""
+        return jax.lax.scan(lambda s, _: self.update(s, run), state, None, length=n)
+
+    def train(self, key: jax.Array, run: Run) -> TrainOutput:
+        state, first = self.init(key, run)
+        state, history = self.updates(state, run, self.config.n_updates)
+        history = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, history)
+        return TrainOutput(history=history, final=state)
+
+    def update(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
+        """One PPO update: collect, advantages, optimise, evaluate, maybe advance the stage."""
+        cfg, hp = self.config, run.hp
+        key, rollout_key, sgd_key, eval_key = jax.random.split(state.key, 4)
+        stage_params = self._stage_params(run, state.stage)
+
+        # ---- collect ----
+        env_state, traj = self._collect(state.params, state.env, stage_params, rollout_key)
+
+        # ---- advantages ----
+        last_value = self.network.apply(state.params, env_state.obs).value  # [n_envs]
+        next_values = jnp.concatenate([traj.value[1:], last_value[None]])
+        dones = traj.done.astype(next_values.dtype)
+        next_values = next_values * (1.0 - dones)
+        if cfg.bootstrap_truncation:
+            final_value = self.network.apply(state.params, traj.final_obs).value
+            next_values = next_values + traj.truncated * final_value
+        adv, ret = losses.gae(traj.reward, traj.value, next_values, dones, hp.gamma, hp.gae_lambda)
+        flat = losses.PPOBatch(
+            obs=traj.obs, action=traj.action, log_prob=traj.log_prob, value=traj.value, advantage=adv, ret=ret)
+        flat = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), flat)
+
+        # ---- optimise ----
+        params, opt_state, terms, bad = self._optimise(state.params, state.opt_state, flat, run, sgd_key)
+        failed = state.failed | bad
+        keep_old = lambda new, old: jnp.where(failed, old, new)  # noqa: E731  a failed run stops learning
+        state = state.replace(
+            params=jax.tree.map(keep_old, params, state.params),
+            opt_state=jax.tree.map(keep_old, opt_state, state.opt_state),
+            env=env_state,
+            key=key,
+            steps=state.steps + cfg.batch_size,
+            failed=failed,
+        )
+        return self._evaluate_and_advance(state, run, eval_key, terms, may_advance=True)
+
+    # -- pieces --
+    def _optimizer(self, hp: Hyperparams) -> optax.GradientTransformation:
+        """Global-norm clipping, Adam, then ``−lr`` (all traced)."""
+        clip = optax.GradientTransformation(
+            lambda params: optax.EmptyState(),
+            lambda g, s, p=None: (jax.tree.map(
+                lambda x: x * jnp.minimum(1.0, hp.max_grad_norm / (optax.global_norm(g) + 1e-12)), g), s),
+        )
+        return optax.chain(clip, optax.scale_by_adam(eps=self.config.adam_eps),
+                           optax.scale_by_learning_rate(hp.learning_rate))
+
+    def _stage_params(self, run: Run, stage: jax.Array) -> Any:
+        return jax.tree.map(lambda x: x[stage], run.curriculum.stages)
+
+    def _reset_envs(self, key: jax.Array, env_params: Any) -> State:
+        keys = jax.random.split(key, self.config.n_envs)
+        return jax.vmap(self.env.reset, in_axes=(0, None))(keys, env_params)
+
+    def _collect(self, params, env_state: State, env_params, key) -> tuple[State, Transition]:
+        env = AutoReset(self.env)
+        step = jax.vmap(env.step, in_axes=(0, 0, None))
+        low, high = self.env.action_low, self.env.action_high
+
+        def body(env_state, step_key):
+            net_key, noise_key = jax.random.split(step_key)
+            out = self.network.apply(params, env_state.obs, net_key, train=True)
+            noise = jax.random.normal(noise_key, out.mean.shape, out.mean.dtype)
+            action = out.mean + jnp.exp(out.log_std) * noise  # stored unclipped
+            log_prob = losses.gaussian_log_prob(out.mean, out.log_std, action)
+            nxt = step(env_state, jnp.clip(action, low, high).astype(env_state.obs.dtype), env_params)
+            return nxt, Transition(obs=env_state.obs, action=action, log_prob=log_prob, value=out.value,
+                                   reward=nxt.reward.astype(jnp.float32), done=nxt.done,
+                                   truncated=nxt.truncated.astype(jnp.float32), final_obs=nxt.final_obs)
+
+        return jax.lax.scan(body, env_state, jax.random.split(key, self.config.n_steps))
+
+    def _loss(self, params, batch: losses.PPOBatch, run: Run, key) -> tuple[jax.Array, losses.LossTerms]:
+        hp = run.hp
+        out = self.network.apply(params, batch.obs, key, train=True)
+        policy, value, approx_kl, clip_frac = losses.ppo_terms(
+            out.mean, out.log_std, out.value, batch, hp.clip_eps, hp.vf_clip)
+        entropy = losses.gaussian_entropy(out.log_std)
+        l2sp = losses.l2sp_penalty(params, run.anchor_params, hp.l2sp_alpha, hp.l2sp_beta)
+        bss = (losses.bss_penalty(out.features, hp.bss_eta, self.config.bss_k)
+               if self.config.with_bss else jnp.zeros((), jnp.float32))
+        total = policy - hp.ent_coef * entropy + hp.vf_coef * value + l2sp + bss
+        return total, losses.LossTerms(total=total, policy=policy, value=value, entropy=entropy, l2sp=l2sp,
+                                       bss=bss, approx_kl=approx_kl, clip_frac=clip_frac)
+
+    def _optimise(self, params, opt_state, batch: losses.PPOBatch, run: Run, key):
+        """``n_epochs`` × ``n_minibatches`` Adam steps. Returns (params, opt_state, mean terms, non-finite?)."""
+        cfg = self.config
+        optimizer = self._optimizer(run.hp)
+        grad_fn = jax.grad(self._loss, has_aux=True)
+
+        def minibatch_step(carry, xs):
+            params, opt_state, bad = carry
+            mb, mb_key = xs
+            grads, terms = grad_fn(params, mb, run, mb_key)
+            finite = jnp.isfinite(terms.total) & jnp.isfinite(optax.global_norm(grads))
+            updates, new_opt = optimizer.update(grads, opt_state, params)
+            new_params = optax.apply_updates(params, updates)
+            # A non-finite step is not applied; the run is marked failed by the caller.
+            pick = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+            return (jax.tree.map(pick, new_params, params), jax.tree.map(pick, new_opt, opt_state),
+                    bad | ~finite), terms
+
+        def epoch(carry, epoch_key):
+            perm_key, mb_key = jax.random.split(epoch_key)
+            perm = jax.random.permutation(perm_key, cfg.batch_size)
+            shuffled = jax.tree.map(
+                lambda x: x[perm].reshape((cfg.n_minibatches, cfg.minibatch_size) + x.shape[1:]), batch)
+            return jax.lax.scan(minibatch_step, carry, (shuffled, jax.random.split(mb_key, cfg.n_minibatches)))
+
+        (params, opt_state, bad), terms = jax.lax.scan(
+            epoch, (params, opt_state, jnp.zeros((), bool)), jax.random.split(key, cfg.n_epochs))
+        return params, opt_state, jax.tree.map(jnp.mean, terms), bad
+
+    def evaluate(self, params, env_params, key) -> EpisodeSummary:
+        """Deterministic evaluation (``clip(mean)``), ``eval_episodes`` vmapped episodes, reduced to means
+        (returns, lengths, collision counts), any (collided, terminated) and the last episode's class."""
+        low, high = self.env.action_low, self.env.action_high
+
+        def policy(obs, k):
+            mean = self.network.apply(params, obs, k, train=False).mean
+            return jnp.clip(mean, low, high).astype(obs.dtype)
+
+        keys = jax.random.split(key, self.config.eval_episodes)
+        summaries = jax.vmap(lambda k: run_episode(self.env, policy, k, env_params)[0])(keys)
+        return EpisodeSummary(
+            ret=jnp.mean(summaries.ret.astype(jnp.float32)),
+            length=jnp.mean(summaries.length.astype(jnp.float32)),
+            collided=jnp.any(summaries.collided),
+            n_collisions=jnp.mean(summaries.n_collisions.astype(jnp.float32)),
+            homotopy_class=summaries.homotopy_class[-1],
+            terminated=jnp.any(summaries.terminated),
+        )
+
+    def _evaluate_and_advance(self, state: TrainState, run: Run, key, terms, may_advance: bool):
+        target_key, stage_key, reset_key = jax.random.split(key, 3)
+        target = self.evaluate(state.params, run.target, target_key)
+        if self.config.n_stages > 1:
+            stage_return = self.evaluate(state.params, self._stage_params(run, state.stage), stage_key).ret
+        else:
+            stage_return = target.ret
+
+        # ---- curriculum: move on when the stage's evaluation reaches its threshold ----
+        last = run.curriculum.n_stages - 1
+        advanced = (may_advance & (state.stage < last) & ~state.failed
+                    & (stage_return >= run.curriculum.thresholds[state.stage]))
+        stage = state.stage + advanced.astype(jnp.int32)
+        fresh_opt = self._optimizer(run.hp).init(state.params)
+        fresh_env = self._reset_envs(reset_key, self._stage_params(run, stage))
+        switch = lambda new, old: jnp.where(advanced, new, old)  # noqa: E731
+
+        improved = target.ret > state.best_return
+        solved = (state.solved_at < 0) & (target.ret >= run.target_threshold)
+        record = UpdateRecord(steps=state.steps, stage=state.stage, stage_return=stage_return, advanced=advanced,
+                              target=target, losses=terms, failed=state.failed)
+        state = state.replace(
+            stage=stage,
+            opt_state=jax.tree.map(switch, fresh_opt, state.opt_state),
+            env=jax.tree.map(switch, fresh_env, state.env),
+            best_params=jax.tree.map(lambda new, old: jnp.where(improved, new, old), state.params,
+                                     state.best_params),
+            best_return=jnp.maximum(state.best_return, target.ret),
+            solved_at=jnp.where(solved, state.steps, state.solved_at),
+        )
+        return state, record
+
+
+def make_train(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
+    """Bind a static env and config; see :class:`Trainer` for ``train(key, run)``."""
+    if not isinstance(env, Environment):
+        raise TypeError(f"make_train expects an envs.core.Environment, got {type(env).__name__}")
+    return Trainer(env=env, config=config, network=make_network(config.network, env.action_size))
