@@ -325,7 +325,7 @@ class Trainer:
         clip = optax.GradientTransformation(
             lambda params: optax.EmptyState(),
             lambda g, s, p=None: (jax.tree.map(
-                lambda x: x * jnp.minimum(1.0, hp.max_grad_norm / (optax.global_norm(g) + 1e-12)), g), s),
+                lambda x: x * jnp.minimum(1.0, hp.max_grad_norm / (optax.tree.norm(g) + 1e-12)), g), s),
         )
         return optax.chain(clip, optax.scale_by_adam(eps=self.config.adam_eps),
                            optax.scale_by_learning_rate(hp.learning_rate))
@@ -378,8 +378,9 @@ class Trainer:
             params, opt_state, bad = carry
             mb, mb_key = xs
             grads, terms = grad_fn(params, mb, run, mb_key)
-            finite = jnp.isfinite(terms.total) & jnp.isfinite(optax.global_norm(grads))
             updates, new_opt = optimizer.update(grads, opt_state, params)
+            finite = (jnp.isfinite(terms.total) & jnp.isfinite(optax.tree.norm(grads))
+                      & jnp.isfinite(optax.tree.norm(updates)))
             new_params = optax.apply_updates(params, updates)
             # A non-finite step is not applied; the run is marked failed by the caller.
             pick = lambda new, old: jnp.where(finite, new, old)  # noqa: E731

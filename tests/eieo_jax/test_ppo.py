@@ -1,0 +1,223 @@
+"""The PPO engine: one compiled program for a mixed batch of methods, counting, curriculum, failure, variants."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import eieo_jax as ej
+import envs
+from eieo_jax.ppo import Curriculum
+
+ENV = envs.Navigation1()
+SMOKE = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=2, total_steps=128, n_stages=2)
+MIXED = ["finetune", "l2sp", "bss", "entropy", "random", "ours"]
+
+
+def _target(size=3.0, homotopy="left"):
+    return ENV.make_params(barrier_size=size, homotopy=homotopy)
+
+
+def _curriculum(size, first_threshold):
+    """Relaxed stage (mask off) then the full barrier."""
+    relaxed, full = _target(size).replace(barrier_mask=jnp.zeros(1, bool)), _target(size)
+    return Curriculum(stages=jax.tree.map(lambda a, b: jnp.stack([a, b]), relaxed, full),
+                      thresholds=jnp.asarray([first_threshold, math.inf], jnp.float32),
+                      n_stages=jnp.asarray(2, jnp.int32))
+
+
+def _mixed_runs(trainer, seed, size, **overrides):
+    keys = jax.random.split(jax.random.key(seed), len(MIXED) + 1)
+    source = trainer.network.init(keys[-1], ENV.obs_size)
+    runs = []
+    for method, key in zip(MIXED, keys):
+        curriculum = _curriculum(size, -math.inf) if method == "ours" else None
+        runs.append(ej.make_run(trainer, key, method, _target(size), target_threshold=-1e9,
+                                source_params=source, curriculum=curriculum, **overrides.get(method, {})))
+    return keys[: len(MIXED)], ej.stack_runs(runs), source
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    trainer = ej.make_train(ENV, SMOKE)
+    traces = []
+
+    def batched(keys, runs):
+        traces.append(1)  # once per trace, i.e. per compilation
+        return jax.vmap(trainer.train)(keys, runs)
+
+    return trainer, jax.jit(batched), traces
+
+
+def test_mixed_methods_compile_once(mixed):
+    trainer, train, traces = mixed
+    out1 = train(*_mixed_runs(trainer, 0, 3.0)[:2])
+    out2 = train(*_mixed_runs(trainer, 1, 7.0, random=dict(learning_rate=3e-4))[:2])
+    assert len(traces) == 1
+    for out in (out1, out2):
+        assert out.history.target.ret.shape == (len(MIXED), SMOKE.n_updates + 1)
+        assert bool(jnp.all(jnp.isfinite(out.history.target.ret)))
+        assert not bool(jnp.any(out.final.failed))
+
+
+def test_steps_count_training_only(mixed):
+    trainer, train, _ = mixed
+    out = train(*_mixed_runs(trainer, 0, 3.0)[:2])
+    expected = np.arange(SMOKE.n_updates + 1) * SMOKE.batch_size  # eval steps are not counted
+    np.testing.assert_array_equal(out.history.steps, np.broadcast_to(expected, out.history.steps.shape))
+    # solved_at is the steps of the first evaluation at or above the threshold (here -1e9: the initial one)
+    np.testing.assert_array_equal(out.final.solved_at, 0)
+
+
+def test_curriculum_advances_only_the_curriculum_run(mixed):
+    trainer, train, _ = mixed
+    out = train(*_mixed_runs(trainer, 0, 3.0)[:2])
+    ours = MIXED.index("ours")
+    stages = np.asarray(out.history.stage)
+    # entry 0 is the initial eval; update 1 trains on stage 0 and its eval passes -inf -> stage 1 afterwards
+    np.testing.assert_array_equal(stages[ours], [0, 0, 1, 1, 1])
+    assert bool(out.history.advanced[ours, 1]) and int(out.history.advanced[ours].sum()) == 1
+    others = np.delete(stages, ours, axis=0)
+    assert not others.any()
+    # stage 0 is the relaxed task: its eval return differs from the target's when the barrier is hit
+    assert out.history.stage_return.shape == out.history.target.ret.shape
+
+
+def test_methods_differ_only_by_coefficients(mixed):
+    trainer, train, _ = mixed
+    out = train(*_mixed_runs(trainer, 0, 3.0)[:2])
+    l = {m: out.history.losses for m in MIXED}
+    i = {m: MIXED.index(m) for m in MIXED}
+    assert float(l["l2sp"].l2sp[i["l2sp"], 1]) > 0 and float(l["finetune"].l2sp[i["finetune"], 1]) == 0
+    assert float(l["bss"].bss[i["bss"], 1]) > 0 and float(l["l2sp"].bss[i["l2sp"], 1]) == 0
+    # fine-tune and L2-SP start from the same source: identical initial evaluation
+    assert float(out.history.target.ret[i["finetune"], 0]) == float(out.history.target.ret[i["l2sp"], 0])
+
+
+def test_non_finite_run_is_marked_failed_and_others_go_on(mixed):
+    trainer, train, _ = mixed
+    keys, runs, source = _mixed_runs(trainer, 0, 3.0, bss=dict(bss_eta=math.nan),
+                                     entropy=dict(learning_rate=math.nan))
+    out = train(keys, runs)
+    failed = dict(zip(MIXED, np.asarray(out.final.failed)))
+    assert failed["bss"] and failed["entropy"]
+    assert not any(v for k, v in failed.items() if k not in ("bss", "entropy"))
+    # the failed runs kept finite parameters: the bad steps were not applied
+    e = MIXED.index("entropy")
+    params = jax.tree.map(lambda x: x[e], out.final.params)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(params))
+    np.testing.assert_array_equal(out.history.failed[e], [False, True, True, True, True])
+
+
+def test_same_key_same_result(mixed):
+    trainer, train, _ = mixed
+    a = train(*_mixed_runs(trainer, 5, 5.0)[:2])
+    b = train(*_mixed_runs(trainer, 5, 5.0)[:2])
+    for x, y in zip(jax.tree.leaves(a.history), jax.tree.leaves(b.history)):
+        np.testing.assert_array_equal(x, y)
+
+
+# ---- network variants: same train signature, own programs ------------------------------------------------------
+
+VARIANT = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=64)
+
+
+def _train_variant(method, source=None):
+    m = ej.get_method(method)
+    trainer = ej.make_train(ENV, ej.PPOConfig(**{**VARIANT.__dict__, "network": m.network}))
+    key = jax.random.key(0)
+    if m.from_source and source is None:
+        source = ej.make_train(ENV, VARIANT).network.init(jax.random.key(9), ENV.obs_size)
+    run = ej.make_run(trainer, key, method, _target(), source_params=source)
+    return trainer, run, jax.jit(trainer.train)(key, run)
+
+
+def test_pnn_freezes_the_source_column():
+    trainer, run, out = _train_variant("pnn")
+    final = out.final.params
+    for tower in ("source_pi", "source_vf"):
+        for a, b in zip(jax.tree.leaves(run.init_params[tower]), jax.tree.leaves(final[tower])):
+            np.testing.assert_array_equal(a, b)
+    changed = [not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(run.init_params["pi"]),
+                                                        jax.tree.leaves(final["pi"]))]
+    assert any(changed)
+    assert bool(jnp.all(jnp.isfinite(out.history.target.ret)))
+
+
+def test_pnn_source_column_is_the_source():
+    source = ej.make_train(ENV, VARIANT).network.init(jax.random.key(9), ENV.obs_size)
+    trainer = ej.make_train(ENV, ej.PPOConfig(**{**VARIANT.__dict__, "network": ej.NetworkConfig(kind="pnn")}))
+    run = ej.make_run(trainer, jax.random.key(0), "pnn", _target(), source_params=source)
+    for a, b in zip(jax.tree.leaves(source["pi"]), jax.tree.leaves(run.init_params["source_pi"])):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_deeper_network_smoke():
+    trainer, run, out = _train_variant("deeper", source=ej.make_train(
+        ENV, ej.PPOConfig(network=ej.NetworkConfig(hidden=(64,) * 4))).network.init(jax.random.key(1), 7))
+    assert set(run.init_params["pi"]) == {"fc0", "fc1", "fc2", "fc3"}
+    assert bool(jnp.all(jnp.isfinite(out.history.target.ret)))
+
+
+def test_dropout_is_off_at_evaluation():
+    trainer, run, out = _train_variant("dropout", source=ej.make_train(ENV, VARIANT).network.init(
+        jax.random.key(1), 7))
+    assert bool(jnp.all(jnp.isfinite(out.history.target.ret)))
+    evaluate = jax.jit(trainer.evaluate)
+    a = evaluate(out.final.params, run.target, jax.random.key(1))
+    b = evaluate(out.final.params, run.target, jax.random.key(2))
+    assert float(a.ret) == float(b.ret)  # deterministic: dropout is off
+    net = trainer.network
+    obs = jnp.ones((4, 7))
+    t1 = net.apply(out.final.params, obs, jax.random.key(1), train=True).value
+    t2 = net.apply(out.final.params, obs, jax.random.key(2), train=True).value
+    assert not np.array_equal(t1, t2)  # ... and on while training
+
+
+def test_reference_dropout_quirk_on_input_and_at_eval():
+    cfg = ej.NetworkConfig(dropout=0.5, dropout_on_input=True, dropout_at_eval=True)
+    net = ej.make_network(cfg, 1)
+    params = net.init(jax.random.key(0), 7)
+    obs = jnp.ones((4, 7))
+    a = net.apply(params, obs, jax.random.key(1), train=False).value
+    b = net.apply(params, obs, jax.random.key(2), train=False).value
+    assert not np.array_equal(a, b)
+
+
+# ---- bad input ---------------------------------------------------------------------------------------------
+
+def test_bad_configuration_errors():
+    with pytest.raises(ValueError, match="not divisible by n_minibatches = 5"):
+        ej.PPOConfig(n_minibatches=5)
+    with pytest.raises(ValueError, match="less than one update"):
+        ej.PPOConfig(total_steps=10)
+    with pytest.raises(ValueError, match="kind must be"):
+        ej.NetworkConfig(kind="transformer")
+    with pytest.raises(ValueError, match="unknown hyperparameter"):
+        ej.Hyperparams.make(learning_rte=1e-3)
+    trainer = ej.make_train(ENV, VARIANT)
+    with pytest.raises(ValueError, match="unknown method 'magic'"):
+        ej.make_run(trainer, jax.random.key(0), "magic", _target())
+    with pytest.raises(ValueError, match="pass source_params"):
+        ej.make_run(trainer, jax.random.key(0), "finetune", _target())
+    with pytest.raises(ValueError, match="needs network"):
+        ej.make_run(trainer, jax.random.key(0), "pnn", _target())
+    deep_source = ej.make_network(ej.NetworkConfig(hidden=(64,) * 4), 1).init(jax.random.key(0), 7)
+    with pytest.raises(ValueError, match="do not match"):
+        ej.make_run(trainer, jax.random.key(0), "finetune", _target(), source_params=deep_source)
+
+
+# ---- learning ----------------------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_random_ppo_learns_navigation1_left():
+    """SPEC §1.1 PPO from scratch reaches return ≥ 60 on the size-1 left task within 256 k steps (most of 5)."""
+    trainer = ej.make_train(ENV, ej.PPOConfig(total_steps=256_000, with_bss=False))
+    keys = jax.random.split(jax.random.key(2021), 5)
+    runs = ej.stack_runs([ej.make_run(trainer, k, "random", _target(1.0), target_threshold=60.0) for k in keys])
+    out = jax.jit(jax.vmap(trainer.train))(keys, runs)
+    solved = np.asarray(out.final.solved_at) >= 0
+    print("solved_at", out.final.solved_at, "best", out.final.best_return)
+    assert solved.sum() >= 3
