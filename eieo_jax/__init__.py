@@ -1,6 +1,7 @@
 """eieo-jax: Ease-In-Ease-Out fine-tuning and its baselines as one jitted, vmapped PPO."""
 
-from eieo_jax.methods import METHODS, Method, get_method, make_run, pad_curriculum, stack_runs
+from eieo_jax import curriculum
+from eieo_jax.methods import METHODS, Method, get_method, make_run, stack_runs
 from eieo_jax.networks import NetworkConfig, make_network
 from eieo_jax.ppo import (
     Curriculum,
@@ -17,5 +18,5 @@ from eieo_jax.ppo import (
 __all__ = [
     "METHODS", "Curriculum", "Hyperparams", "Method", "NetworkConfig", "PPOConfig", "Run", "TrainOutput",
     "TrainState", "Trainer", "UpdateRecord", "get_method", "make_network", "make_run", "make_train",
-    "pad_curriculum", "stack_runs",
+    "curriculum", "stack_runs",
 ]

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from eieo_jax.networks import NetworkConfig, make_network, pnn_from_source
+from eieo_jax import curriculum as curricula
 from eieo_jax.ppo import Curriculum, Hyperparams, Run, Trainer
 
 
@@ -85,33 +86,21 @@ def make_run(
     curriculum: Curriculum | None = None,
     **hp_overrides: float,
 ) -> Run:
-    """Build the traced :class:`Run` of one method. ``curriculum`` defaults to training on ``target`` alone;
-    it must have ``trainer.config.n_stages`` rows."""
+    """Build the traced :class:`Run` of one method. Curriculum methods need ``curriculum`` (at most
+    ``trainer.config.n_stages`` rows; padded); the others train on ``target`` alone."""
     method = get_method(method) if isinstance(method, str) else method
     if method.network != trainer.network.config:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
                          f"{trainer.network.config}; build a trainer per architecture")
     params = initial_params(trainer, key, method, source_params)
-    if curriculum is None:
-        curriculum = Curriculum.single(target)
-        if trainer.config.n_stages > 1:
-            curriculum = pad_curriculum(curriculum, trainer.config.n_stages)
-    if curriculum.thresholds.shape != (trainer.config.n_stages,):
-        raise ValueError(f"curriculum has {curriculum.thresholds.shape[0]} rows, the trainer expects "
-                         f"n_stages = {trainer.config.n_stages}")
+    if method.curriculum and curriculum is None:
+        raise ValueError(f"method {method.name!r} needs a curriculum (see eieo_jax.curriculum)")
+    if not method.curriculum and curriculum is not None:
+        raise ValueError(f"method {method.name!r} trains on the target only; do not pass a curriculum")
+    curriculum = curricula.pad(curriculum or curricula.single(target), trainer.config.n_stages)
     hp = Hyperparams.make(**{**method.hp, **hp_overrides})
     return Run(init_params=params, anchor_params=params, curriculum=curriculum, target=target,
                target_threshold=jnp.asarray(target_threshold, jnp.float32), hp=hp)
-
-
-def pad_curriculum(curriculum: Curriculum, n_rows: int) -> Curriculum:
-    """Pad a table to ``n_rows`` by repeating its last row (never reached: ``n_stages`` is unchanged)."""
-    k = curriculum.thresholds.shape[0]
-    if k > n_rows:
-        raise ValueError(f"curriculum has {k} stages, more than the {n_rows} rows of the program")
-    idx = jnp.minimum(jnp.arange(n_rows), k - 1)
-    return Curriculum(stages=jax.tree.map(lambda x: x[idx], curriculum.stages),
-                      thresholds=curriculum.thresholds[idx], n_stages=curriculum.n_stages)
 
 
 def stack_runs(runs: list[Run]) -> Run:

@@ -145,10 +145,10 @@ class Curriculum:
     n_stages: jax.Array
 
     @classmethod
-    def single(cls, env_params: Any) -> "Curriculum":
+    def single(cls, env_params: Any, threshold: float = float("inf")) -> "Curriculum":
         """Train on one task (``K = 1``)."""
         return cls(stages=jax.tree.map(lambda x: jnp.asarray(x)[None], env_params),
-                   thresholds=jnp.full((1,), jnp.inf, jnp.float32), n_stages=jnp.asarray(1, jnp.int32))
+                   thresholds=jnp.full((1,), threshold, jnp.float32), n_stages=jnp.asarray(1, jnp.int32))
 
 
 @struct.dataclass
@@ -182,6 +182,8 @@ class TrainState:
     key: PRNG key. stage: i32[] current curriculum stage. steps: i32[] env steps consumed. failed: bool[] a
     non-finite loss or gradient was met (updates stop). best_params, best_return: the best target evaluation so
     far and its params. solved_at: i32[] env steps at the first target evaluation ≥ threshold (−1: not yet).
+    stage_end_params: params with a leading ``[K]`` axis: row k holds the policy that completed stage k (the
+    initial params until then), e.g. the relaxed policy in row 0 — for trajectory plots.
     """
 
     params: Any
@@ -194,6 +196,7 @@ class TrainState:
     best_params: Any
     best_return: jax.Array
     solved_at: jax.Array
+    stage_end_params: Any
 
 
 @struct.dataclass
@@ -268,6 +271,8 @@ class Trainer:
             best_params=run.init_params,
             best_return=jnp.asarray(-jnp.inf, jnp.float32),
             solved_at=jnp.asarray(-1, jnp.int32),
+            stage_end_params=jax.tree.map(
+                lambda x: jnp.broadcast_to(x, (self.config.n_stages,) + x.shape), run.init_params),
         )
         zero = jnp.zeros((), jnp.float32)
         no_losses = losses.LossTerms(*(zero,) * len(dataclasses.fields(losses.LossTerms)))
@@ -447,6 +452,9 @@ class Trainer:
                                      state.best_params),
             best_return=jnp.maximum(state.best_return, target.ret),
             solved_at=jnp.where(solved, state.steps, state.solved_at),
+            stage_end_params=jax.tree.map(
+                lambda rows, p: rows.at[state.stage].set(jnp.where(advanced, p, rows[state.stage])),
+                state.stage_end_params, state.params),
         )
         return state, record
 

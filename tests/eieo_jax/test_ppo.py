@@ -211,9 +211,10 @@ def test_bad_configuration_errors():
 
 # ---- learning ----------------------------------------------------------------------------------------------
 
-@pytest.mark.slow
 def test_random_ppo_learns_navigation1_left():
-    """SPEC §1.1 PPO from scratch reaches return ≥ 60 on the size-1 left task within 256 k steps (most of 5)."""
+    """SPEC §1.1 PPO from scratch reaches return ≥ 60 on the size-1 left task within 256 k steps (most of 5).
+
+    About 30 s on 2 cores, so it runs in the default suite (seeds 2021: all five solve within 45 k steps)."""
     trainer = ej.make_train(ENV, ej.PPOConfig(total_steps=256_000, with_bss=False))
     keys = jax.random.split(jax.random.key(2021), 5)
     runs = ej.stack_runs([ej.make_run(trainer, k, "random", _target(1.0), target_threshold=60.0) for k in keys])
@@ -221,3 +222,18 @@ def test_random_ppo_learns_navigation1_left():
     solved = np.asarray(out.final.solved_at) >= 0
     print("solved_at", out.final.solved_at, "best", out.final.best_return)
     assert solved.sum() >= 3
+
+
+def test_stage_switch_resets_the_optimiser_and_snapshots_the_stage_policy(mixed):
+    trainer, train, _ = mixed
+    keys, runs, source = _mixed_runs(trainer, 0, 3.0)
+    out = train(keys, runs)
+    counts = np.asarray(out.final.opt_state[1][0].count)  # chain(clip, adam, lr): Adam's step counter
+    per_update = SMOKE.n_epochs * SMOKE.n_minibatches
+    ours = MIXED.index("ours")
+    assert counts[ours] == (SMOKE.n_updates - 1) * per_update  # fresh Adam after the switch at update 1
+    assert all(c == SMOKE.n_updates * per_update for i, c in enumerate(counts) if i != ours)
+    # row 0 of the snapshots is the policy that completed stage 0: trained for one update from the source
+    row0 = jax.tree.map(lambda x: x[ours, 0], out.final.stage_end_params)
+    init = jax.tree.map(lambda x: x[ours], runs.init_params)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(row0), jax.tree.leaves(init)))

@@ -1,0 +1,201 @@
+"""Run a group of runs that share one compiled program: vmapped, sharded over devices, in chunks.
+
+A :class:`Group` is a trainer (one ``PPOConfig``, one architecture) plus the host-side :class:`RunSpec` of each
+run. :func:`run_group` pads the run axis to a multiple of the device count, shards it over a 1-D mesh
+(DESIGN §6), runs ``trainer.updates`` in chunks so the host can print progress (runs, updates, ETA) and save the
+whole group's state after every chunk, and turns the result into one JSON record per run. A killed sweep
+restarts the group from its last chunk with the same batch, so the records equal an uninterrupted run's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
+from envs.core import run_episode
+from experiments.store import load_pytree, save_pytree
+
+
+@dataclasses.dataclass
+class RunSpec:
+    """One run: a stable id, descriptive metadata (table, size, method, seed, ...), its key and traced ``Run``."""
+
+    run_id: str
+    meta: dict
+    key: jax.Array
+    run: Run
+
+
+@dataclasses.dataclass
+class Group:
+    """Runs that share ``trainer`` (hence one compiled program)."""
+
+    name: str
+    trainer: Trainer
+    specs: list[RunSpec]
+
+    @property
+    def digest(self) -> str:
+        text = repr(self.trainer.config) + repr(self.trainer.env) + "|".join(s.run_id for s in self.specs)
+        return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
+@dataclasses.dataclass
+class GroupResult:
+    """``final``: the stacked final ``TrainState`` (unpadded); ``records``: one dict per run."""
+
+    final: TrainState
+    records: list[dict]
+
+
+def _chunk_size(n_updates: int, target: int) -> int:
+    """Largest divisor of ``n_updates`` not above ``target`` (so every chunk has the same static length)."""
+    target = max(1, min(target, n_updates))
+    return max(d for d in range(1, target + 1) if n_updates % d == 0)
+
+
+def _pad(tree: Any, n: int) -> Any:
+    """Pad the leading axis to ``n`` by repeating the last element."""
+    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], n - x.shape[0], axis=0)]), tree)
+
+
+def run_group(
+    group: Group,
+    ckpt_dir: str | Path | None = None,
+    chunk_updates: int = 100,
+    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+    record_trajectories: bool = True,
+) -> GroupResult:
+    """Train every run of ``group``; see the module docstring. ``ckpt_dir``: where chunk checkpoints go
+    (``None``: no checkpoints). Returns the final states and per-run records."""
+    trainer, cfg = group.trainer, group.trainer.config
+    n_runs = len(group.specs)
+    n_dev = jax.device_count()
+    padded = -(-n_runs // n_dev) * n_dev
+    keys = jnp.stack([s.key for s in group.specs])
+    runs = jax.tree.map(lambda *x: jnp.stack(x), *[s.run for s in group.specs])
+    keys, runs = _pad(keys, padded), _pad(runs, padded)
+    mesh = Mesh(np.asarray(jax.devices()), ("runs",))
+    sharding = NamedSharding(mesh, P("runs"))
+    keys, runs = jax.device_put((keys, runs), sharding)
+
+    chunk = _chunk_size(cfg.n_updates, chunk_updates)
+    n_chunks = cfg.n_updates // chunk
+    init = jax.jit(jax.vmap(trainer.init))
+    updates = jax.jit(jax.vmap(lambda s, r: trainer.updates(s, r, chunk)))
+
+    ckpt = Path(ckpt_dir) / f"{group.name}-{group.digest}.npz" if ckpt_dir else None
+    t0 = time.perf_counter()
+    state, first = init(keys, runs)
+    history: list[UpdateRecord] = [jax.tree.map(lambda x: np.asarray(x)[:, None], first)]
+    done_chunks = 0
+    if ckpt is not None and ckpt.exists():
+        length = n_chunks * chunk + 1
+        like = (state, jax.tree.map(lambda x: np.zeros((x.shape[0], length) + x.shape[2:], x.dtype), history[0]),
+                np.asarray(0))
+        state, full_history, done_chunks = load_pytree(ckpt, like)
+        state = jax.device_put(state, sharding)
+        done_chunks = int(done_chunks)
+        history = [jax.tree.map(lambda x: np.asarray(x)[:, : done_chunks * chunk + 1], full_history)]
+        log(f"[{group.name}] resumed from {ckpt.name} at update {done_chunks * chunk}/{cfg.n_updates}")
+
+    log(f"[{group.name}] {n_runs} runs (padded to {padded} over {n_dev} device(s)), {cfg.n_updates} updates of "
+        f"{cfg.batch_size} steps, chunks of {chunk}")
+    t_start = time.perf_counter()
+    for c in range(done_chunks, n_chunks):
+        state, recs = updates(state, runs)
+        history.append(jax.tree.map(np.asarray, recs))
+        done = (c + 1) * chunk
+        if ckpt is not None and c + 1 < n_chunks:
+            save_pytree(ckpt, (state, _stack_history(history, n_chunks * chunk + 1), jnp.asarray(c + 1)))
+        elapsed = time.perf_counter() - t_start
+        rate = (c + 1 - done_chunks) / elapsed
+        eta = (n_chunks - c - 1) / rate if rate > 0 else float("nan")
+        solved = int(np.sum(np.asarray(state.solved_at)[:n_runs] >= 0))
+        failed = int(np.sum(np.asarray(state.failed)[:n_runs]))
+        log(f"[{group.name}] update {done}/{cfg.n_updates}  runs {n_runs}  solved {solved}  failed {failed}  "
+            f"elapsed {time.perf_counter() - t0:.0f}s  ETA {eta:.0f}s")
+    wall = time.perf_counter() - t0
+
+    hist = jax.tree.map(lambda x: x[:n_runs], _stack_history(history, n_chunks * chunk + 1))
+    final = jax.tree.map(lambda x: np.asarray(x)[:n_runs], state)
+    trajectories = _trajectories(trainer, runs, state, n_runs) if record_trajectories else None
+    records = [_record(group, i, hist, final, wall / n_runs, trajectories) for i in range(n_runs)]
+    if ckpt is not None and ckpt.exists():
+        ckpt.unlink()
+    return GroupResult(final=final, records=records)
+
+
+def _stack_history(chunks: list, length: int):
+    """Concatenate chunk records along the update axis and pad to ``length`` (zeros) for a fixed shape."""
+    hist = jax.tree.map(lambda *x: np.concatenate(x, axis=1), *chunks)
+    return jax.tree.map(lambda x: np.pad(x, [(0, 0), (0, length - x.shape[1])] + [(0, 0)] * (x.ndim - 2)), hist)
+
+
+def _trajectories(trainer: Trainer, runs: Run, state: TrainState, n_runs: int) -> dict[str, np.ndarray]:
+    """Deterministic trajectories (x, y per step, NaN after the end) of each run's initial policy, the policy
+    that completed each stage, and the final policy. Navigation dynamics do not depend on the barrier, so the
+    target's params are used for all of them."""
+    env, net = trainer.env, trainer.network
+    low, high = env.action_low, env.action_high
+
+    def traj(params, env_params):
+        policy = lambda obs, k: jnp.clip(net.apply(params, obs, k).mean, low, high).astype(obs.dtype)  # noqa: E731
+        _, t = run_episode(env, policy, jax.random.key(0), env_params, record=True)
+        return jnp.where(t.valid[:, None], t.pose[:, :2], jnp.nan)
+
+    batched = jax.jit(jax.vmap(traj))
+    out = {"initial": batched(runs.init_params, runs.target), "final": batched(state.params, runs.target)}
+    for k in range(trainer.config.n_stages - 1):
+        out[f"stage_{k}_end"] = batched(jax.tree.map(lambda x: x[:, k], state.stage_end_params), runs.target)
+    return {name: np.asarray(v)[:n_runs] for name, v in out.items()}
+
+
+def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: float, trajectories) -> dict:
+    spec = group.specs[i]
+    h = jax.tree.map(lambda x: x[i], hist)
+    failed = bool(final.failed[i])
+    failure = None
+    if failed:
+        first_bad = int(np.argmax(h.failed))
+        failure = f"non-finite loss, gradient or update during update {first_bad} (steps {int(h.steps[first_bad])})"
+    record = {
+        "run_id": spec.run_id,
+        **spec.meta,
+        "group": group.name,
+        "config": repr(group.trainer.config),
+        "env": repr(group.trainer.env),
+        "budget": int(group.trainer.config.n_updates * group.trainer.config.batch_size),
+        "solved_at": int(final.solved_at[i]) if int(final.solved_at[i]) >= 0 else None,
+        "best_return": _finite(final.best_return[i]),
+        "failed": failed,
+        "failure_reason": failure,
+        "wall_time_s": wall,
+        "history": {
+            "steps": h.steps.tolist(),
+            "target_return": [_finite(x) for x in h.target.ret],
+            "target_collided": [bool(x) for x in h.target.collided],
+            "target_class": [int(x) for x in np.asarray(h.target.homotopy_class)[:, 0]],
+            "stage": h.stage.tolist(),
+            "stage_return": [_finite(x) for x in h.stage_return],
+        },
+    }
+    if trajectories is not None:
+        record["trajectories"] = {
+            name: np.round(v[i][~np.isnan(v[i][:, 0])], 3).tolist() for name, v in trajectories.items()}
+    return record
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None

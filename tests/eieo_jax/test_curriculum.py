@@ -1,0 +1,81 @@
+"""Curriculum tables: builders, validation before tracing, padding."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from eieo_jax import curriculum
+
+ENV = envs.Navigation1(cells_per_side=2)
+TARGET = ENV.make_params(barrier_size=7.0, homotopy="left")
+
+
+def test_reward_weight_table():
+    c = curriculum.reward_weight(TARGET, [0.1, 0.4, 1.0], [50.0, 51.0, 52.0, 53.0])
+    assert int(c.n_stages) == 4
+    np.testing.assert_allclose(c.stages.barrier_alpha[1:], [0.1, 0.4, 1.0], rtol=1e-6)
+    assert not bool(c.stages.barrier_mask[0].any())  # stage 0 relaxed: penalty off, geometry kept
+    assert float(c.stages.barrier_size[0]) == 7.0
+    assert bool(c.stages.barrier_mask[1:].all())
+
+
+def test_barrier_scale_table_nav1_size7():
+    c = curriculum.barrier_scale(TARGET, [4.0, 7.0], [60.0, 58.0, 51.74])
+    np.testing.assert_allclose(c.stages.barrier_size, [7.0, 4.0, 7.0])
+    np.testing.assert_array_equal(c.stages.barrier_mask.any(axis=1), [False, True, True])
+    np.testing.assert_allclose(c.thresholds, [60.0, 58.0, 51.74], rtol=1e-6)
+
+
+def test_barrier_set_table():
+    c = curriculum.barrier_set(TARGET, [[True, False, False, False], [True, True, False, False], [True] * 4],
+                               [1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(c.stages.barrier_mask.sum(axis=1), [0, 1, 2, 4])
+
+
+def test_padding_repeats_the_last_row_and_keeps_n_stages():
+    c = curriculum.pad(curriculum.barrier_scale(TARGET, [4.0, 7.0], [1.0, 2.0, 3.0]), 5)
+    assert c.thresholds.shape == (5,) and int(c.n_stages) == 3
+    np.testing.assert_allclose(c.stages.barrier_size, [7.0, 4.0, 7.0, 7.0, 7.0])
+    with pytest.raises(ValueError, match="more than the 2 rows"):
+        curriculum.pad(c, 2)
+
+
+@pytest.mark.parametrize("alphas,match", [
+    ([0.5, 0.3, 1.0], r"strictly increasing.*alpha\[1\] = 0.3"),
+    ([0.1, 0.5], "must end at the target value 1.0"),
+    ([0.0, 1.0], r"alpha\[0\] = 0.0"),
+    ([], "empty"),
+])
+def test_reward_weight_validation(alphas, match):
+    with pytest.raises(ValueError, match=match):
+        curriculum.reward_weight(TARGET, alphas, [0.0] * (len(alphas) + 1))
+
+
+def test_threshold_count_validation():
+    with pytest.raises(ValueError, match="one threshold per stage: 3 stages"):
+        curriculum.barrier_scale(TARGET, [4.0, 7.0], [1.0, 2.0])
+
+
+def test_barrier_scale_validation():
+    with pytest.raises(ValueError, match="end at the target value 7.0"):
+        curriculum.barrier_scale(TARGET, [4.0, 5.0], [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="strictly increasing"):
+        curriculum.barrier_scale(TARGET, [8.0, 7.0], [1.0, 2.0, 3.0])
+
+
+def test_barrier_set_validation():
+    with pytest.raises(ValueError, match="nested: mask 0 is not a subset of mask 1"):
+        curriculum.barrier_set(TARGET, [[True, False, False, False], [False, True, True, True], [True] * 4],
+                               [0.0] * 4)
+    with pytest.raises(ValueError, match="full barrier set"):
+        curriculum.barrier_set(TARGET, [[True, False, False, False]], [0.0] * 2)
+    with pytest.raises(ValueError, match="shape"):
+        curriculum.barrier_set(TARGET, [[True, True]], [0.0] * 2)
+    with pytest.raises(ValueError, match="empty"):
+        curriculum.barrier_set(TARGET, [[False] * 4, [True] * 4], [0.0] * 3)
+
+
+def test_relaxed_never_shrinks_the_geometry():
+    r = curriculum.relaxed(TARGET)
+    assert float(r.barrier_size) == 7.0 and not bool(jnp.any(r.barrier_mask))
