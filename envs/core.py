@@ -123,6 +123,17 @@ class Environment(abc.ABC):
     action_low: float
     action_high: float
 
+    # ---- identity: static configuration has value semantics ----------------------------------------------
+    def static_config(self) -> tuple:
+        """The static options that define this env (equal envs share compiled programs and caches)."""
+        return ()
+
+    def __eq__(self, other):
+        return type(self) is type(other) and self.static_config() == other.static_config()
+
+    def __hash__(self):
+        return hash((type(self).__name__, self.static_config()))
+
     # ---- params ------------------------------------------------------------------------------------------
     @abc.abstractmethod
     def default_params(self) -> Any:
@@ -202,6 +213,9 @@ class AutoReset(Environment):
         self.env = env
         for name in ("obs_size", "action_size", "max_steps", "n_cells", "n_barriers", "action_low", "action_high"):
             setattr(self, name, getattr(env, name))
+
+    def static_config(self):
+        return (self.env,)
 
     def default_params(self):
         return self.env.default_params()

@@ -134,6 +134,9 @@ class Navigation1(Environment):
         self.n_cells = self.cells_per_side**2
         self.persist_pid = bool(persist_pid)
 
+    def static_config(self):
+        return (self.max_steps, self.action_high, self.cells_per_side, self.persist_pid)
+
     def __repr__(self):
         return (f"Navigation1(max_steps={self.max_steps}, steer_limit={self.action_high}, "
                 f"cells_per_side={self.cells_per_side}, persist_pid={self.persist_pid})")

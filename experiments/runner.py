@@ -10,6 +10,7 @@ restarts the group from its last chunk with the same batch, so the records equal
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import sys
 import time
@@ -24,6 +25,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
 from envs.core import run_episode
 from experiments.store import load_pytree, save_pytree
+
+
+class Interrupted(RuntimeError):
+    """Raised by the test hook ``crash_after_chunks`` to simulate a sweep killed between chunks."""
 
 
 @dataclasses.dataclass
@@ -75,9 +80,13 @@ def run_group(
     chunk_updates: int = 100,
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
     record_trajectories: bool = True,
+    crash_after_chunks: dict | None = None,
 ) -> GroupResult:
     """Train every run of ``group``; see the module docstring. ``ckpt_dir``: where chunk checkpoints go
-    (``None``: no checkpoints). Returns the final states and per-run records."""
+    (``None``: no checkpoints). Returns the final states and per-run records.
+
+    ``crash_after_chunks``: test hook, ``{"left": n}`` raises :class:`Interrupted` after ``n`` more chunks
+    (counted across calls sharing the dict), right after a checkpoint was written."""
     trainer, cfg = group.trainer, group.trainer.config
     n_runs = len(group.specs)
     n_dev = jax.device_count()
@@ -91,8 +100,7 @@ def run_group(
 
     chunk = _chunk_size(cfg.n_updates, chunk_updates)
     n_chunks = cfg.n_updates // chunk
-    init = jax.jit(jax.vmap(trainer.init))
-    updates = jax.jit(jax.vmap(lambda s, r: trainer.updates(s, r, chunk)))
+    init, updates = _programs(trainer, chunk)
 
     ckpt = Path(ckpt_dir) / f"{group.name}-{group.digest}.npz" if ckpt_dir else None
     t0 = time.perf_counter()
@@ -118,6 +126,10 @@ def run_group(
         done = (c + 1) * chunk
         if ckpt is not None and c + 1 < n_chunks:
             save_pytree(ckpt, (state, _stack_history(history, n_chunks * chunk + 1), jnp.asarray(c + 1)))
+        if crash_after_chunks and crash_after_chunks.get("left") is not None:
+            crash_after_chunks["left"] -= 1
+            if crash_after_chunks["left"] < 0:
+                raise Interrupted(f"[{group.name}] interrupted after update {done} (test hook)")
         elapsed = time.perf_counter() - t_start
         rate = (c + 1 - done_chunks) / elapsed
         eta = (n_chunks - c - 1) / rate if rate > 0 else float("nan")
@@ -128,12 +140,31 @@ def run_group(
     wall = time.perf_counter() - t0
 
     hist = jax.tree.map(lambda x: x[:n_runs], _stack_history(history, n_chunks * chunk + 1))
-    final = jax.tree.map(lambda x: np.asarray(x)[:n_runs], state)
+    final = jax.tree.map(lambda x: x[:n_runs], state)
     trajectories = _trajectories(trainer, runs, state, n_runs) if record_trajectories else None
     records = [_record(group, i, hist, final, wall / n_runs, trajectories) for i in range(n_runs)]
     if ckpt is not None and ckpt.exists():
         ckpt.unlink()
     return GroupResult(final=final, records=records)
+
+
+@functools.lru_cache(maxsize=32)
+def _programs(trainer: Trainer, chunk: int):
+    """The jitted, vmapped ``init`` and ``updates`` of a trainer (cached: equal trainers reuse compilations)."""
+    return jax.jit(jax.vmap(trainer.init)), jax.jit(jax.vmap(lambda s, r: trainer.updates(s, r, chunk)))
+
+
+@functools.lru_cache(maxsize=32)
+def _trajectory_program(trainer: Trainer):
+    env, net = trainer.env, trainer.network
+    low, high = env.action_low, env.action_high
+
+    def traj(params, env_params):
+        policy = lambda obs, k: jnp.clip(net.apply(params, obs, k).mean, low, high).astype(obs.dtype)  # noqa: E731
+        _, t = run_episode(env, policy, jax.random.key(0), env_params, record=True)
+        return jnp.where(t.valid[:, None], t.pose[:, :2], jnp.nan)
+
+    return jax.jit(jax.vmap(traj))
 
 
 def _stack_history(chunks: list, length: int):
@@ -146,15 +177,7 @@ def _trajectories(trainer: Trainer, runs: Run, state: TrainState, n_runs: int) -
     """Deterministic trajectories (x, y per step, NaN after the end) of each run's initial policy, the policy
     that completed each stage, and the final policy. Navigation dynamics do not depend on the barrier, so the
     target's params are used for all of them."""
-    env, net = trainer.env, trainer.network
-    low, high = env.action_low, env.action_high
-
-    def traj(params, env_params):
-        policy = lambda obs, k: jnp.clip(net.apply(params, obs, k).mean, low, high).astype(obs.dtype)  # noqa: E731
-        _, t = run_episode(env, policy, jax.random.key(0), env_params, record=True)
-        return jnp.where(t.valid[:, None], t.pose[:, :2], jnp.nan)
-
-    batched = jax.jit(jax.vmap(traj))
+    batched = _trajectory_program(trainer)
     out = {"initial": batched(runs.init_params, runs.target), "final": batched(state.params, runs.target)}
     for k in range(trainer.config.n_stages - 1):
         out[f"stage_{k}_end"] = batched(jax.tree.map(lambda x: x[:, k], state.stage_end_params), runs.target)
@@ -178,6 +201,7 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
         "budget": int(group.trainer.config.n_updates * group.trainer.config.batch_size),
         "solved_at": int(final.solved_at[i]) if int(final.solved_at[i]) >= 0 else None,
         "best_return": _finite(final.best_return[i]),
+        "final_stage": int(final.stage[i]),
         "failed": failed,
         "failure_reason": failure,
         "wall_time_s": wall,

@@ -228,7 +228,7 @@ def test_stage_switch_resets_the_optimiser_and_snapshots_the_stage_policy(mixed)
     trainer, train, _ = mixed
     keys, runs, source = _mixed_runs(trainer, 0, 3.0)
     out = train(keys, runs)
-    counts = np.asarray(out.final.opt_state[1][0].count)  # chain(clip, adam, lr): Adam's step counter
+    counts = np.asarray(out.final.opt_state[1].count)  # chain(clip, adam, lr): Adam's step counter
     per_update = SMOKE.n_epochs * SMOKE.n_minibatches
     ours = MIXED.index("ours")
     assert counts[ours] == (SMOKE.n_updates - 1) * per_update  # fresh Adam after the switch at update 1

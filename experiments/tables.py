@@ -1,0 +1,155 @@
+"""The paper-style tables from per-run records: steps to threshold, mean ± std (×1000), Welch t-test letters.
+
+Counting (DESIGN §4): a run's score is the env-step count of the first evaluation whose target return reaches the
+success threshold (from its kept per-update history, so any threshold can be applied afterwards). A run that never
+reaches it within the budget, or that failed, counts as the budget. A cell reads ``> budget`` when more than half
+of its runs did not succeed, and always shows the success count (e.g. ``4/5``). A letter marks a baseline that
+Ours beats — lower mean and a two-sided Welch t-test at p < 0.05 (``scipy.stats.ttest_ind(equal_var=False)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from typing import Iterable, Mapping
+
+import numpy as np
+from scipy import stats
+
+LETTERS = {"pnn": "p", "l2sp": "l", "bss": "b", "finetune": "f"}
+LABELS = {"ours": "Ours", "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
+          "random": "Random", "entropy": "Entropy", "deeper": "Deeper", "dropout": "Dropout"}
+LATEX_LABELS = {**LABELS, "l2sp": r"L$^2$-SP"}
+
+
+def steps_to_threshold(history: Mapping, threshold: float) -> int | None:
+    """First ``steps`` whose target return is ≥ ``threshold``; None if never."""
+    rets = np.asarray([-np.inf if r is None else r for r in history["target_return"]])
+    hit = np.nonzero(rets >= threshold)[0]
+    return int(history["steps"][hit[0]]) if hit.size else None
+
+
+@dataclasses.dataclass
+class Cell:
+    """One method × column: scores in steps (budget for failures), success count."""
+
+    scores: np.ndarray
+    successes: int
+    budget: int
+
+    @property
+    def n(self) -> int:
+        return len(self.scores)
+
+    @property
+    def over_budget(self) -> bool:
+        return self.successes * 2 < self.n  # more than half did not succeed
+
+    def text(self, letters: str = "") -> str:
+        if self.n == 0:
+            return "–"
+        if self.over_budget:
+            return f"> {self.budget / 1000:g} ({self.successes}/{self.n})"
+        mean, std = self.scores.mean() / 1000, self.scores.std(ddof=1) / 1000 if self.n > 1 else 0.0
+        sup = f" ^{letters}" if letters else ""
+        return f"{mean:.1f} ± {std:.1f}{sup} ({self.successes}/{self.n})"
+
+
+def cell(records: Iterable[dict], threshold_of) -> Cell:
+    """``threshold_of(record) -> float`` gives the success threshold of each record's task."""
+    scores, successes, budget = [], 0, 0
+    for r in records:
+        budget = r["budget"]
+        s = None if r.get("failed") else steps_to_threshold(r["history"], threshold_of(r))
+        successes += s is not None
+        scores.append(budget if s is None else s)
+    return Cell(np.asarray(scores, float), successes, budget)
+
+
+def beats(ours: Cell, other: Cell, alpha: float = 0.05) -> bool:
+    """Ours has the lower mean and the two-sided Welch t-test rejects equal means at ``alpha``."""
+    if ours.n < 2 or other.n < 2 or not ours.scores.mean() < other.scores.mean():
+        return False
+    if np.ptp(ours.scores) == 0 and np.ptp(other.scores) == 0:
+        return True  # both constant and different: the difference is certain (the t statistic is infinite)
+    with warnings.catch_warnings():  # near-constant samples: scipy warns about precision, the p-value stands
+        warnings.simplefilter("ignore", RuntimeWarning)
+        p = stats.ttest_ind(ours.scores, other.scores, equal_var=False).pvalue
+    return bool(np.isfinite(p) and p < alpha)
+
+
+def significance(cells: Mapping[str, Cell]) -> str:
+    if "ours" not in cells:
+        return ""
+    return "".join(LETTERS[m] for m in LETTERS if m in cells and beats(cells["ours"], cells[m]))
+
+
+def build(records: list[dict], methods: list[str], columns: list, column_of, threshold_of) -> dict:
+    """``{column: {method: Cell}}`` from records; ``column_of(record)`` picks the column (e.g. the size)."""
+    out = {}
+    for col in columns:
+        out[col] = {m: cell([r for r in records if r["method"] == m and column_of(r) == col], threshold_of)
+                    for m in methods}
+    return out
+
+
+def _paper_text(value, letters="") -> str:
+    if value is None:
+        return "> budget"
+    sup = f" ^{letters}" if letters else ""
+    return f"{value[0]:g} ± {value[1]:g}{sup}"
+
+
+def markdown(table: dict, methods: list[str], columns: list, column_name, paper=None, paper_letters=None,
+             title: str = "") -> str:
+    """One row per method; per column our cell and (if given) the paper's value beside it."""
+    head = ["method"]
+    for c in columns:
+        head += [f"{column_name(c)} (ours)"] + ([f"{column_name(c)} (paper)"] if paper else [])
+    lines = ([f"**{title}**", ""] if title else []) + ["| " + " | ".join(head) + " |",
+                                                      "|" + "---|" * len(head)]
+    for m in methods:
+        row = [LABELS.get(m, m)]
+        for c in columns:
+            letters = significance(table[c]) if m == "ours" else ""
+            row.append(table[c][m].text(letters))
+            if paper:
+                pl = (paper_letters or {}).get(c, "") if m == "ours" else ""
+                row.append(_paper_text(paper.get(m, {}).get(c), pl) if m in paper else "–")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def latex(table: dict, methods: list[str], columns: list, column_name, paper=None, paper_letters=None,
+          caption: str = "") -> str:
+    def tex(text: str) -> str:
+        text = text.replace("±", r"$\pm$").replace("> ", r"$>$ ")
+        if "^" in text:
+            body, rest = text.split(" ^", 1)
+            letters, tail = (rest.split(" ", 1) + [""])[:2]
+            text = f"{body}$^{{{letters}}}$ {tail}".strip()
+        return text
+
+    ncol = len(columns) * (2 if paper else 1)
+    lines = [r"\begin{table}[t]", r"\centering", r"\begin{tabular}{l" + "c" * ncol + "}", r"\toprule"]
+    head = ["Method"]
+    for c in columns:
+        head += [f"{column_name(c)} (ours)"] + ([f"{column_name(c)} (paper)"] if paper else [])
+    lines.append(" & ".join(head) + r" \\")
+    lines.append(r"\midrule")
+    for m in methods:
+        row = [LATEX_LABELS.get(m, m)]
+        for c in columns:
+            row.append(tex(table[c][m].text(significance(table[c]) if m == "ours" else "")))
+            if paper:
+                pl = (paper_letters or {}).get(c, "") if m == "ours" else ""
+                row.append(tex(_paper_text(paper.get(m, {}).get(c), pl)) if m in paper else "--")
+        lines.append(" & ".join(row) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{caption}}}", r"\end{table}"]
+    return "\n".join(lines)
+
+
+def mean_or_nan(values) -> float:
+    values = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.mean(values)) if values else float("nan")
