@@ -13,7 +13,7 @@ from typing import Any, Mapping
 import jax
 import jax.numpy as jnp
 
-from eieo_jax.networks import NetworkConfig, make_network, pnn_from_source
+from eieo_jax.networks import NetworkConfig, pnn_from_source
 from eieo_jax import curriculum as curricula
 from eieo_jax.ppo import Curriculum, Hyperparams, Run, Trainer
 
@@ -84,10 +84,14 @@ def make_run(
     target_threshold: float = float("inf"),
     source_params: Any | None = None,
     curriculum: Curriculum | None = None,
+    target_class=None,
+    source_class=None,
     **hp_overrides: float,
 ) -> Run:
     """Build the traced :class:`Run` of one method. Curriculum methods need ``curriculum`` (at most
-    ``trainer.config.n_stages`` rows; padded); the others train on ``target`` alone."""
+    ``trainer.config.n_stages`` rows; padded); the others train on ``target`` alone. ``target_class`` /
+    ``source_class``: homotopy-class codes (``envs.LEFT`` ...; one per barrier or a scalar for all) for the
+    success and stage-convergence rules of :class:`~eieo_jax.ppo.Run`; None = no class requirement."""
     method = get_method(method) if isinstance(method, str) else method
     if method.network != trainer.network.config:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
@@ -99,8 +103,11 @@ def make_run(
         raise ValueError(f"method {method.name!r} trains on the target only; do not pass a curriculum")
     curriculum = curricula.pad(curriculum or curricula.single(target), trainer.config.n_stages)
     hp = Hyperparams.make(**{**method.hp, **hp_overrides})
+    n_bar = trainer.env.n_barriers
+    codes = lambda c: jnp.broadcast_to(jnp.asarray(0 if c is None else c, jnp.int32), (n_bar,))  # noqa: E731
     return Run(init_params=params, anchor_params=params, curriculum=curriculum, target=target,
-               target_threshold=jnp.asarray(target_threshold, jnp.float32), hp=hp)
+               target_threshold=jnp.asarray(target_threshold, jnp.float32), target_class=codes(target_class),
+               source_class=codes(source_class), hp=hp)
 
 
 def stack_runs(runs: list[Run]) -> Run:

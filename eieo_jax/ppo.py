@@ -159,7 +159,12 @@ class Run:
     anchor_params: θ⁰ of L²-SP (the source; same structure as ``init_params``).
     curriculum: the training tasks (:class:`Curriculum`).
     target: ``EnvParams`` of the target task, evaluated after every update.
-    target_threshold: f[] — the first update whose target return reaches it is recorded in ``solved_at``.
+    target_threshold: f[] — the first update whose target return reaches it (and whose trajectory is in
+        ``target_class``) is recorded in ``solved_at``.
+    target_class: i32[N_BARRIERS] — homotopy class (``envs.core`` codes) the target evaluation must be in to
+        count as solved; 0 (``NOT_REACHED``) per barrier = no requirement (the reference's return-only rule).
+    source_class: i32[N_BARRIERS] — a curriculum stage is converged only when its evaluation is *not* in this
+        class (the policy has left the source class); 0 = no requirement.
     hp: :class:`Hyperparams`.
     """
 
@@ -168,6 +173,8 @@ class Run:
     curriculum: Curriculum
     target: Any
     target_threshold: jax.Array
+    target_class: jax.Array
+    source_class: jax.Array
     hp: Hyperparams
 
 
@@ -403,15 +410,20 @@ class Trainer:
             epoch, (params, opt_state, jnp.zeros((), bool)), jax.random.split(key, cfg.n_epochs))
         return params, opt_state, jax.tree.map(jnp.mean, terms), bad
 
+    def deterministic_policy(self, params):
+        """``policy(obs, key) -> clip(mean)``: the reference's deterministic ``predict`` (evaluation mode)."""
+        low, high = self.env.action_low, self.env.action_high
+
+        def policy(obs, key):
+            mean = self.network.apply(params, obs, key, train=False).mean
+            return jnp.clip(mean, low, high).astype(obs.dtype)
+
+        return policy
+
     def evaluate(self, params, env_params, key) -> EpisodeSummary:
         """Deterministic evaluation (``clip(mean)``), ``eval_episodes`` vmapped episodes, reduced to means
         (returns, lengths, collision counts), any (collided, terminated) and the last episode's class."""
-        low, high = self.env.action_low, self.env.action_high
-
-        def policy(obs, k):
-            mean = self.network.apply(params, obs, k, train=False).mean
-            return jnp.clip(mean, low, high).astype(obs.dtype)
-
+        policy = self.deterministic_policy(params)
         keys = jax.random.split(key, self.config.eval_episodes)
         summaries = jax.vmap(lambda k: run_episode(self.env, policy, k, env_params)[0])(keys)
         return EpisodeSummary(
@@ -427,13 +439,15 @@ class Trainer:
         target_key, stage_key, reset_key = jax.random.split(key, 3)
         target = self.evaluate(state.params, run.target, target_key)
         if self.config.n_stages > 1:
-            stage_return = self.evaluate(state.params, self._stage_params(run, state.stage), stage_key).ret
+            stage_eval = self.evaluate(state.params, self._stage_params(run, state.stage), stage_key)
         else:
-            stage_return = target.ret
+            stage_eval = target
+        stage_return = stage_eval.ret
 
         # ---- curriculum: move on when the stage's evaluation reaches its threshold ----
+        left_source = jnp.all((run.source_class == 0) | (stage_eval.homotopy_class != run.source_class))
         last = run.curriculum.n_stages - 1
-        advanced = (may_advance & (state.stage < last) & ~state.failed
+        advanced = (may_advance & (state.stage < last) & ~state.failed & left_source
                     & (stage_return >= run.curriculum.thresholds[state.stage]))
         stage = state.stage + advanced.astype(jnp.int32)
         fresh_opt = self._optimizer(run.hp).init(state.params)
@@ -441,7 +455,8 @@ class Trainer:
         switch = lambda new, old: jnp.where(advanced, new, old)  # noqa: E731
 
         improved = target.ret > state.best_return
-        solved = (state.solved_at < 0) & (target.ret >= run.target_threshold)
+        in_class = jnp.all((run.target_class == 0) | (target.homotopy_class == run.target_class))
+        solved = (state.solved_at < 0) & (target.ret >= run.target_threshold) & in_class
         record = UpdateRecord(steps=state.steps, stage=state.stage, stage_return=stage_return, advanced=advanced,
                               target=target, losses=terms, failed=state.failed)
         state = state.replace(

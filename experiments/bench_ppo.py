@@ -89,7 +89,6 @@ def profile(trainer, target, n_runs, mesh, n_dev, n_iter=50) -> dict:
     """Per-update wall time of the rollout, the optimisation and the evaluation, each in its own program
     (state carried through the loop so XLA cannot hoist anything)."""
     import jax
-    import jax.numpy as jnp
     from jax.sharding import NamedSharding, PartitionSpec as P
 
     import eieo_jax as ej

@@ -110,7 +110,7 @@ def run_group(
     if ckpt is not None and ckpt.exists():
         length = n_chunks * chunk + 1
         like = (state, jax.tree.map(lambda x: np.zeros((x.shape[0], length) + x.shape[2:], x.dtype), history[0]),
-                np.asarray(0))
+                np.asarray(0, np.int32))
         state, full_history, done_chunks = load_pytree(ckpt, like)
         state = jax.device_put(state, sharding)
         done_chunks = int(done_chunks)
@@ -156,12 +156,9 @@ def _programs(trainer: Trainer, chunk: int):
 
 @functools.lru_cache(maxsize=32)
 def _trajectory_program(trainer: Trainer):
-    env, net = trainer.env, trainer.network
-    low, high = env.action_low, env.action_high
-
     def traj(params, env_params):
-        policy = lambda obs, k: jnp.clip(net.apply(params, obs, k).mean, low, high).astype(obs.dtype)  # noqa: E731
-        _, t = run_episode(env, policy, jax.random.key(0), env_params, record=True)
+        _, t = run_episode(trainer.env, trainer.deterministic_policy(params), jax.random.key(0), env_params,
+                           record=True)
         return jnp.where(t.valid[:, None], t.pose[:, :2], jnp.nan)
 
     return jax.jit(jax.vmap(traj))

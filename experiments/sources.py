@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -42,12 +41,8 @@ class Source:
 
 @functools.lru_cache(maxsize=16)
 def _check_program(trainer):
-    env, net = trainer.env, trainer.network
-    low, high = env.action_low, env.action_high
-
     def check(params, env_params):
-        policy = lambda obs, k: jnp.clip(net.apply(params, obs, k).mean, low, high).astype(obs.dtype)  # noqa: E731
-        return run_episode(env, policy, jax.random.key(0), env_params)[0]
+        return run_episode(trainer.env, trainer.deterministic_policy(params), jax.random.key(0), env_params)[0]
 
     return jax.jit(check)
 

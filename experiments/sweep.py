@@ -45,6 +45,9 @@ def parse_args(argv):
     ap.add_argument("--cache-dir", default="results/cache", help="where sources and thresholds are cached")
     ap.add_argument("--paper-thresholds", action="store_true",
                     help="use the paper's thresholds instead of calibrating them")
+    ap.add_argument("--return-only", action="store_true",
+                    help="the reference's literal rule: success and stage convergence by return alone (default also "
+                         "requires the target homotopy class, and stages to have left the source class)")
     ap.add_argument("--calibration-runs", type=int, default=None, help="from-scratch runs per threshold (3)")
     ap.add_argument("--source-candidates", type=int, default=None, help="source seeds per size, best kept (2)")
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
@@ -77,10 +80,13 @@ def run_nav1(args) -> dict:
     import numpy as np
 
     import eieo_jax as ej
+    import envs
     from eieo_jax import curriculum
     from experiments import plots, sources, table1, tables
     from experiments.runner import Group, RunSpec, run_group
     from experiments.store import ResultStore
+
+    CLASS_CODES = {"left": envs.LEFT, "right": envs.RIGHT}
 
     t_start = time.perf_counter()
     quick = args.quick
@@ -123,7 +129,7 @@ def run_nav1(args) -> dict:
         if method.from_source:
             net = method.network if method.network.kind == "mlp" else ej.NetworkConfig()
             archs[repr(net)] = net
-    src_specs, src_meta = {}, {}
+    src_specs = {}
     source_of = {}
     for arch_key, net in archs.items():
         cfg = ej.PPOConfig(**{**base.__dict__, "network": net})
@@ -226,7 +232,10 @@ def run_nav1(args) -> dict:
                 sched = table1.SCHEDULES[size]
                 stage_thr = [threshold["relaxed"] - margin] + [threshold[f"size{s:g}"] - margin for s in sched]
                 cur = curriculum.barrier_scale(target, sched, stage_thr)
-            setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr)
+            rule = "return" if args.return_only else "return+class"
+            tgt_code, src_code = (None, None) if args.return_only else (CLASS_CODES[table1.TARGET_CLASS],
+                                                                         CLASS_CODES[table1.SOURCE_CLASS])
+            setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule)
             for seed in range(seeds):
                 rid = f"{table1.NAME}/b{size}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
@@ -234,9 +243,11 @@ def run_nav1(args) -> dict:
                     continue
                 key = _key(f"{table1.NAME}/b{size}/s{seed}")  # paired across methods
                 run = ej.make_run(trainer, key, method, target, success,
-                                  source_params=src.params if src else None, curriculum=cur)
+                                  source_params=src.params if src else None, curriculum=cur,
+                                  target_class=tgt_code, source_class=src_code)
                 meta = {"table": table1.NAME, "size": size, "method": m, "seed": seed, "threshold": success,
-                        "stage_thresholds": stage_thr, "source": src.meta["digest"] if src else None}
+                        "target_class": tgt_code, "success_rule": rule, "stage_thresholds": stage_thr,
+                        "source": src.meta["digest"] if src else None}
                 specs.append(RunSpec(rid, meta, key, run))
     skipped = len(wanted) - sum(len(s) for _, s in groups.values())
     if skipped:
@@ -252,7 +263,9 @@ def run_nav1(args) -> dict:
     fmt = dict(column_name=lambda s: f"size {s}", paper=table1.PAPER, paper_letters=table1.PAPER_LETTERS)
     md = tables.markdown(table, methods, sizes, title=table1.TITLE, **fmt)
     thr_line = ", ".join(f"size {s}: {threshold[f'size{float(s):g}']:.2f}" for s in sizes)
-    md += (f"\n\nThresholds ({'paper' if args.paper_thresholds else 'calibrated'}; success at −{margin:g}): "
+    rule_text = ("return ≥ threshold − 2 (the reference's rule)" if args.return_only else
+                 f"return ≥ threshold − 2 with the trajectory in the {table1.TARGET_CLASS} class")
+    md += (f"\n\nSuccess: {rule_text}. Thresholds ({'paper' if args.paper_thresholds else 'calibrated'}): "
            f"{thr_line}. Budget {budget}; {seeds} seeds; failed or unconverged runs count as the budget.\n")
     (out / "table.md").write_text(md)
     (out / "table.tex").write_text(tables.latex(table, methods, sizes, caption=table1.TITLE, **fmt))

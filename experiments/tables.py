@@ -1,7 +1,8 @@
 """The paper-style tables from per-run records: steps to threshold, mean ± std (×1000), Welch t-test letters.
 
 Counting (DESIGN §4): a run's score is the env-step count of the first evaluation whose target return reaches the
-success threshold (from its kept per-update history, so any threshold can be applied afterwards). A run that never
+success threshold — and, when the record names a ``target_class``, whose trajectory is in that homotopy class —
+read from its kept per-update history, so any threshold can be applied afterwards. A run that never
 reaches it within the budget, or that failed, counts as the budget. A cell reads ``> budget`` when more than half
 of its runs did not succeed, and always shows the success count (e.g. ``4/5``). A letter marks a baseline that
 Ours beats — lower mean and a two-sided Welch t-test at p < 0.05 (``scipy.stats.ttest_ind(equal_var=False)``).
@@ -23,10 +24,14 @@ LABELS = {"ours": "Ours", "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetun
 LATEX_LABELS = {**LABELS, "l2sp": r"L$^2$-SP"}
 
 
-def steps_to_threshold(history: Mapping, threshold: float) -> int | None:
-    """First ``steps`` whose target return is ≥ ``threshold``; None if never."""
+def steps_to_threshold(history: Mapping, threshold: float, required_class: int | None = None) -> int | None:
+    """First ``steps`` whose target return is ≥ ``threshold`` (and, if ``required_class`` is given, whose
+    trajectory is in that homotopy class); None if never."""
     rets = np.asarray([-np.inf if r is None else r for r in history["target_return"]])
-    hit = np.nonzero(rets >= threshold)[0]
+    ok = rets >= threshold
+    if required_class:
+        ok &= np.asarray(history["target_class"]) == required_class
+    hit = np.nonzero(ok)[0]
     return int(history["steps"][hit[0]]) if hit.size else None
 
 
@@ -61,7 +66,7 @@ def cell(records: Iterable[dict], threshold_of) -> Cell:
     scores, successes, budget = [], 0, 0
     for r in records:
         budget = r["budget"]
-        s = None if r.get("failed") else steps_to_threshold(r["history"], threshold_of(r))
+        s = None if r.get("failed") else steps_to_threshold(r["history"], threshold_of(r), r.get("target_class"))
         successes += s is not None
         scores.append(budget if s is None else s)
     return Cell(np.asarray(scores, float), successes, budget)

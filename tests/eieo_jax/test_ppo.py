@@ -88,10 +88,10 @@ def test_curriculum_advances_only_the_curriculum_run(mixed):
 def test_methods_differ_only_by_coefficients(mixed):
     trainer, train, _ = mixed
     out = train(*_mixed_runs(trainer, 0, 3.0)[:2])
-    l = {m: out.history.losses for m in MIXED}
+    terms = out.history.losses
     i = {m: MIXED.index(m) for m in MIXED}
-    assert float(l["l2sp"].l2sp[i["l2sp"], 1]) > 0 and float(l["finetune"].l2sp[i["finetune"], 1]) == 0
-    assert float(l["bss"].bss[i["bss"], 1]) > 0 and float(l["l2sp"].bss[i["l2sp"], 1]) == 0
+    assert float(terms.l2sp[i["l2sp"], 1]) > 0 and float(terms.l2sp[i["finetune"], 1]) == 0
+    assert float(terms.bss[i["bss"], 1]) > 0 and float(terms.bss[i["l2sp"], 1]) == 0
     # fine-tune and L2-SP start from the same source: identical initial evaluation
     assert float(out.history.target.ret[i["finetune"], 0]) == float(out.history.target.ret[i["l2sp"], 0])
 
@@ -237,3 +237,22 @@ def test_stage_switch_resets_the_optimiser_and_snapshots_the_stage_policy(mixed)
     row0 = jax.tree.map(lambda x: x[ours, 0], out.final.stage_end_params)
     init = jax.tree.map(lambda x: x[ours], runs.init_params)
     assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(row0), jax.tree.leaves(init)))
+
+
+def test_class_requirements_for_success_and_stage_convergence(mixed):
+    trainer, train, _ = mixed
+    keys, runs, source = _mixed_runs(trainer, 0, 3.0)
+    n, r, ours = len(MIXED), MIXED.index("random"), MIXED.index("ours")
+    plain = train(keys, runs)
+    initial = int(plain.history.target.homotopy_class[r, 0, 0])  # class of the fresh policy's first evaluation
+    other = envs.LEFT if initial != envs.LEFT else envs.RIGHT
+    # success demands the target class: the initial class is met at step 0 (threshold -1e9), another is not
+    same = train(keys, runs.replace(target_class=jnp.full((n, 1), initial, jnp.int32)))
+    diff = train(keys, runs.replace(target_class=jnp.full((n, 1), other, jnp.int32)))
+    assert int(same.final.solved_at[r]) == 0
+    assert int(diff.final.solved_at[r]) != 0
+    # a stage converges only once its evaluation has left the source class
+    stage0_class = int(plain.history.target.homotopy_class[ours, 1, 0])
+    assert bool(plain.history.advanced[ours, 1])
+    stuck = train(keys, runs.replace(source_class=jnp.full((n, 1), stage0_class, jnp.int32)))
+    assert not bool(stuck.history.advanced[ours, 1])

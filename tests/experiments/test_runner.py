@@ -1,0 +1,54 @@
+"""The group runner: chunking, padding over devices, failure records."""
+
+import math
+
+import jax
+import pytest
+
+import eieo_jax as ej
+import envs
+from experiments.runner import Group, RunSpec, _chunk_size, run_group
+from experiments.store import ResultStore, load_pytree, save_pytree
+
+ENV = envs.Navigation1()
+TINY = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=96, with_bss=False)
+
+
+def test_chunk_size_divides_the_updates():
+    assert _chunk_size(2000, 100) == 100
+    assert _chunk_size(7, 3) == 1
+    assert _chunk_size(12, 5) == 4
+    assert _chunk_size(3, 100) == 3
+
+
+def test_non_finite_run_is_recorded_as_failed_with_reason():
+    trainer = ej.make_train(ENV, TINY)
+    target = ENV.make_params(barrier_size=3.0)
+    specs = [RunSpec(f"r{i}", {"method": "random", "seed": i}, jax.random.key(i),
+                     ej.make_run(trainer, jax.random.key(i), "random", target, 0.0,
+                                 learning_rate=math.nan if i == 1 else 1e-3)) for i in range(3)]
+    result = run_group(Group("tiny", trainer, specs), chunk_updates=1, log=lambda s: None)
+    failed = [r["failed"] for r in result.records]
+    assert failed == [False, True, False]
+    assert "non-finite" in result.records[1]["failure_reason"]
+    assert result.records[0]["failure_reason"] is None
+    assert len(result.records[0]["history"]["steps"]) == TINY.n_updates + 1
+    assert set(result.records[0]["trajectories"]) == {"initial", "final"}
+
+
+def test_store_survives_a_torn_last_line(tmp_path):
+    store = ResultStore(tmp_path / "r.jsonl")
+    store.append([{"run_id": "a", "x": 1}, {"run_id": "b", "x": 2}])
+    with (tmp_path / "r.jsonl").open("a") as fh:
+        fh.write('{"run_id": "c", "x": ')  # a crash mid-write
+    assert store.finished() == {"a", "b"}
+
+
+def test_pytree_roundtrip_with_keys(tmp_path):
+    tree = {"k": jax.random.split(jax.random.key(3), 4), "x": jax.numpy.arange(5.0)}
+    save_pytree(tmp_path / "t.npz", tree)
+    back = load_pytree(tmp_path / "t.npz", tree)
+    assert bool((jax.random.key_data(back["k"]) == jax.random.key_data(tree["k"])).all())
+    assert bool((back["x"] == tree["x"]).all())
+    with pytest.raises(ValueError, match="shape"):
+        load_pytree(tmp_path / "t.npz", {"k": tree["k"], "x": jax.numpy.arange(4.0)})

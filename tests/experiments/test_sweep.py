@@ -1,0 +1,100 @@
+"""`python -m experiments.sweep nav1 --quick`: every method end to end, resume after a crash, the notebook."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from experiments import sweep
+from experiments.runner import Interrupted
+
+ALL_METHODS = ["ours", "pnn", "l2sp", "bss", "finetune", "random", "entropy", "deeper", "dropout"]
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _quick(out, cache, methods, sizes=("1", "7"), extra=()):
+    return sweep.main(["nav1", "--quick", "--devices", "1", "--methods", *methods, "--sizes", *sizes,
+                       "--out", str(out), "--cache-dir", str(cache), *extra])
+
+
+def _records(out):
+    rows = [json.loads(line) for line in (Path(out) / "results.jsonl").read_text().splitlines()]
+    for r in rows:
+        r.pop("wall_time_s")
+    return sorted(rows, key=lambda r: r["run_id"])
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+def test_quick_sweep_runs_every_method(tmp_path, cache):
+    summary = _quick(tmp_path, cache, ALL_METHODS)
+    records = _records(tmp_path)
+    assert len(records) == len(ALL_METHODS) * 2 * 2  # methods x sizes x seeds
+    assert {r["method"] for r in records} == set(ALL_METHODS)
+    for r in records:
+        assert len(r["history"]["steps"]) == 5 and r["history"]["steps"][-1] == 512
+        assert r["failed"] is False
+    ours7 = [r for r in records if r["method"] == "ours" and r["size"] == 7]
+    assert all(len(r["stage_thresholds"]) == 3 for r in ours7)  # relaxed, size 4, size 7
+    table = (tmp_path / "table.md").read_text()
+    for label in ("Ours", "PNN", "L²-SP", "BSS", "Fine-tune", "Random", "Entropy", "Deeper", "Dropout"):
+        assert f"| {label} |" in table
+    assert "117.4 ± 128.6" in table  # the paper's numbers beside ours
+    assert (tmp_path / "table.tex").exists()
+    assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
+    assert (tmp_path / "trajectories.png").stat().st_size > 10_000
+    assert summary["n_records"] == len(records)
+    # a rerun of the same command skips every finished run
+    again = _quick(tmp_path, cache, ALL_METHODS)
+    assert again["n_records"] == len(records) and _records(tmp_path) == records
+
+
+def test_resume_after_a_crash_gives_the_same_records(tmp_path, cache):
+    methods = ["ours", "finetune", "pnn"]
+    _quick(tmp_path / "whole", cache, methods, sizes=("7",))
+    # crash in the second group (pnn), after the first group (ours + finetune) was recorded
+    with pytest.raises(Interrupted):
+        _quick(tmp_path / "crashed", cache, methods, sizes=("7",), extra=["--crash-after-chunks", "2"])
+    partial = _records(tmp_path / "crashed")
+    assert {r["method"] for r in partial} == {"ours", "finetune"}
+    assert list((tmp_path / "crashed" / "checkpoints").glob("pnn-*.npz"))  # mid-group checkpoint kept
+    _quick(tmp_path / "crashed", cache, methods, sizes=("7",))
+    assert _records(tmp_path / "crashed") == _records(tmp_path / "whole")
+    assert "resumed from" in (tmp_path / "crashed" / "sweep.log").read_text()
+
+
+def test_help_lists_tables_and_methods():
+    out = subprocess.run([sys.executable, "-m", "experiments.sweep", "--help"], cwd=ROOT, capture_output=True,
+                         text=True, check=True).stdout
+    assert "nav1" in out and "Table 1" in out
+    for m in ALL_METHODS:
+        assert m in out
+
+
+def test_bad_method_is_a_clear_error():
+    with pytest.raises(SystemExit):
+        sweep.parse_args(["nav1", "--methods", "magic"])
+
+
+def test_quickstart_notebook_executes(tmp_path):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    nb = nbformat.read(ROOT / "experiments" / "notebooks" / "quickstart.ipynb", as_version=4)
+    env = {**os.environ, "EIEO_QUICKSTART_STEPS": "256", "PYTHONPATH": str(ROOT)}
+    old = dict(os.environ)
+    os.environ.update(env)
+    try:
+        nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+                                ).execute()
+    finally:
+        os.environ.clear()
+        os.environ.update(old)
+    outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert "steps to threshold" in outputs
+    assert any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))

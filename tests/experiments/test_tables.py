@@ -1,0 +1,57 @@
+"""The counting rule and the table statistics on hand-made records."""
+
+import numpy as np
+
+from experiments import tables
+
+
+def _record(method, rets, budget=640, failed=False, size=1, threshold=60.0):
+    steps = [128 * i for i in range(len(rets))]
+    return {"method": method, "size": size, "budget": budget, "failed": failed, "threshold": threshold,
+            "history": {"steps": steps, "target_return": rets}}
+
+
+def test_steps_to_threshold_first_hit_and_never():
+    h = {"steps": [0, 128, 256, 384], "target_return": [-5.0, 59.9, 60.0, 70.0]}
+    assert tables.steps_to_threshold(h, 60.0) == 256
+    assert tables.steps_to_threshold(h, 80.0) is None
+    assert tables.steps_to_threshold({"steps": [0], "target_return": [None]}, 0.0) is None
+
+
+def test_failed_and_unconverged_runs_count_as_budget():
+    recs = [_record("finetune", [0, 61, 62]), _record("finetune", [0, 0, 0]),
+            _record("finetune", [0, 61, 62], failed=True)]
+    c = tables.cell(recs, lambda r: r["threshold"])
+    np.testing.assert_array_equal(c.scores, [128, 640, 640])
+    assert c.successes == 1 and c.over_budget
+    assert c.text() == "> 0.64 (1/3)"
+
+
+def test_cell_text_mean_std_and_count():
+    recs = [_record("ours", [0, 61]), _record("ours", [0, 0, 61]), _record("ours", [0, 0, 0])]
+    c = tables.cell(recs, lambda r: 60.0)
+    assert not c.over_budget  # 2 of 3 succeeded
+    scores = [128, 256, 640]
+    assert c.text("lb") == f"{np.mean(scores) / 1000:.1f} ± {np.std(scores, ddof=1) / 1000:.1f} ^lb (2/3)"
+
+
+def test_welch_letters():
+    rng = np.random.default_rng(0)
+    fast = tables.Cell(rng.normal(50_000, 5_000, 10), 10, 256_000)
+    slow = tables.Cell(rng.normal(150_000, 5_000, 10), 10, 256_000)
+    same = tables.Cell(rng.normal(50_000, 5_000, 10), 10, 256_000)
+    never = tables.Cell(np.full(10, 256_000.0), 0, 256_000)
+    cells = {"ours": fast, "pnn": same, "l2sp": slow, "bss": never, "finetune": fast}
+    assert tables.significance(cells) == "lb"
+    assert not tables.beats(slow, fast)
+
+
+def test_markdown_and_latex_show_paper_values_beside_ours():
+    recs = [_record(m, [0, 61], size=s) for m in ("ours", "bss") for s in (1, 7) for _ in range(2)]
+    t = tables.build(recs, ["ours", "bss"], [1, 7], lambda r: r["size"], lambda r: 60.0)
+    paper = {"ours": {1: (117.4, 128.6), 7: (112.3, 111.3)}, "bss": {1: None, 7: None}}
+    md = tables.markdown(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper, paper_letters={7: "lbf"})
+    assert "| Ours | 0.1 ± 0.0 (2/2) | 117.4 ± 128.6 | 0.1 ± 0.0 (2/2) | 112.3 ± 111.3 ^lbf |" in md
+    assert "> budget" in md
+    tex = tables.latex(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper)
+    assert r"\begin{tabular}" in tex and r"$\pm$" in tex
