@@ -16,8 +16,9 @@ from envs.core import (
     run_episode,
 )
 from envs.navigation import Navigation1, NavParams
+from envs.toy import ToyNavigation
 
-REGISTRY = {"nav1": Navigation1}
+REGISTRY = {"nav1": Navigation1, "toy": ToyNavigation}
 
 
 def make(name: str, **kwargs) -> Environment:
@@ -29,6 +30,6 @@ def make(name: str, **kwargs) -> Environment:
 
 __all__ = [
     "LEFT", "NOT_REACHED", "RIGHT", "THROUGH", "AutoReset", "Environment", "EpisodeSummary", "NavParams",
-    "Navigation1", "State", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode",
+    "Navigation1", "State", "ToyNavigation", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode",
     "REGISTRY",
 ]

@@ -37,6 +37,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 # Homotopy-class codes, one per barrier (int32).
@@ -196,6 +197,14 @@ class Environment(abc.ABC):
         """``bool[]``: does any valid pose of ``traj`` collide with a cell of ``mask`` (default
         ``params.barrier_mask``)? Geometry (sizes) comes from ``params``; α is ignored."""
 
+    def cell_centers(self, params: Any) -> jax.Array:
+        """``f[n_cells, D]``: a representative point of each barrier cell in its feature space (for halving)."""
+        raise NotImplementedError(f"{type(self).__name__} does not describe its cell geometry")
+
+    def cell_neighbors(self) -> np.ndarray:
+        """``bool[n_cells, n_cells]`` (static): which cells are connected (for inflating a barrier set)."""
+        raise NotImplementedError(f"{type(self).__name__} does not describe its cell connectivity")
+
     @abc.abstractmethod
     def homotopy_class(self, traj: Trajectory, params: Any, mask: jax.Array | None = None) -> jax.Array:
         """``i32[n_barriers]``: which side of each barrier (restricted to the cells of ``mask``, default all
@@ -250,6 +259,12 @@ class AutoReset(Environment):
 
     def homotopy_class(self, traj, params, mask=None):
         return self.env.homotopy_class(traj, params, mask)
+
+    def cell_centers(self, params):
+        return self.env.cell_centers(params)
+
+    def cell_neighbors(self):
+        return self.env.cell_neighbors()
 
 
 # ---- rollout helpers ---------------------------------------------------------------------------------------

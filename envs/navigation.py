@@ -179,6 +179,17 @@ class Navigation1(Environment):
         rows, cols = rows.reshape(-1), cols.reshape(-1)
         return jnp.stack([cx + lo[cols], cy + lo[rows], cx + hi[cols], cy + hi[rows]], axis=-1)
 
+    def cell_centers(self, params: NavParams) -> jax.Array:
+        """``f[N_CELLS, 2]`` centres of the barrier cells."""
+        boxes = self.cell_boxes(params)
+        return (boxes[:, :2] + boxes[:, 2:]) / 2
+
+    def cell_neighbors(self) -> np.ndarray:
+        """``bool[N_CELLS, N_CELLS]``: 4-connectivity of the cell grid."""
+        g = self.cells_per_side
+        rows, cols = np.divmod(np.arange(self.n_cells), g)
+        return (np.abs(rows[:, None] - rows[None]) + np.abs(cols[:, None] - cols[None])) == 1
+
     def car_corners(self, pos: jax.Array, heading: jax.Array) -> jax.Array:
         """``f[4, 2]`` corners of the 3 × 2 car centred at ``pos`` with the given heading, in order."""
         half_l, half_w = self.car_size[0] / 2, self.car_size[1] / 2
@@ -227,12 +238,7 @@ class Navigation1(Environment):
         car = self._tick(nav.car, steer, acc_cmd)
 
         collided = jnp.any(self.cell_hits(car.pos, car.heading, params) & params.barrier_mask)
-        decay = self.anneal ** t.astype(f)
-        reward = (
-            car.pos[1] / self.height * (1.0 - decay)
-            + params.homotopy * 2.0 * (car.heading - math.pi / 2) * decay
-            - params.barrier_alpha * params.collision_penalty * collided
-        )
+        reward = self._reward(car, t, collided, params)
 
         x, y = car.pos[0], car.pos[1]
         terminated = (y >= self.height) | (y <= 0.0) | (x <= 0.0) | (x >= self.width)
@@ -245,6 +251,15 @@ class Navigation1(Environment):
             obs=obs, reward=reward.astype(f), terminated=terminated, truncated=truncated,
             env_state=nav, key=state.key,
             metrics=StepMetrics(collided=collided, homotopy_class=homotopy_class), final_obs=obs,
+        )
+
+    def _reward(self, car: CarState, t: jax.Array, collided: jax.Array, params: NavParams) -> jax.Array:
+        """SPEC §2.3: progress annealed in, homotopy preference annealed out, penalty ``α·M`` per collision."""
+        decay = self.anneal ** t.astype(car.pos.dtype)
+        return (
+            car.pos[1] / self.height * (1.0 - decay)
+            + params.homotopy * 2.0 * (car.heading - math.pi / 2) * decay
+            - params.barrier_alpha * params.collision_penalty * collided
         )
 
     def carry_over(self, previous: NavState, fresh: NavState) -> NavState:
