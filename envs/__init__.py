@@ -16,9 +16,10 @@ from envs.core import (
     run_episode,
 )
 from envs.navigation import Navigation1, NavParams
+from envs.navigation2 import Nav2Params, Navigation2
 from envs.toy import ToyNavigation
 
-REGISTRY = {"nav1": Navigation1, "toy": ToyNavigation}
+REGISTRY = {"nav1": Navigation1, "nav2": Navigation2, "toy": ToyNavigation}
 
 
 def make(name: str, **kwargs) -> Environment:
@@ -30,6 +31,6 @@ def make(name: str, **kwargs) -> Environment:
 
 __all__ = [
     "LEFT", "NOT_REACHED", "RIGHT", "THROUGH", "AutoReset", "Environment", "EpisodeSummary", "NavParams",
-    "Navigation1", "State", "ToyNavigation", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode",
+    "Nav2Params", "Navigation1", "Navigation2", "State", "ToyNavigation", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode",
     "REGISTRY",
 ]

@@ -202,9 +202,6 @@ class Navigation1(Environment):
         """``bool[N_CELLS]``: the reference segment test of the car against each barrier cell."""
         return geometry.polygon_hits_boxes(self.car_corners(pos, heading), self.cell_boxes(params))
 
-    def _crossing_class(self, x_cross: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
-        return jnp.where(x_cross < lo, LEFT, jnp.where(x_cross > hi, RIGHT, THROUGH)).astype(jnp.int32)
-
     # ---- dynamics ----------------------------------------------------------------------------------------
     def reset(self, key: jax.Array, params: NavParams) -> State:
         f = params.barrier_size.dtype
@@ -299,7 +296,7 @@ class Navigation1(Environment):
         crossed = (prev_pos[1] < cy) & (pos[1] >= cy)
         frac = (cy - prev_pos[1]) / jnp.where(crossed, pos[1] - prev_pos[1], 1.0)
         x_cross = prev_pos[0] + frac * (pos[0] - prev_pos[0])
-        new = self._crossing_class(x_cross, cx - half, cx + half)
+        new = crossing_class(x_cross, cx - half, cx + half)
         return jnp.where((cls == NOT_REACHED) & crossed, new, cls)
 
     # ---- oracles -----------------------------------------------------------------------------------------
@@ -317,22 +314,29 @@ class Navigation1(Environment):
 
         The start pose (``start_pos``) is prepended so a trajectory that crosses on its first step counts."""
         mask = jnp.ones((self.n_cells,), bool) if mask is None else mask
-        boxes = self.cell_boxes(params)
-        big = jnp.asarray(jnp.inf, boxes.dtype)
-        x_lo = jnp.min(jnp.where(mask, boxes[:, 0], big))
-        y_lo = jnp.min(jnp.where(mask, boxes[:, 1], big))
-        x_hi = jnp.max(jnp.where(mask, boxes[:, 2], -big))
-        y_hi = jnp.max(jnp.where(mask, boxes[:, 3], -big))
-        y_mid = (y_lo + y_hi) / 2
+        return boxes_class(traj, jnp.asarray(self.start_pos, traj.pose.dtype), self.cell_boxes(params), mask)[None]
 
-        start = jnp.asarray(self.start_pos, traj.pose.dtype)
-        pos = jnp.concatenate([start[None], traj.pose[:, :2]])
-        valid = jnp.concatenate([jnp.ones((1,), bool), traj.valid])
-        prev, nxt = pos[:-1], pos[1:]
-        crossed = valid[1:] & (prev[:, 1] < y_mid) & (nxt[:, 1] >= y_mid)
-        frac = (y_mid - prev[:, 1]) / jnp.where(crossed, nxt[:, 1] - prev[:, 1], 1.0)
-        x_cross = prev[:, 0] + frac * (nxt[:, 0] - prev[:, 0])
-        first = jnp.argmax(crossed)
-        cls = self._crossing_class(x_cross[first], x_lo, x_hi)
-        cls = jnp.where(jnp.any(crossed) & jnp.any(mask), cls, NOT_REACHED)
-        return cls[None].astype(jnp.int32)
+
+def boxes_class(traj: Trajectory, start: jax.Array, boxes: jax.Array, mask: jax.Array) -> jax.Array:
+    """``i32[]``: the homotopy class of ``traj`` relative to the bounding box of the ``mask``-ed ``boxes``
+    (``f[N, 4]``): LEFT/RIGHT/THROUGH at the first crossing of the box's horizontal mid-line, NOT_REACHED if it
+    never crosses (or the mask is empty)."""
+    big = jnp.asarray(jnp.inf, boxes.dtype)
+    x_lo = jnp.min(jnp.where(mask, boxes[:, 0], big))
+    y_lo = jnp.min(jnp.where(mask, boxes[:, 1], big))
+    x_hi = jnp.max(jnp.where(mask, boxes[:, 2], -big))
+    y_hi = jnp.max(jnp.where(mask, boxes[:, 3], -big))
+    y_mid = (y_lo + y_hi) / 2
+    pos = jnp.concatenate([start[None], traj.pose[:, :2]])
+    valid = jnp.concatenate([jnp.ones((1,), bool), traj.valid])
+    prev, nxt = pos[:-1], pos[1:]
+    crossed = valid[1:] & (prev[:, 1] < y_mid) & (nxt[:, 1] >= y_mid)
+    frac = (y_mid - prev[:, 1]) / jnp.where(crossed, nxt[:, 1] - prev[:, 1], 1.0)
+    x_cross = prev[:, 0] + frac * (nxt[:, 0] - prev[:, 0])
+    cls = crossing_class(x_cross[jnp.argmax(crossed)], x_lo, x_hi)
+    return jnp.where(jnp.any(crossed) & jnp.any(mask), cls, NOT_REACHED).astype(jnp.int32)
+
+
+def crossing_class(x_cross: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """LEFT if the crossing is left of ``[lo, hi]``, RIGHT if right of it, THROUGH inside."""
+    return jnp.where(x_cross < lo, LEFT, jnp.where(x_cross > hi, RIGHT, THROUGH)).astype(jnp.int32)
