@@ -125,9 +125,16 @@ class Environment(abc.ABC):
     action_high: float
 
     # ---- identity: static configuration has value semantics ----------------------------------------------
+    #: names of the attributes that define this env's static configuration
+    static_fields: tuple[str, ...] = ()
+
     def static_config(self) -> tuple:
         """The static options that define this env (equal envs share compiled programs and caches)."""
-        return ()
+        return tuple(getattr(self, name) for name in self.static_fields)
+
+    def __repr__(self):
+        args = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.static_fields)
+        return f"{type(self).__name__}({args})"
 
     def __eq__(self, other):
         return type(self) is type(other) and self.static_config() == other.static_config()
@@ -223,8 +230,7 @@ class AutoReset(Environment):
         for name in ("obs_size", "action_size", "max_steps", "n_cells", "n_barriers", "action_low", "action_high"):
             setattr(self, name, getattr(env, name))
 
-    def static_config(self):
-        return (self.env,)
+    static_fields = ("env",)
 
     def default_params(self):
         return self.env.default_params()

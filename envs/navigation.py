@@ -117,6 +117,7 @@ class Navigation1(Environment):
     obs_size = 7
     action_size = 1
     n_barriers = 1
+    static_fields = ("max_steps", "action_high", "cells_per_side", "persist_pid")
 
     def __init__(
         self,
@@ -133,13 +134,6 @@ class Navigation1(Environment):
         self.cells_per_side = int(cells_per_side)
         self.n_cells = self.cells_per_side**2
         self.persist_pid = bool(persist_pid)
-
-    def static_config(self):
-        return (self.max_steps, self.action_high, self.cells_per_side, self.persist_pid)
-
-    def __repr__(self):
-        return (f"Navigation1(max_steps={self.max_steps}, steer_limit={self.action_high}, "
-                f"cells_per_side={self.cells_per_side}, persist_pid={self.persist_pid})")
 
     # ---- params ------------------------------------------------------------------------------------------
     def default_params(self) -> NavParams:
@@ -225,14 +219,9 @@ class Navigation1(Environment):
         )
 
     def step(self, state: State, action: jax.Array, params: NavParams) -> State:
-        self.check_action(action)
         nav: NavState = state.env_state
         f = params.barrier_size.dtype
-        steer = jnp.clip(jnp.asarray(action, f)[0], self.action_low, self.action_high)
-        t = nav.t + 1
-
-        pid, acc_cmd = self._pid(nav.pid, nav.car.vel[1])
-        car = self._tick(nav.car, steer, acc_cmd)
+        t, pid, car = self._drive(nav, action, f)
 
         collided = jnp.any(self.cell_hits(car.pos, car.heading, params) & params.barrier_mask)
         reward = self._reward(car, t, collided, params)
@@ -258,6 +247,14 @@ class Navigation1(Environment):
             + params.homotopy * 2.0 * (car.heading - math.pi / 2) * decay
             - params.barrier_alpha * params.collision_penalty * collided
         )
+
+    def _drive(self, nav: NavState, action: jax.Array, dtype) -> tuple[jax.Array, PIDState, CarState]:
+        """The reference step order up to the physics: ``t += 1``, PID from the pre-step ẏ, clipped steering,
+        one car tick. Returns ``(t, pid, car)``."""
+        self.check_action(action)
+        steer = jnp.clip(jnp.asarray(action, dtype)[0], self.action_low, self.action_high)
+        pid, acc_cmd = self._pid(nav.pid, nav.car.vel[1])
+        return nav.t + 1, pid, self._tick(nav.car, steer, acc_cmd)
 
     def carry_over(self, previous: NavState, fresh: NavState) -> NavState:
         if not self.persist_pid:

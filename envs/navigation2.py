@@ -92,6 +92,7 @@ class Navigation2(Navigation1):
     goal_radius = 5.0
     max_dist = 95.0
     n_barriers = 2
+    static_fields = ("max_steps", "action_high", "cells_per_barrier", "persist_pid")
 
     def __init__(self, max_steps: int = 300, steer_limit: float = 0.1, cells_per_barrier: int = 1,
                  persist_pid: bool = False):
@@ -100,13 +101,6 @@ class Navigation2(Navigation1):
             raise ValueError(f"cells_per_barrier must be >= 1, got {cells_per_barrier}")
         self.cells_per_barrier = int(cells_per_barrier)
         self.n_cells = 2 * self.cells_per_barrier
-
-    def static_config(self):
-        return (self.max_steps, self.action_high, self.cells_per_barrier, self.persist_pid)
-
-    def __repr__(self):
-        return (f"Navigation2(max_steps={self.max_steps}, steer_limit={self.action_high}, "
-                f"cells_per_barrier={self.cells_per_barrier}, persist_pid={self.persist_pid})")
 
     # ---- params ------------------------------------------------------------------------------------------
     def default_params(self) -> Nav2Params:
@@ -162,13 +156,9 @@ class Navigation2(Navigation1):
                                                                  homotopy_class=nav2.homotopy_class))
 
     def step(self, state: State, action: jax.Array, params: Nav2Params) -> State:
-        self.check_action(action)
         nav: Nav2State = state.env_state
         f = params.barrier_scale.dtype
-        steer = jnp.clip(jnp.asarray(action, f)[0], self.action_low, self.action_high)
-        t = nav.t + 1
-        pid, acc_cmd = self._pid(nav.pid, nav.car.vel[1])
-        car = self._tick(nav.car, steer, acc_cmd)
+        t, pid, car = self._drive(nav, action, f)
 
         corners = self.car_corners(car.pos, car.heading)
         hit_barrier = jnp.any(geometry.polygon_hits_boxes(corners, self.cell_boxes(params))

@@ -20,13 +20,10 @@ class ToyNavigation(Navigation1):
 
     obs_size = 2
     progress_anneal = 0.99
+    static_fields = ("max_steps", "action_high", "cells_per_side")
 
     def __init__(self, max_steps: int = 90, steer_limit: float = 0.07, cells_per_side: int = 1):
         super().__init__(max_steps=max_steps, steer_limit=steer_limit, cells_per_side=cells_per_side)
-
-    def __repr__(self):
-        return (f"ToyNavigation(max_steps={self.max_steps}, steer_limit={self.action_high}, "
-                f"cells_per_side={self.cells_per_side})")
 
     def default_params(self) -> NavParams:
         params = super().default_params()

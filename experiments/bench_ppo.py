@@ -23,6 +23,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=256_000, help="env-step budget per run")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: cores)")
     ap.add_argument("--bss", action="store_true", help="compile the BSS term into the program")
+    ap.add_argument("--stages", type=int, default=1,
+                    help="curriculum table rows K (K > 1 adds the per-update stage evaluation, as the sweep's mlp group)")
     ap.add_argument("--profile", action="store_true", help="also time rollout / optimise / eval of one update")
     ap.add_argument("--profile-runs", type=int, default=32)
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per case before aborting")
@@ -39,7 +41,7 @@ def main(argv=None):
 
     env = envs.Navigation1()
     target = env.make_params(barrier_size=1.0, homotopy="left")
-    config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss)
+    config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages)
     trainer = ej.make_train(env, config)
     mesh = Mesh(jax.devices(), ("runs",))
 
