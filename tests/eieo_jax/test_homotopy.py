@@ -70,3 +70,29 @@ def test_nested_schedule_grows_to_the_full_set():
     assert sizes == sorted(sizes) and len(set(sizes)) == 4
     table = curriculum.barrier_set(PARAMS, masks, [0.0] * 5)  # a valid curriculum table
     assert int(table.n_stages) == 5
+
+
+def test_navigation2_each_barrier():
+    """Source LL (left of both barriers), relaxed straight up: a separating set on the left of each barrier."""
+    env = envs.Navigation2(cells_per_barrier=8)
+    params = env.make_params(homotopy="RR")
+    ys = np.linspace(5.0, 99.0, 189)
+    left_of_both = 25.0 - 12.0 * (np.exp(-(((ys - 30.0) / 5.0) ** 2)) + np.exp(-(((ys - 60.0) / 5.0) ** 2)))
+
+    def traj(xs):
+        pose = np.stack([xs, ys, np.full_like(ys, np.pi / 2)], -1)
+        return Trajectory(pose=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(ys), bool))
+
+    source, relaxed = traj(left_of_both), traj(np.full_like(ys, 25.0))
+    centers = np.asarray(env.cell_centers(params))
+    for barrier in (0, 1):
+        own = np.zeros(env.n_cells, bool)
+        own[barrier * 8:(barrier + 1) * 8] = True
+        sub = params.replace(barrier_mask=jnp.asarray(own))
+        res = homotopy.find_first_barrier_set(env, sub, source, relaxed, barrier=barrier)
+        half = res.separating_half
+        assert half.any() and np.all(half <= own) and np.all(centers[half, 0] < 25.0)
+        assert bool(env.trajectory_collides(relaxed, sub, jnp.asarray(res.first_set)))
+        cls = env.homotopy_class
+        assert int(cls(source, sub, jnp.asarray(half))[barrier]) == LEFT
+        assert int(cls(relaxed, sub, jnp.asarray(half))[barrier]) == RIGHT
