@@ -81,16 +81,18 @@ def run_group(
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
     record_trajectories: bool = True,
     crash_after_chunks: dict | None = None,
+    pad_to: int | None = None,
 ) -> GroupResult:
     """Train every run of ``group``; see the module docstring. ``ckpt_dir``: where chunk checkpoints go
-    (``None``: no checkpoints). Returns the final states and per-run records.
+    (``None``: no checkpoints). ``pad_to``: pad the run axis to at least this many runs (so batches of one
+    group share a compiled program). Returns the final states and per-run records.
 
     ``crash_after_chunks``: test hook, ``{"left": n}`` raises :class:`Interrupted` after ``n`` more chunks
     (counted across calls sharing the dict), right after a checkpoint was written."""
     trainer, cfg = group.trainer, group.trainer.config
     n_runs = len(group.specs)
     n_dev = jax.device_count()
-    padded = -(-n_runs // n_dev) * n_dev
+    padded = -(-max(n_runs, pad_to or 0) // n_dev) * n_dev
     keys = jnp.stack([s.key for s in group.specs])
     runs = jax.tree.map(lambda *x: jnp.stack(x), *[s.run for s in group.specs])
     keys, runs = _pad(keys, padded), _pad(runs, padded)

@@ -53,6 +53,8 @@ def parse_args(argv):
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
     ap.add_argument("--chunk", type=int, default=None, help="updates per chunk between progress reports (100)")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
+    ap.add_argument("--max-batch", type=int, default=64,
+                    help="runs per vmapped batch (larger groups run as several batches of one compiled program)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--crash-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -67,6 +69,17 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     use_host_devices(args.devices)
     return run_nav1(args)
+
+
+def split_batches(specs: list, max_batch: int, n_dev: int) -> tuple[list[list], int]:
+    """Split into the fewest batches of at most ``max_batch`` runs, all padded to one size (a multiple of
+    ``n_dev``) so they share one compiled program. Returns (batches, padded size)."""
+    n = len(specs)
+    if n == 0:
+        return [], 0
+    k = -(-n // max(1, max_batch))
+    size = -(-(-(-n // k)) // n_dev) * n_dev
+    return [specs[i:i + size] for i in range(0, n, size)], size
 
 
 def _key(text: str):
@@ -146,9 +159,12 @@ def run_nav1(args) -> dict:
             for c in range(n_src):
                 rid = f"source/{d}/c{c}"
                 scratch = dataclasses.replace(ej.get_method("random"), network=net)
+                # the seed depends on the task and candidate only (the digest is for caching, not for seeding)
+                key = _key(f"source/{table1.NAME}/b{size}/{table1.SOURCE_CLASS}/{'x'.join(map(str, net.hidden))}"
+                           f"{'-drop' if net.dropout else ''}/c{c}")
                 src_specs.setdefault(arch_key, []).append(RunSpec(
-                    rid, {"kind": "source", "size": size, "seed": c, "digest": d}, _key(rid),
-                    ej.make_run(trainer, _key(rid), scratch, target)))
+                    rid, {"kind": "source", "size": size, "seed": c, "digest": d}, key,
+                    ej.make_run(trainer, key, scratch, target)))
 
     cal_cfg = ej.PPOConfig(**{**base.__dict__})
     cal_trainer = ej.make_train(env, cal_cfg)
@@ -163,8 +179,9 @@ def run_nav1(args) -> dict:
                 continue
             for c in range(n_cal):
                 rid = f"calibration/{thr_digest}/{name}/c{c}"
-                cal_specs.append(RunSpec(rid, {"kind": "calibration", "task": name, "seed": c}, _key(rid),
-                                         ej.make_run(cal_trainer, _key(rid), "random",
+                key = _key(f"calibration/{table1.NAME}/{name}/{table1.TARGET_CLASS}/c{c}")
+                cal_specs.append(RunSpec(rid, {"kind": "calibration", "task": name, "seed": c}, key,
+                                         ej.make_run(cal_trainer, key, "random",
                                                      table1.task_of(env, name, table1.TARGET_CLASS))))
     mlp_key = repr(ej.NetworkConfig())
     for arch_key, net in archs.items():
@@ -239,8 +256,6 @@ def run_nav1(args) -> dict:
             for seed in range(seeds):
                 rid = f"{table1.NAME}/b{size}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
-                if rid in finished:
-                    continue
                 key = _key(f"{table1.NAME}/b{size}/s{seed}")  # paired across methods
                 run = ej.make_run(trainer, key, method, target, success,
                                   source_params=src.params if src else None, curriculum=cur,
@@ -249,12 +264,21 @@ def run_nav1(args) -> dict:
                         "target_class": tgt_code, "success_rule": rule, "stage_thresholds": stage_thr,
                         "source": src.meta["digest"] if src else None}
                 specs.append(RunSpec(rid, meta, key, run))
-    skipped = len(wanted) - sum(len(s) for _, s in groups.values())
+    skipped = len(set(wanted) & finished)
     if skipped:
         log(f"resuming: {skipped} of {len(wanted)} runs already recorded in {store.path}")
+    n_dev = jax.device_count()
     for gname, (trainer, specs) in groups.items():
-        if specs:
-            store.append(go(Group(gname, trainer, specs)).records)
+        # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
+        # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
+        batches, size = split_batches(specs, args.max_batch, n_dev)
+        for i, batch in enumerate(batches):
+            if all(s.run_id in finished for s in batch):
+                continue
+            name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
+            records = run_group(Group(name, trainer, batch), ckpt_dir=out / "checkpoints", chunk_updates=chunk,
+                                log=log, crash_after_chunks=crash, pad_to=size).records
+            store.append([r for r in records if r["run_id"] not in finished])
 
     # ---------------- outputs ----------------
     wanted_set = set(wanted)
@@ -262,7 +286,10 @@ def run_nav1(args) -> dict:
     table = tables.build(records, methods, sizes, lambda r: r["size"], lambda r: r["threshold"])
     fmt = dict(column_name=lambda s: f"size {s}", paper=table1.PAPER, paper_letters=table1.PAPER_LETTERS)
     md = tables.markdown(table, methods, sizes, title=table1.TITLE, **fmt)
-    thr_line = ", ".join(f"size {s}: {threshold[f'size{float(s):g}']:.2f}" for s in sizes)
+    thr_line = ", ".join(
+        f"size {s}: {threshold[f'size{float(s):g}']:.2f}"
+        + (f" (paper {table1.PAPER_THRESHOLDS[int(s)]:.2f})" if s in table1.PAPER_THRESHOLDS else "")
+        for s in sizes)
     rule_text = ("return ≥ threshold − 2 (the reference's rule)" if args.return_only else
                  f"return ≥ threshold − 2 with the trajectory in the {table1.TARGET_CLASS} class")
     md += (f"\n\nSuccess: {rule_text}. Thresholds ({'paper' if args.paper_thresholds else 'calibrated'}): "

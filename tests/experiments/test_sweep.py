@@ -98,3 +98,12 @@ def test_quickstart_notebook_executes(tmp_path):
     outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert "steps to threshold" in outputs
     assert any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))
+
+
+def test_split_batches_share_one_padded_size():
+    batches, size = sweep.split_batches(list(range(160)), 64, 2)
+    assert size == 54 and [len(b) for b in batches] == [54, 54, 52]
+    assert sum(batches, []) == list(range(160))
+    batches, size = sweep.split_batches(list(range(5)), 64, 2)
+    assert size == 6 and [len(b) for b in batches] == [5]
+    assert sweep.split_batches([], 64, 2) == ([], 0)
