@@ -19,28 +19,38 @@ COLORS = {"ours": "tab:red", "pnn": "tab:purple", "l2sp": "tab:green", "bss": "t
 
 
 def learning_curves(records: list[dict], methods: list[str], sizes: list, thresholds: dict, path: Path,
-                    ylim=(-100.0, 70.0)) -> Path:
-    """Target-task deterministic return vs env steps, mean and ±std over seeds, one panel per barrier size.
+                    ylim=(20.0, 70.0)) -> Path:
+    """Two rows per barrier size: the best target return so far (mean ± std over seeds; single evaluations swing
+    by 1000 per collision step, so the running best is what can be read) and the fraction of runs that have
+    succeeded by each step count (the table's metric as a curve)."""
+    from experiments.tables import steps_to_threshold
 
-    Returns are clipped to ``ylim`` for readability (one collision step costs 1000)."""
-    fig, axes = plt.subplots(1, len(sizes), figsize=(4.2 * len(sizes), 3.6), squeeze=False, sharey=True)
-    for ax, size in zip(axes[0], sizes):
+    fig, axes = plt.subplots(2, len(sizes), figsize=(4.2 * len(sizes), 6.4), squeeze=False, sharex=True)
+    for col, size in enumerate(sizes):
+        top, bottom = axes[0][col], axes[1][col]
         for m in methods:
             runs = [r for r in records if r["method"] == m and r["size"] == size]
             if not runs:
                 continue
             steps = np.asarray(runs[0]["history"]["steps"]) / 1000
-            rets = np.asarray([[np.nan if v is None else v for v in r["history"]["target_return"]] for r in runs])
-            rets = np.clip(rets, *ylim)
-            mean, std = np.nanmean(rets, 0), np.nanstd(rets, 0)
-            ax.plot(steps, mean, color=COLORS.get(m), label=LABELS.get(m, m), lw=1.2)
-            ax.fill_between(steps, mean - std, mean + std, color=COLORS.get(m), alpha=0.12, lw=0)
+            rets = np.asarray([[-np.inf if v is None else v for v in r["history"]["target_return"]] for r in runs])
+            best = np.clip(np.maximum.accumulate(rets, axis=1), *ylim)
+            mean, std = best.mean(0), best.std(0)
+            top.plot(steps, mean, color=COLORS.get(m), label=LABELS.get(m, m), lw=1.2)
+            top.fill_between(steps, mean - std, mean + std, color=COLORS.get(m), alpha=0.12, lw=0)
+            hits = [None if r.get("failed") else steps_to_threshold(r["history"], r["threshold"],
+                                                                     r.get("target_class")) for r in runs]
+            hit_k = np.asarray([np.inf if h is None else h / 1000 for h in hits])
+            bottom.step(steps, (hit_k[None, :] <= steps[:, None]).mean(1), where="post", color=COLORS.get(m),
+                        label=LABELS.get(m, m), lw=1.2)
         if size in thresholds:
-            ax.axhline(thresholds[size], color="k", ls=":", lw=0.8, label="success threshold")
-        ax.set_title(f"barrier size {size}")
-        ax.set_xlabel("env steps (×1000)")
-        ax.set_ylim(*ylim)
-    axes[0][0].set_ylabel(f"target return (clipped to {ylim})")
+            top.axhline(thresholds[size], color="k", ls=":", lw=0.8, label="success threshold")
+        top.set_title(f"barrier size {size}")
+        top.set_ylim(*ylim)
+        bottom.set_ylim(-0.02, 1.02)
+        bottom.set_xlabel("env steps (×1000)")
+    axes[0][0].set_ylabel("best target return so far")
+    axes[1][0].set_ylabel("fraction of runs succeeded")
     axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
