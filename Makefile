@@ -23,9 +23,9 @@ sweep: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-## the slow learning tests
+## every test, the slow-marked learning tests included
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -m "slow or not slow"
 
 ## benchmarks (print a table, write JSON under bench_results/)
 bench: $(STAMP)
