@@ -197,8 +197,12 @@ class Navigation1(Environment):
         return geometry.polygon_hits_boxes(self.car_corners(pos, heading), self.cell_boxes(params))
 
     # ---- dynamics ----------------------------------------------------------------------------------------
+    def param_dtype(self, params) -> jnp.dtype:
+        """The float dtype the episode runs in (that of the params; float64 under ``jax_enable_x64``)."""
+        return params.barrier_size.dtype
+
     def reset(self, key: jax.Array, params: NavParams) -> State:
-        f = params.barrier_size.dtype
+        f = self.param_dtype(params)
         zero = jnp.zeros((), f)
         car = CarState(
             pos=jnp.asarray(self.start_pos, f),

@@ -141,6 +141,9 @@ class Navigation2(Navigation1):
         same = (idx[:, None] // g) == (idx[None] // g)
         return same & (np.abs(idx[:, None] - idx[None]) == 1)
 
+    def param_dtype(self, params: Nav2Params) -> jnp.dtype:
+        return params.barrier_scale.dtype
+
     def active_cells(self, params: Nav2Params) -> jax.Array:
         """Cells penalised: masked on, and their barrier has a positive width."""
         present = jnp.repeat(params.barrier_scale > 0, self.cells_per_barrier)
@@ -148,7 +151,7 @@ class Navigation2(Navigation1):
 
     # ---- dynamics ----------------------------------------------------------------------------------------
     def reset(self, key, params):
-        state = super().reset(key, _as_nav1(params))
+        state = super().reset(key, params)
         nav = state.env_state
         nav2 = Nav2State(car=nav.car, pid=nav.pid, t=nav.t, homotopy_class=jnp.full((2,), NOT_REACHED, jnp.int32),
                          cp1=jnp.zeros((), bool), cp2=jnp.zeros((), bool), goal_count=jnp.zeros((), jnp.int32))
@@ -247,16 +250,6 @@ class Navigation2(Navigation1):
         start = jnp.asarray(self.start_pos, traj.pose.dtype)
         return jnp.stack([boxes_class(traj, start, boxes[b * g:(b + 1) * g], mask[b * g:(b + 1) * g])
                           for b in range(2)])
-
-
-def _as_nav1(params: Nav2Params):
-    """Navigation 1's reset only reads the float dtype from ``barrier_size``."""
-    from envs.navigation import NavParams
-
-    f = params.barrier_scale.dtype
-    return NavParams(barrier_alpha=params.barrier_alpha, barrier_mask=params.barrier_mask,
-                     barrier_size=jnp.asarray(1.0, f), homotopy=params.homotopy[0],
-                     collision_penalty=params.collision_penalty)
 
 
 __all__ = ["CLASSES", "Nav2Params", "Nav2State", "Navigation2", "NavState"]

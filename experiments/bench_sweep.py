@@ -59,7 +59,7 @@ def main(argv=None):
     for r in rows:
         r["vs_first"] = r["wall_s"] / base if base else None
     table = print_table(rows, [("seeds", "seeds", "d"), ("status", "status", "s"), ("wall_min", "wall (min)", ".1f"),
-                               ("vs_first", f"× first", ".2f"), ("records", "runs", "d")])
+                               ("vs_first", "× first", ".2f"), ("records", "runs", "d")])
     write_json(args.out, {"benchmark": "sweep", "table": args.table, "rows": rows, "markdown": table,
                           "argv": vars(args), "extra": extra})
 

@@ -121,9 +121,7 @@ def run_nav1(args) -> dict:
         logfile.write(msg + "\n")
         logfile.flush()
 
-    for s in sizes:
-        if s not in table1.SCHEDULES and not quick:
-            table1.SCHEDULES[s] = (float(s),)
+    schedules = {s: table1.schedule(s) for s in sizes}  # never mutate the table's module-level defaults
     env = table1.make_env()
     base = ej.PPOConfig(total_steps=budget, with_bss=False)
     log(f"== sweep {table1.NAME}: sizes {sizes}, methods {methods}, {seeds} seeds, budget {budget}, "
@@ -225,7 +223,7 @@ def run_nav1(args) -> dict:
     # ---------------- phase 2: the grid ----------------
     store = ResultStore(out / "results.jsonl")
     finished = store.finished()
-    n_stages = max(len(table1.SCHEDULES[s]) + 1 for s in sizes) if "ours" in methods else 1
+    n_stages = max(len(schedules[s]) + 1 for s in sizes) if "ours" in methods else 1
     groups: dict[str, tuple] = {}
     wanted = []
     for m in methods:
@@ -246,7 +244,7 @@ def run_nav1(args) -> dict:
             src = source_of.get((src_arch, size)) if method.from_source else None
             cur, stage_thr = None, None
             if method.curriculum:
-                sched = table1.SCHEDULES[size]
+                sched = schedules[size]
                 stage_thr = [threshold["relaxed"] - margin] + [threshold[f"size{s:g}"] - margin for s in sched]
                 cur = curriculum.barrier_scale(target, sched, stage_thr)
             rule = "return" if args.return_only else "return+class"
@@ -302,7 +300,7 @@ def run_nav1(args) -> dict:
         thr_plot = {s: threshold[f"size{float(s):g}"] - margin for s in sizes}
         figures.append(str(plots.learning_curves(records, methods, sizes, thr_plot, out / "learning_curves.png")))
         if "ours" in methods:
-            figures.append(str(plots.trajectories(records, sizes, table1.SCHEDULES, out / "trajectories.png")))
+            figures.append(str(plots.trajectories(records, sizes, schedules, out / "trajectories.png")))
     wall = time.perf_counter() - t_start
     summary = {"table": table1.NAME, "sizes": sizes, "methods": methods, "seeds": seeds, "budget": budget,
                "thresholds": threshold, "wall_time_s": wall, "n_records": len(records), "figures": figures,

@@ -46,9 +46,14 @@ def task(env: envs.Navigation1, size: float, homotopy: str, relaxed: bool = Fals
     return params.replace(barrier_mask=params.barrier_mask & (not relaxed))
 
 
+def schedule(size: float) -> tuple[float, ...]:
+    """Ours' barrier sizes after the relaxed stage; a size the paper did not use gets a one-step schedule."""
+    return SCHEDULES.get(size, (float(size),))
+
+
 def threshold_tasks(sizes) -> list[str]:
     """Every task whose threshold the sweep calibrates: the relaxed task and each barrier size any stage uses."""
-    stage_sizes = sorted({s for size in sizes for s in SCHEDULES.get(size, (float(size),))} | set(map(float, sizes)))
+    stage_sizes = sorted({s for size in sizes for s in schedule(size)} | set(map(float, sizes)))
     return ["relaxed"] + [f"size{s:g}" for s in stage_sizes]
 
 
