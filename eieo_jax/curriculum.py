@@ -10,6 +10,7 @@ value:
 
 * :func:`reward_weight` — penalty ``α_k·M`` with ``0 < α_1 < … < α_K = 1``;
 * :func:`barrier_scale` — the barrier grows continuously (Nav1 sizes ``[4, 7]``), ending at the target size;
+* :func:`barrier_widths` — several barriers grow (Nav2 ``(lower, upper)`` widths, SPEC §3.5 forward/backward);
 * :func:`barrier_set` — nested barrier-cell masks ``S_b1 ⊂ … ⊂ S_bK = S_b``.
 """
 
@@ -74,6 +75,30 @@ def barrier_scale(target: Any, values: Sequence[float], thresholds: Sequence[flo
     values = _increasing(values, field, float(full))
     dtype = getattr(target, field).dtype
     rows = [relaxed(target)] + [target.replace(**{field: jnp.asarray(v, dtype)}) for v in values]
+    return _table(rows, thresholds)
+
+
+def barrier_widths(target: Any, widths: Sequence[Sequence[float]], thresholds: Sequence[float],
+                   field: str = "barrier_scale") -> Curriculum:
+    """Relaxed stage, then the full penalty on barriers of widths ``widths[k]`` (one vector per stage, e.g.
+    Navigation 2's ``(lower, upper)``). Each stage must be ≥ the one before in every component and larger in at
+    least one; the last must equal the target's widths. Width 0 removes a barrier."""
+    full = np.asarray(getattr(target, field), float)
+    rows_w = [np.asarray(w, float) for w in widths]
+    if not rows_w:
+        raise ValueError(f"{field} schedule is empty; it must end at the target value {full.tolist()}")
+    for i, w in enumerate(rows_w):
+        if w.shape != full.shape:
+            raise ValueError(f"{field}[{i}] = {w.tolist()} has shape {w.shape}, the target's is {full.shape}")
+        if np.any(w < 0) or np.any(w > full + 1e-9):
+            raise ValueError(f"{field}[{i}] = {w.tolist()} must lie between 0 and the target {full.tolist()}")
+        prev = np.zeros_like(full) if i == 0 else rows_w[i - 1]
+        if np.any(w < prev) or not np.any(w > prev):
+            raise ValueError(f"{field} schedule must grow: stage {i} = {w.tolist()} after {prev.tolist()}")
+    if not np.allclose(rows_w[-1], full):
+        raise ValueError(f"{field} schedule must end at the target {full.tolist()}, got {rows_w[-1].tolist()}")
+    dtype = getattr(target, field).dtype
+    rows = [relaxed(target)] + [target.replace(**{field: jnp.asarray(w, dtype)}) for w in rows_w]
     return _table(rows, thresholds)
 
 

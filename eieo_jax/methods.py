@@ -36,7 +36,14 @@ class Method:
 
 
 METHODS: dict[str, Method] = {m.name: m for m in [
-    Method("ours", curriculum=True, description="Ease-In-Ease-Out: relax the barrier, then a curriculum"),
+    Method("ours", curriculum=True, description="Ease-In-Ease-Out: relax the barrier, then the paper's schedule"),
+    Method("ours-forward", curriculum=True, description="Ours, Nav2 barrier sets growing the upper barrier first"),
+    Method("ours-backward", curriculum=True, description="Ours, Nav2 barrier sets growing the lower barrier first"),
+    Method("ours-reward", curriculum=True, description="Ours, reward-weight schedule (Nav2: α = 0.001 … 1)"),
+    Method("ours-auto-reward", curriculum=True,
+           description="Ours, α = 1 after relaxing; a stuck stage gets a midpoint-α stage inserted (in the jit)"),
+    Method("ours-auto-barrier", curriculum=True,
+           description="Ours, barrier-set schedule from Algorithm 2 on the source and relaxed trajectories"),
     Method("finetune", description="naive fine-tuning of the source on the target"),
     Method("l2sp", hp=dict(l2sp_alpha=0.01, l2sp_beta=5e-4),
            description="L²-SP: 0.01·Σ mean((θ−θ_src)²) + 5e-4·Σ mean(θ²)"),
@@ -86,12 +93,15 @@ def make_run(
     curriculum: Curriculum | None = None,
     target_class=None,
     source_class=None,
+    stage_budget: int = 0,
     **hp_overrides: float,
 ) -> Run:
     """Build the traced :class:`Run` of one method. Curriculum methods need ``curriculum`` (at most
     ``trainer.config.n_stages`` rows; padded); the others train on ``target`` alone. ``target_class`` /
     ``source_class``: homotopy-class codes (``envs.LEFT`` ...; one per barrier or a scalar for all) for the
-    success and stage-convergence rules of :class:`~eieo_jax.ppo.Run`; None = no class requirement."""
+    success and stage-convergence rules of :class:`~eieo_jax.ppo.Run`; None = no class requirement.
+    ``stage_budget``: env steps after which a stuck reward-weight stage gets a midpoint stage inserted (0 = off;
+    needs free rows: ``trainer.config.n_stages`` larger than the curriculum)."""
     method = get_method(method) if isinstance(method, str) else method
     if method.network != trainer.network.config:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
@@ -107,7 +117,7 @@ def make_run(
     codes = lambda c: jnp.broadcast_to(jnp.asarray(0 if c is None else c, jnp.int32), (n_bar,))  # noqa: E731
     return Run(init_params=params, anchor_params=params, curriculum=curriculum, target=target,
                target_threshold=jnp.asarray(target_threshold, jnp.float32), target_class=codes(target_class),
-               source_class=codes(source_class), hp=hp)
+               source_class=codes(source_class), hp=hp, stage_budget=jnp.asarray(stage_budget, jnp.int32))
 
 
 def stack_runs(runs: list[Run]) -> Run:

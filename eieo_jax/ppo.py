@@ -164,8 +164,11 @@ class Run:
     target_class: i32[N_BARRIERS] — homotopy class (``envs.core`` codes) the target evaluation must be in to
         count as solved; 0 (``NOT_REACHED``) per barrier = no requirement (the reference's return-only rule).
     source_class: i32[N_BARRIERS] — a curriculum stage is converged only when its evaluation is *not* in this
-        class (the policy has left the source class); 0 = no requirement.
+        class (differs on at least one barrier: the policy has left the source class); all 0 = no requirement.
     hp: :class:`Hyperparams`.
+    stage_budget: i32[] — automatic reward-weight refinement (``--curriculum auto-reward``): when a stage
+        ``k ≥ 1`` has trained this many env steps without converging and the table has a free row, a stage at the
+        midpoint weight is inserted before it (:func:`insert_midpoint`) and training moves to it. 0 = off.
     """
 
     init_params: Any
@@ -176,6 +179,23 @@ class Run:
     target_class: jax.Array
     source_class: jax.Array
     hp: Hyperparams
+    stage_budget: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+
+
+def insert_midpoint(curriculum: Curriculum, k: jax.Array) -> Curriculum:
+    """Insert a stage before row ``k`` (``k ≥ 1``) whose penalty weight is the midpoint of rows ``k − 1`` and
+    ``k`` (row 0, the relaxed task, counts as weight 0); rows ``k…`` shift down by one, the last row of the table
+    is dropped (callers insert only while ``n_stages < K``). The new row is row ``k`` with ``barrier_alpha``
+    replaced, and row ``k``'s threshold. Pure and traceable (``k`` may be traced)."""
+    rows = curriculum.thresholds.shape[0]
+    idx = jnp.arange(rows)
+    src = jnp.where(idx <= k, idx, idx - 1)
+    stages = jax.tree.map(lambda x: x[src], curriculum.stages)
+    alpha = curriculum.stages.barrier_alpha
+    prev = jnp.where(k - 1 >= 1, alpha[jnp.maximum(k - 1, 0)], jnp.zeros((), alpha.dtype))
+    mid = (prev + alpha[k]) / 2
+    stages = stages.replace(barrier_alpha=jnp.where(idx == k, mid, stages.barrier_alpha))
+    return Curriculum(stages=stages, thresholds=curriculum.thresholds[src], n_stages=curriculum.n_stages + 1)
 
 
 # ---- state and outputs ----------------------------------------------------------------------------------------
@@ -191,6 +211,8 @@ class TrainState:
     far and its params. solved_at: i32[] env steps at the first target evaluation ≥ threshold (−1: not yet).
     stage_end_params: params with a leading ``[K]`` axis: row k holds the policy that completed stage k (the
     initial params until then), e.g. the relaxed policy in row 0 — for trajectory plots.
+    curriculum: the run's stage table as trained (``run.curriculum`` plus any stage inserted by automatic
+    refinement). stage_start: i32[] env steps at which the current stage began. inserted: i32[] stages inserted.
     """
 
     params: Any
@@ -204,6 +226,9 @@ class TrainState:
     best_return: jax.Array
     solved_at: jax.Array
     stage_end_params: Any
+    curriculum: Curriculum
+    stage_start: jax.Array
+    inserted: jax.Array
 
 
 @struct.dataclass
@@ -212,7 +237,7 @@ class UpdateRecord:
 
     steps: env steps consumed after the update. stage: the stage trained on. stage_return: deterministic return
     under that stage (equals ``target.ret`` when ``K = 1``). advanced: the run moved to the next stage after this
-    update. target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation (mean over episodes for
+    update. inserted: a midpoint stage was inserted after this update (automatic refinement). target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation (mean over episodes for
     floats, any/last for flags). losses: :class:`~eieo_jax.losses.LossTerms`. failed: the run has failed.
     """
 
@@ -220,6 +245,7 @@ class UpdateRecord:
     stage: jax.Array
     stage_return: jax.Array
     advanced: jax.Array
+    inserted: jax.Array
     target: EpisodeSummary
     losses: losses.LossTerms
     failed: jax.Array
@@ -266,7 +292,7 @@ class Trainer:
     def init(self, key: jax.Array, run: Run) -> tuple[TrainState, UpdateRecord]:
         """Initial state and the record of the evaluation before any training (``steps = 0``)."""
         key, env_key, eval_key = jax.random.split(key, 3)
-        stage_params = self._stage_params(run, jnp.zeros((), jnp.int32))
+        stage_params = self._stage_params(run.curriculum, jnp.zeros((), jnp.int32))
         state = TrainState(
             params=run.init_params,
             opt_state=self._optimizer(run.hp).init(run.init_params),
@@ -280,6 +306,9 @@ class Trainer:
             solved_at=jnp.asarray(-1, jnp.int32),
             stage_end_params=jax.tree.map(
                 lambda x: jnp.broadcast_to(x, (self.config.n_stages,) + x.shape), run.init_params),
+            curriculum=run.curriculum,
+            stage_start=jnp.zeros((), jnp.int32),
+            inserted=jnp.zeros((), jnp.int32),
         )
         zero = jnp.zeros((), jnp.float32)
         no_losses = losses.LossTerms(*(zero,) * len(dataclasses.fields(losses.LossTerms)))
@@ -299,7 +328,7 @@ class Trainer:
         """One PPO update: collect, advantages, optimise, evaluate, maybe advance the stage."""
         cfg, hp = self.config, run.hp
         key, rollout_key, sgd_key, eval_key = jax.random.split(state.key, 4)
-        stage_params = self._stage_params(run, state.stage)
+        stage_params = self._stage_params(state.curriculum, state.stage)
 
         # ---- collect ----
         env_state, traj = self._collect(state.params, state.env, stage_params, rollout_key)
@@ -342,8 +371,8 @@ class Trainer:
         return optax.chain(clip, optax.scale_by_adam(eps=self.config.adam_eps),
                            optax.scale_by_learning_rate(hp.learning_rate))
 
-    def _stage_params(self, run: Run, stage: jax.Array) -> Any:
-        return jax.tree.map(lambda x: x[stage], run.curriculum.stages)
+    def _stage_params(self, curriculum: Curriculum, stage: jax.Array) -> Any:
+        return jax.tree.map(lambda x: x[stage], curriculum.stages)
 
     def _reset_envs(self, key: jax.Array, env_params: Any) -> State:
         keys = jax.random.split(key, self.config.n_envs)
@@ -437,28 +466,37 @@ class Trainer:
 
     def _evaluate_and_advance(self, state: TrainState, run: Run, key, terms, may_advance: bool):
         target_key, stage_key, reset_key = jax.random.split(key, 3)
+        cur = state.curriculum
         target = self.evaluate(state.params, run.target, target_key)
         if self.config.n_stages > 1:
-            stage_eval = self.evaluate(state.params, self._stage_params(run, state.stage), stage_key)
+            stage_eval = self.evaluate(state.params, self._stage_params(cur, state.stage), stage_key)
         else:
             stage_eval = target
         stage_return = stage_eval.ret
 
         # ---- curriculum: move on when the stage's evaluation reaches its threshold ----
-        left_source = jnp.all((run.source_class == 0) | (stage_eval.homotopy_class != run.source_class))
-        last = run.curriculum.n_stages - 1
+        left_source = (jnp.all(run.source_class == 0)
+                       | jnp.any(stage_eval.homotopy_class != run.source_class))
+        last = cur.n_stages - 1
         advanced = (may_advance & (state.stage < last) & ~state.failed & left_source
-                    & (stage_return >= run.curriculum.thresholds[state.stage]))
+                    & (stage_return >= cur.thresholds[state.stage]))
+        # ---- automatic refinement: a stage over its step budget gets an easier stage inserted before it ----
+        stuck = (run.stage_budget > 0) & (state.steps - state.stage_start >= run.stage_budget)
+        insert = (may_advance & ~advanced & ~state.failed & stuck & (state.stage >= 1)
+                  & (cur.n_stages < self.config.n_stages))
+        if self.config.n_stages > 1:
+            cur = jax.tree.map(lambda new, old: jnp.where(insert, new, old), insert_midpoint(cur, state.stage), cur)
+        switched = advanced | insert
         stage = state.stage + advanced.astype(jnp.int32)
         fresh_opt = self._optimizer(run.hp).init(state.params)
-        fresh_env = self._reset_envs(reset_key, self._stage_params(run, stage))
-        switch = lambda new, old: jnp.where(advanced, new, old)  # noqa: E731
+        fresh_env = self._reset_envs(reset_key, self._stage_params(cur, stage))
+        switch = lambda new, old: jnp.where(switched, new, old)  # noqa: E731
 
         improved = target.ret > state.best_return
         in_class = jnp.all((run.target_class == 0) | (target.homotopy_class == run.target_class))
         solved = (state.solved_at < 0) & (target.ret >= run.target_threshold) & in_class
         record = UpdateRecord(steps=state.steps, stage=state.stage, stage_return=stage_return, advanced=advanced,
-                              target=target, losses=terms, failed=state.failed)
+                              inserted=insert, target=target, losses=terms, failed=state.failed)
         state = state.replace(
             stage=stage,
             opt_state=jax.tree.map(switch, fresh_opt, state.opt_state),
@@ -470,6 +508,9 @@ class Trainer:
             stage_end_params=jax.tree.map(
                 lambda rows, p: rows.at[state.stage].set(jnp.where(advanced, p, rows[state.stage])),
                 state.stage_end_params, state.params),
+            curriculum=cur,
+            stage_start=jnp.where(switched, state.steps, state.stage_start),
+            inserted=state.inserted + insert.astype(jnp.int32),
         )
         return state, record
 

@@ -13,23 +13,29 @@ import numpy as np  # noqa: E402
 
 from experiments.tables import LABELS  # noqa: E402
 
-COLORS = {"ours": "tab:red", "pnn": "tab:purple", "l2sp": "tab:green", "bss": "tab:brown",
+COLORS = {"ours": "tab:red", "ours-forward": "tab:red", "ours-backward": "darkred", "ours-reward": "tab:orange",
+          "ours-auto-reward": "gold", "ours-auto-barrier": "magenta", "pnn": "tab:purple", "l2sp": "tab:green", "bss": "tab:brown",
           "finetune": "tab:blue", "random": "tab:gray", "entropy": "tab:olive", "deeper": "tab:cyan",
           "dropout": "tab:pink"}
 
 
 def learning_curves(records: list[dict], methods: list[str], sizes: list, thresholds: dict, path: Path,
-                    ylim=(20.0, 70.0)) -> Path:
+                    ylim=(20.0, 70.0), column_of=lambda r: r["size"], title=lambda c: f"barrier size {c}",
+                    per_row: int = 6) -> Path:
     """Two rows per barrier size: the best target return so far (mean ± std over seeds; single evaluations swing
     by 1000 per collision step, so the running best is what can be read) and the fraction of runs that have
     succeeded by each step count (the table's metric as a curve)."""
     from experiments.tables import steps_to_threshold
 
-    fig, axes = plt.subplots(2, len(sizes), figsize=(4.2 * len(sizes), 6.4), squeeze=False, sharex=True)
-    for col, size in enumerate(sizes):
-        top, bottom = axes[0][col], axes[1][col]
+    n_rows = -(-len(sizes) // per_row)
+    n_cols = min(len(sizes), per_row)
+    fig, axes = plt.subplots(2 * n_rows, n_cols, figsize=(4.2 * n_cols, 6.4 * n_rows), squeeze=False, sharex=True)
+    for ax in axes.flat[len(sizes) * 2:]:
+        ax.axis("off")
+    for i, size in enumerate(sizes):
+        top, bottom = axes[2 * (i // per_row)][i % per_row], axes[2 * (i // per_row) + 1][i % per_row]
         for m in methods:
-            runs = [r for r in records if r["method"] == m and r["size"] == size]
+            runs = [r for r in records if r["method"] == m and column_of(r) == size]
             if not runs:
                 continue
             steps = np.asarray(runs[0]["history"]["steps"]) / 1000
@@ -45,12 +51,13 @@ def learning_curves(records: list[dict], methods: list[str], sizes: list, thresh
                         label=LABELS.get(m, m), lw=1.2)
         if size in thresholds:
             top.axhline(thresholds[size], color="k", ls=":", lw=0.8, label="success threshold")
-        top.set_title(f"barrier size {size}")
+        top.set_title(title(size))
         top.set_ylim(*ylim)
         bottom.set_ylim(-0.02, 1.02)
         bottom.set_xlabel("env steps (×1000)")
-    axes[0][0].set_ylabel("best target return so far")
-    axes[1][0].set_ylabel("fraction of runs succeeded")
+    for row in range(n_rows):
+        axes[2 * row][0].set_ylabel("best target return so far")
+        axes[2 * row + 1][0].set_ylabel("fraction of runs succeeded")
     axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -96,3 +103,86 @@ def trajectories(records: list[dict], sizes: list, schedules: dict, path: Path, 
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def nav2_trajectories(records: list[dict], columns: list, path: Path, methods: list[str]) -> Path:
+    """Navigation 2: first panel, the four source classes (each class's source policy as the ``initial``
+    trajectory of a run transferring from it); then one panel per pair with the source, relaxed and final
+    trajectories of the first Ours variant present (first seed), other seeds' finals thin."""
+    from experiments.tables import is_ours
+
+    ours = [m for m in methods if is_ours(m)]
+    fig, axes = plt.subplots(1, len(columns) + 1, figsize=(2.4 * (len(columns) + 1), 4.2), squeeze=False)
+
+    def world(ax, title):
+        for x0, y0, x1, y1 in ((0, 0, 4, 60), (46, 0, 50, 60)):
+            ax.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.6"))
+        for yc in (30, 60):
+            ax.add_patch(patches.Rectangle((20.5, yc - 2), 9, 4, color="0.3"))
+        ax.add_patch(patches.Circle((25, 100), 5, fill=False, color="tab:green"))
+        ax.set_xlim(0, 50)
+        ax.set_ylim(0, 102)
+        ax.set_aspect("equal")
+        ax.set_title(title, fontsize=9)
+        ax.set_xticks([])
+
+    world(axes[0][0], "sources (4 classes)")
+    colors = {"LL": "tab:blue", "LR": "tab:orange", "RL": "tab:green", "RR": "tab:purple"}
+    for cls, color in colors.items():
+        rec = next((r for r in records if r.get("source_class") == cls and "trajectories" in r), None)
+        if rec is not None:
+            xy = np.asarray(rec["trajectories"]["initial"])
+            if xy.size:
+                axes[0][0].plot(xy[:, 0], xy[:, 1], color=color, lw=1.5, label=cls)
+    axes[0][0].legend(fontsize=7, loc="lower left")
+    for ax, col in zip(axes[0][1:], columns):
+        tag = "-".join(col)
+        m = next((m for m in ours if any(r["method"] == m and r["column"] == tag for r in records)), None)
+        world(ax, f"{col[0]}→{col[1]}" + (f"\n{LABELS.get(m, m)}" if m else ""))
+        runs = sorted([r for r in records if r["method"] == m and r["column"] == tag and "trajectories" in r],
+                      key=lambda r: r["seed"])
+        if not runs:
+            continue
+        for name, (label, color, ls) in TRAJ_STYLE.items():
+            if name.startswith("stage_") and name != "stage_0_end":
+                continue
+            xy = np.asarray(runs[0]["trajectories"].get(name, []))
+            if xy.size and (name != "stage_0_end" or runs[0].get("final_stage", 0) > 0):
+                ax.plot(xy[:, 0], xy[:, 1], color=color, ls=ls, lw=1.4, label=label)
+        for r in runs[1:]:
+            xy = np.asarray(r["trajectories"]["final"])
+            if xy.size:
+                ax.plot(xy[:, 0], xy[:, 1], color="tab:red", lw=0.4, alpha=0.5)
+    axes[0][1].legend(fontsize=6, loc="lower left") if len(columns) else None
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def table_figures(tdef, records: list[dict], methods: list[str], columns: list, out: Path) -> list[str]:
+    """The sweep's PNGs for a table: learning curves, and trajectories of Ours."""
+    from experiments.tables import is_ours
+
+    figs = []
+    thr = {}
+    for r in records:
+        thr.setdefault(r["column"], r["threshold"])
+    if tdef.name == "nav1":
+        sizes = [c for c in columns]
+        figs.append(learning_curves(records, methods, [str(s) if not isinstance(s, float) else f"{s:g}"
+                                                       for s in sizes], thr, out / "learning_curves.png",
+                                    column_of=lambda r: r["column"], title=lambda c: f"barrier size {c}"))
+        if "ours" in methods:
+            from experiments import table1
+
+            figs.append(trajectories(records, sizes, {s: table1.schedule(s) for s in sizes},
+                                     out / "trajectories.png"))
+    else:
+        tags = ["-".join(c) for c in columns]
+        figs.append(learning_curves(records, methods, tags, thr, out / "learning_curves.png", ylim=(-2000.0, 5000.0),
+                                    column_of=lambda r: r["column"], title=lambda c: c.replace("-", "→"),
+                                    per_row=4))
+        if any(is_ours(m) for m in methods):
+            figs.append(nav2_trajectories(records, columns, out / "trajectories.png", methods))
+    return [str(f) for f in figs]

@@ -201,6 +201,7 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
         "solved_at": int(final.solved_at[i]) if int(final.solved_at[i]) >= 0 else None,
         "best_return": _finite(final.best_return[i]),
         "final_stage": int(final.stage[i]),
+        "inserted_stages": int(final.inserted[i]),
         "failed": failed,
         "failure_reason": failure,
         "wall_time_s": wall,
@@ -208,15 +209,22 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
             "steps": h.steps.tolist(),
             "target_return": [_finite(x) for x in h.target.ret],
             "target_collided": [bool(x) for x in h.target.collided],
-            "target_class": [int(x) for x in np.asarray(h.target.homotopy_class)[:, 0]],
+            "target_class": _classes(h.target.homotopy_class),
             "stage": h.stage.tolist(),
             "stage_return": [_finite(x) for x in h.stage_return],
+            "inserted": [int(k) for k in np.nonzero(np.asarray(h.inserted))[0]],
         },
     }
     if trajectories is not None:
         record["trajectories"] = {
             name: np.round(v[i][~np.isnan(v[i][:, 0])], 3).tolist() for name, v in trajectories.items()}
     return record
+
+
+def _classes(codes) -> list:
+    """Per-update homotopy class: an int per update for one barrier, a list of per-barrier codes for several."""
+    codes = np.asarray(codes)
+    return [int(c[0]) for c in codes] if codes.shape[1] == 1 else [[int(x) for x in c] for c in codes]
 
 
 def _finite(x) -> float | None:

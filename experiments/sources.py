@@ -47,11 +47,13 @@ def _check_program(trainer):
     return jax.jit(check)
 
 
-def policy_check(trainer, params, env_params) -> dict:
-    """Deterministic episode of ``params`` under ``env_params``: return, collision, homotopy class name."""
+def policy_check(trainer, params, env_params, class_name=None) -> dict:
+    """Deterministic episode of ``params`` under ``env_params``: return, collision, homotopy class name
+    (``class_name(codes)``; default: the first barrier's ``CLASS_NAMES``)."""
     summary = _check_program(trainer)(params, env_params)
-    return {"return": float(summary.ret), "collided": bool(summary.collided),
-            "class": CLASS_NAMES[int(summary.homotopy_class[0])]}
+    codes = [int(c) for c in summary.homotopy_class]
+    name = class_name(codes) if class_name else CLASS_NAMES[codes[0]]
+    return {"return": float(summary.ret), "collided": bool(summary.collided), "class": name}
 
 
 def save_source(directory: Path, params: Any, meta: dict) -> None:

@@ -1,14 +1,19 @@
 """Regenerate a paper table: ``python -m experiments.sweep <table> [options]``.
 
-Tables: ``nav1`` (Table 1: Navigation 1, barrier sizes 1/3/5/7, Right → Left).
+Tables: ``nav1`` (Table 1: Navigation 1, barrier sizes 1/3/5/7, Right → Left) and ``nav2`` (Table 2 and its
+appendix: Navigation 2, the twelve ordered class pairs; ``--pairs LL-LR LL-RL LL-RR`` is Table 2 itself).
 
-Pipeline (DESIGN §5): (1) source policies per barrier size (PPO from scratch on the source class, best
-checkpoint, verified by the homotopy oracle, cached with orbax) and success thresholds (the paper's rule,
-calibrated from 3 from-scratch runs per task, cached) — all of this phase in one vmapped program per network
-architecture; (2) the grid sizes × methods × seeds, grouped by compiled program (reference MLP: Ours, Fine-tune,
-L²-SP, entropy, Random; BSS; PNN; deeper; dropout), each group one vmapped jit run in chunks with progress and
-a checkpoint after every chunk; (3) one record per run appended to ``<out>/results.jsonl`` (a rerun skips
-finished runs), the Markdown/LaTeX table beside the paper's numbers, and PNG plots.
+Pipeline (DESIGN §5): (1) source policies per source task (PPO from scratch on the source class, best
+checkpoint, verified by the homotopy oracle, cached with orbax) and success thresholds (Table 1: the paper's
+rule, calibrated from 3 from-scratch runs per task, cached; Table 2: the paper's 3000) — all of this phase in one
+vmapped program per network architecture; (2) the grid columns × methods × seeds, grouped by compiled program
+(reference MLP: the Ours variants, Fine-tune, L²-SP, entropy, Random; BSS; PNN; deeper; dropout; Ours with
+Algorithm 2 in two phases), each group one vmapped jit run in chunks with progress and a checkpoint after every
+chunk; (3) one record per run appended to ``<out>/results.jsonl`` (a rerun skips finished runs), the
+Markdown/LaTeX table beside the paper's numbers, and PNG plots.
+
+Curricula (``--curriculum``): ``auto-reward`` and ``auto-barrier`` add the automatic Ours variants
+(``experiments.tabledef``) to the methods.
 
 With no arguments it runs the README's default job: a reduced Table 1 (sizes 1 and 7, 3 seeds).
 """
@@ -25,7 +30,9 @@ from pathlib import Path
 
 from experiments.hostdevices import use_host_devices
 
-TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Left"}
+TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Left",
+          "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)"}
+CURRICULA = ("auto-reward", "auto-barrier")
 DEFAULT_ARGS = ["nav1", "--sizes", "1", "7", "--seeds", "3", "--out", "results/default"]
 
 
@@ -38,18 +45,25 @@ def parse_args(argv):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("table", choices=sorted(TABLES), help="which paper table to regenerate")
     ap.add_argument("--methods", nargs="+", default=None, help="methods to run (default: the table's)")
-    ap.add_argument("--sizes", nargs="+", type=float, default=None, help="barrier sizes (default: 1 3 5 7)")
-    ap.add_argument("--seeds", type=int, default=None, help="seeds per method and size (default 5; quick 2)")
-    ap.add_argument("--budget", type=int, default=None, help="env steps per run (default 256000)")
+    ap.add_argument("--sizes", nargs="+", default=None, help="nav1: barrier sizes (default: 1 3 5 7)")
+    ap.add_argument("--pairs", nargs="+", default=None,
+                    help="nav2: SOURCE-TARGET class pairs, e.g. LL-LR (default: all twelve; 'table2' = the LL row)")
+    ap.add_argument("--curriculum", nargs="+", choices=CURRICULA, default=[],
+                    help="add the automatic Ours curricula (methods ours-auto-reward / ours-auto-barrier)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per method and column (nav1 5, nav2 10; quick 2)")
+    ap.add_argument("--budget", type=int, default=None, help="env steps per run (nav1 256000, nav2 300000)")
+    ap.add_argument("--source-budget", type=int, default=None,
+                    help="env steps per source candidate (nav1: the budget; nav2: 4 × the budget)")
     ap.add_argument("--out", default=None, help="output directory (default results/<table>[-quick])")
     ap.add_argument("--cache-dir", default="results/cache", help="where sources and thresholds are cached")
     ap.add_argument("--paper-thresholds", action="store_true",
-                    help="use the paper's thresholds instead of calibrating them")
+                    help="use the paper's thresholds instead of calibrating them (nav2 always does)")
     ap.add_argument("--return-only", action="store_true",
                     help="the reference's literal rule: success and stage convergence by return alone (default also "
                          "requires the target homotopy class, and stages to have left the source class)")
     ap.add_argument("--calibration-runs", type=int, default=None, help="from-scratch runs per threshold (3)")
-    ap.add_argument("--source-candidates", type=int, default=None, help="source seeds per size, best kept (2)")
+    ap.add_argument("--source-candidates", type=int, default=None,
+                    help="source seeds per source task, best kept (nav1 2, nav2 6)")
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
     ap.add_argument("--chunk", type=int, default=None, help="updates per chunk between progress reports (100)")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
@@ -61,14 +75,48 @@ def parse_args(argv):
     unknown = sorted(set(args.methods or []) - set(METHODS))
     if unknown:
         ap.error(f"unknown method(s) {unknown}; known: {sorted(METHODS)}")
+    tdef = table_def(args.table)
+    bad = sorted(set(args.methods or []) - set(tdef.all_methods))
+    if bad:
+        ap.error(f"table {args.table} has no method(s) {bad}; it has {list(tdef.all_methods)}")
+    given = args.sizes if args.table == "nav1" else args.pairs
+    other = args.pairs if args.table == "nav1" else args.sizes
+    if other:
+        ap.error(f"{'--pairs' if args.table == 'nav1' else '--sizes'} does not apply to table {args.table}")
+    try:
+        args.columns = _columns(tdef, given)
+    except ValueError as e:
+        ap.error(str(e))
+    for name, value in (("seeds", args.seeds), ("budget", args.budget), ("source_budget", args.source_budget),
+                        ("calibration_runs", args.calibration_runs), ("source_candidates", args.source_candidates),
+                        ("chunk", args.chunk), ("max_batch", args.max_batch)):
+        if value is not None and value < 1:
+            ap.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     return args
+
+
+def table_def(name: str):
+    from experiments import table1, table2
+
+    return {"nav1": table1.TABLE, "nav2": table2.TABLE}[name]
+
+
+def _columns(tdef, given) -> list:
+    if not given:
+        return list(tdef.columns)
+    if tdef.name == "nav2" and given in (["all"], ["table2"]):
+        from experiments import table2
+
+        return list(table2.PAIRS if given == ["all"] else table2.TABLE2_PAIRS)
+    cols = [tdef.parse_column(t) for t in given]
+    return list(dict.fromkeys(cols))
 
 
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv) or DEFAULT_ARGS
     args = parse_args(argv)
     use_host_devices(args.devices)
-    return run_nav1(args)
+    return run_table(args, table_def(args.table))
 
 
 def split_batches(specs: list, max_batch: int, n_dev: int) -> tuple[list[list], int]:
@@ -88,30 +136,39 @@ def _key(text: str):
     return jax.random.key(zlib.crc32(text.encode()))
 
 
-def run_nav1(args) -> dict:
+def _group_of(method, base, n_stages):
+    """(group name, PPOConfig) of a method: one compiled program per architecture / loss set / env."""
+    import eieo_jax as ej
+
+    if method.name == "bss":
+        return "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
+    if method.network != ej.NetworkConfig():
+        return method.name, ej.PPOConfig(**{**base.__dict__, "network": method.network})
+    return "mlp", ej.PPOConfig(**{**base.__dict__, "n_stages": n_stages})
+
+
+def run_table(args, tdef) -> dict:
     import jax
     import numpy as np
 
     import eieo_jax as ej
-    import envs
-    from eieo_jax import curriculum
-    from experiments import plots, sources, table1, tables
+    from experiments import autobarrier, plots, sources, tables
     from experiments.runner import Group, RunSpec, run_group
     from experiments.store import ResultStore
 
-    CLASS_CODES = {"left": envs.LEFT, "right": envs.RIGHT}
-
     t_start = time.perf_counter()
     quick = args.quick
-    sizes = [float(s) for s in (args.sizes or table1.SIZES)]
-    sizes = [int(s) if s == int(s) else s for s in sizes]
-    methods = list(args.methods or table1.METHODS)
-    seeds = args.seeds or (2 if quick else table1.SEEDS)
-    budget = args.budget or (512 if quick else table1.BUDGET)
+    columns = list(args.columns)
+    methods = list(args.methods or tdef.methods)
+    methods += [f"ours-{c}" for c in args.curriculum if f"ours-{c}" not in methods]
+    seeds = args.seeds or (2 if quick else tdef.seeds)
+    budget = args.budget or (512 if quick else tdef.budget)
+    src_budget = args.source_budget or (budget if tdef.name == "nav1" or quick else 4 * budget)
     n_cal = args.calibration_runs or (1 if quick else 3)
-    n_src = args.source_candidates or (1 if quick else 2)
+    n_src = args.source_candidates or (1 if quick else (2 if tdef.name == "nav1" else 6))
     chunk = args.chunk or (2 if quick else 100)
-    out = Path(args.out or f"results/{table1.NAME}{'-quick' if quick else ''}")
+    calibrate = tdef.calibrate and not args.paper_thresholds
+    out = Path(args.out or f"results/{tdef.name}{'-quick' if quick else ''}")
     cache = Path(args.cache_dir)
     out.mkdir(parents=True, exist_ok=True)
     logfile = (out / "sweep.log").open("a")
@@ -121,17 +178,11 @@ def run_nav1(args) -> dict:
         logfile.write(msg + "\n")
         logfile.flush()
 
-    schedules = {s: table1.schedule(s) for s in sizes}  # never mutate the table's module-level defaults
-    env = table1.make_env()
+    env = tdef.make_env()
     base = ej.PPOConfig(total_steps=budget, with_bss=False)
-    log(f"== sweep {table1.NAME}: sizes {sizes}, methods {methods}, {seeds} seeds, budget {budget}, "
-        f"{jax.device_count()} device(s), out {out}")
+    log(f"== sweep {tdef.name}: columns {[tdef.column_label(c) for c in columns]}, methods {methods}, {seeds} "
+        f"seeds, budget {budget}, {jax.device_count()} device(s), out {out}")
     crash = {"left": args.crash_after_chunks}
-
-    def go(group):
-        result = run_group(group, ckpt_dir=out / "checkpoints", chunk_updates=chunk, log=log,
-                           crash_after_chunks=crash)
-        return result
 
     # ---------------- phase 1: sources and thresholds ----------------
     archs = {}
@@ -140,127 +191,125 @@ def run_nav1(args) -> dict:
         if method.from_source:
             net = method.network if method.network.kind == "mlp" else ej.NetworkConfig()
             archs[repr(net)] = net
-    src_specs = {}
-    source_of = {}
+    src_keys = list(dict.fromkeys(tdef.source_key(c) for c in columns))
+    src_specs, source_of = {}, {}
+    src_base = ej.PPOConfig(**{**base.__dict__, "total_steps": src_budget})
     for arch_key, net in archs.items():
-        cfg = ej.PPOConfig(**{**base.__dict__, "network": net})
-        trainer = ej.make_train(env, cfg)
-        for size in sizes:
-            d = sources.digest(repr(env), repr(cfg), "source", size, table1.SOURCE_CLASS, n_src)
+        trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
+        tag = f"{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}"
+        for skey in src_keys:
+            d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), n_src)
             like = trainer.network.init(jax.random.key(0), env.obs_size)
             found = sources.load_source(cache / "sources" / d, like)
             if found is not None:
-                source_of[(arch_key, size)] = found
-                log(f"source size {size} ({net.hidden}): cached {d} ({found.meta['check']})")
+                source_of[(arch_key, skey)] = found
+                log(f"source {skey} ({net.hidden}): cached {d} ({found.meta['check']})")
                 continue
-            target = table1.task(env, size, table1.SOURCE_CLASS)
+            scratch = dataclasses.replace(ej.get_method("random"), network=net)
             for c in range(n_src):
-                rid = f"source/{d}/c{c}"
-                scratch = dataclasses.replace(ej.get_method("random"), network=net)
                 # the seed depends on the task and candidate only (the digest is for caching, not for seeding)
-                key = _key(f"source/{table1.NAME}/b{size}/{table1.SOURCE_CLASS}/{'x'.join(map(str, net.hidden))}"
-                           f"{'-drop' if net.dropout else ''}/c{c}")
+                key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{tag}/c{c}")
                 src_specs.setdefault(arch_key, []).append(RunSpec(
-                    rid, {"kind": "source", "size": size, "seed": c, "digest": d}, key,
-                    ej.make_run(trainer, key, scratch, target)))
+                    f"source/{d}/c{c}", {"kind": "source", "key": skey, "seed": c, "digest": d}, key,
+                    ej.make_run(trainer, key, scratch, tdef.source_task(env, skey))))
 
-    cal_cfg = ej.PPOConfig(**{**base.__dict__})
-    cal_trainer = ej.make_train(env, cal_cfg)
-    thr_tasks = table1.threshold_tasks(sizes)
-    thr_digest = sources.digest(repr(env), repr(cal_cfg), "thresholds", table1.TARGET_CLASS, n_cal)
+    cal_trainer = ej.make_train(env, src_base)
+    thr_tasks = tdef.threshold_tasks(columns, methods)
+    thr_digest = sources.digest(repr(env), repr(cal_trainer.config), "thresholds", tdef.name, n_cal)
     thr_path = cache / "thresholds" / f"{thr_digest}.json"
-    calibrated = (sources.load_thresholds(thr_path) or {}) if not args.paper_thresholds else {}
+    calibrated = (sources.load_thresholds(thr_path) or {}) if calibrate else {}
     cal_specs = []
-    if not args.paper_thresholds:
+    if calibrate:
         for name in thr_tasks:
             if name in calibrated:
                 continue
             for c in range(n_cal):
-                rid = f"calibration/{thr_digest}/{name}/c{c}"
-                key = _key(f"calibration/{table1.NAME}/{name}/{table1.TARGET_CLASS}/c{c}")
-                cal_specs.append(RunSpec(rid, {"kind": "calibration", "task": name, "seed": c}, key,
-                                         ej.make_run(cal_trainer, key, "random",
-                                                     table1.task_of(env, name, table1.TARGET_CLASS))))
+                key = _key(f"calibration/{tdef.name}/{name}/c{c}")
+                cal_specs.append(RunSpec(f"calibration/{thr_digest}/{name}/c{c}",
+                                         {"kind": "calibration", "task": name, "seed": c}, key,
+                                         ej.make_run(cal_trainer, key, "random", tdef.task_of(env, name))))
     mlp_key = repr(ej.NetworkConfig())
-    for arch_key, net in archs.items():
+    for arch_key in list(archs) + ([] if mlp_key in archs else [mlp_key]):
+        net = archs.get(arch_key, ej.NetworkConfig())
         specs = src_specs.get(arch_key, []) + (cal_specs if arch_key == mlp_key else [])
         if not specs:
             continue
-        trainer = ej.make_train(env, ej.PPOConfig(**{**base.__dict__, "network": net}))
-        result = go(Group(f"phase1-{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}",
-                          trainer, specs))
+        trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
+        tag = f"{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}"
+        result = run_group(Group(f"phase1-{tag}", trainer, specs), ckpt_dir=out / "checkpoints",
+                           chunk_updates=chunk, log=log, crash_after_chunks=crash, record_trajectories=False)
         by_digest = {}
         for i, spec in enumerate(specs):
             if spec.meta["kind"] == "source":
                 params = jax.tree.map(lambda x: x[i], result.final.best_params)
-                check = sources.policy_check(trainer, params, table1.task(env, spec.meta["size"],
-                                                                         table1.SOURCE_CLASS))
+                skey = spec.meta["key"]
+                check = sources.policy_check(trainer, params, tdef.source_task(env, skey), tdef.class_name)
                 by_digest.setdefault(spec.meta["digest"], []).append(
-                    {"seed": spec.meta["seed"], "size": spec.meta["size"], "params": params, "check": check,
+                    {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
                      "best_return": float(result.final.best_return[i])})
             else:
                 calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
         for d, cands in by_digest.items():
-            chosen = sources.pick_source(cands, table1.SOURCE_CLASS, require_class=not quick)
-            meta = {"size": chosen["size"], "seed": chosen["seed"], "best_return": chosen["best_return"],
+            skey = cands[0]["key"]
+            chosen = sources.pick_source(cands, tdef.source_class_name(skey), require_class=not quick)
+            meta = {"key": _tag(skey), "seed": chosen["seed"], "best_return": chosen["best_return"],
                     "check": chosen["check"], "class_ok": chosen["class_ok"], "digest": d,
                     "candidates": [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]}
             sources.save_source(cache / "sources" / d, chosen["params"], meta)
-            source_of[(arch_key, chosen["size"])] = sources.Source(chosen["params"], meta)
-            log(f"source size {chosen['size']} ({net.hidden}): seed {chosen['seed']}, {chosen['check']}"
+            source_of[(arch_key, skey)] = sources.Source(chosen["params"], meta)
+            log(f"source {skey} ({net.hidden}): seed {chosen['seed']}, {chosen['check']}"
                 + ("" if chosen["class_ok"] else "  [NOT in the source class: quick mode only]"))
     if cal_specs:
         calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
         sources.save_thresholds(thr_path, calibrated)
-    threshold = {name: (table1.paper_threshold(name) if args.paper_thresholds else calibrated[name])
-                 for name in thr_tasks}
-    margin = table1.THRESHOLD_MARGIN
-    log("thresholds (success at −2): " + ", ".join(
-        f"{k} {v:.2f}" + (f" (paper {table1.paper_threshold(k):.2f})" if k != "relaxed" and
-                          float(k.removeprefix('size')) in table1.PAPER_THRESHOLDS else "")
+    threshold = {name: (calibrated[name] if calibrate else tdef.paper_threshold(name)) for name in thr_tasks}
+    margin = tdef.margin
+    log("thresholds" + (f" (success at −{margin:g})" if margin else "") + ": " + ", ".join(
+        f"{k} {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})" if calibrate and _has_paper(tdef, k) else "")
         for k, v in threshold.items()))
 
     # ---------------- phase 2: the grid ----------------
     store = ResultStore(out / "results.jsonl")
     finished = store.finished()
-    n_stages = max(len(schedules[s]) + 1 for s in sizes) if "ours" in methods else 1
+    plans = {(c, m): tdef.plan(c, m, budget, 0) for c in columns for m in methods if ej.get_method(m).curriculum}
+    n_stages = max([p.rows for (c, m), p in plans.items() if p.kind != "auto-barrier"] or [1])
+    rule = "return" if args.return_only else "return+class"
     groups: dict[str, tuple] = {}
+    auto_specs = []
     wanted = []
     for m in methods:
         method = ej.get_method(m)
-        if m == "bss":
-            gname, cfg = "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
-        elif method.network != ej.NetworkConfig():
-            gname, cfg = m, ej.PPOConfig(**{**base.__dict__, "network": method.network})
-        else:
-            gname, cfg = "mlp", ej.PPOConfig(**{**base.__dict__, "n_stages": n_stages})
+        gname, cfg = _group_of(method, base, n_stages)
         if gname not in groups:
             groups[gname] = (ej.make_train(env, cfg), [])
         trainer, specs = groups[gname]
-        for size in sizes:
-            target = table1.task(env, size, table1.TARGET_CLASS)
-            success = threshold[f"size{float(size):g}"] - margin
+        for col in columns:
+            target = tdef.target_task(env, col)
+            success = threshold[tdef.success_task(col)] - margin
             src_arch = repr(method.network if method.network.kind == "mlp" else ej.NetworkConfig())
-            src = source_of.get((src_arch, size)) if method.from_source else None
-            cur, stage_thr = None, None
-            if method.curriculum:
-                sched = schedules[size]
-                stage_thr = [threshold["relaxed"] - margin] + [threshold[f"size{s:g}"] - margin for s in sched]
-                cur = curriculum.barrier_scale(target, sched, stage_thr)
-            rule = "return" if args.return_only else "return+class"
-            tgt_code, src_code = (None, None) if args.return_only else (CLASS_CODES[table1.TARGET_CLASS],
-                                                                         CLASS_CODES[table1.SOURCE_CLASS])
-            setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule)
+            src = source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
+            plan = plans.get((col, m))
+            tgt_code, src_code = (None, None) if args.return_only else tdef.class_codes(col)
+            stage_thr = [threshold[n] - margin for n in plan.threshold_names] if plan else None
+            setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule,
+                                     plan)
             for seed in range(seeds):
-                rid = f"{table1.NAME}/b{size}/{m}/s{seed}/{budget}/{setting}"
+                rid = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
-                key = _key(f"{table1.NAME}/b{size}/s{seed}")  # paired across methods
+                key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
+                meta = {"table": tdef.name, **tdef.describe_column(col), "column": _tag(col), "method": m,
+                        "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule,
+                        "stage_thresholds": stage_thr, "source": src.meta["digest"] if src else None,
+                        "curriculum": dataclasses.asdict(plan) if plan else None}
+                if plan and plan.kind == "auto-barrier":
+                    auto_specs.append(autobarrier.Pending(rid, meta, key, col, plan, target, success, src,
+                                                          tgt_code, src_code))
+                    continue
+                cur = _curriculum(plan, target, stage_thr) if plan else None
                 run = ej.make_run(trainer, key, method, target, success,
                                   source_params=src.params if src else None, curriculum=cur,
-                                  target_class=tgt_code, source_class=src_code)
-                meta = {"table": table1.NAME, "size": size, "method": m, "seed": seed, "threshold": success,
-                        "target_class": tgt_code, "success_rule": rule, "stage_thresholds": stage_thr,
-                        "source": src.meta["digest"] if src else None}
+                                  target_class=tgt_code, source_class=src_code,
+                                  stage_budget=plan.stage_budget if plan else 0)
                 specs.append(RunSpec(rid, meta, key, run))
     skipped = len(set(wanted) & finished)
     if skipped:
@@ -277,38 +326,68 @@ def run_nav1(args) -> dict:
             records = run_group(Group(name, trainer, batch), ckpt_dir=out / "checkpoints", chunk_updates=chunk,
                                 log=log, crash_after_chunks=crash, pad_to=size).records
             store.append([r for r in records if r["run_id"] not in finished])
+    if auto_specs and not all(p.run_id in finished for p in auto_specs):
+        records = autobarrier.run(tdef, auto_specs, base, out, chunk, log, crash, args.max_batch)
+        store.append([r for r in records if r["run_id"] not in finished])
 
     # ---------------- outputs ----------------
     wanted_set = set(wanted)
     records = [r for r in store.load() if r["run_id"] in wanted_set]
-    table = tables.build(records, methods, sizes, lambda r: r["size"], lambda r: r["threshold"])
-    fmt = dict(column_name=lambda s: f"size {s}", paper=table1.PAPER, paper_letters=table1.PAPER_LETTERS)
-    md = tables.markdown(table, methods, sizes, title=table1.TITLE, **fmt)
-    thr_line = ", ".join(
-        f"size {s}: {threshold[f'size{float(s):g}']:.2f}"
-        + (f" (paper {table1.PAPER_THRESHOLDS[int(s)]:.2f})" if s in table1.PAPER_THRESHOLDS else "")
-        for s in sizes)
-    rule_text = ("return ≥ threshold − 2 (the reference's rule)" if args.return_only else
-                 f"return ≥ threshold − 2 with the trajectory in the {table1.TARGET_CLASS} class")
-    md += (f"\n\nSuccess: {rule_text}. Thresholds ({'paper' if args.paper_thresholds else 'calibrated'}): "
-           f"{thr_line}. Budget {budget}; {seeds} seeds; failed or unconverged runs count as the budget.\n")
+    table = tables.build(records, methods, [_tag(c) for c in columns], lambda r: r["column"],
+                         lambda r: r["threshold"])
+    label = {_tag(c): tdef.column_label(c) for c in columns}
+    paper = {m: {_tag(c): v for c, v in cols.items()} for m, cols in tdef.paper.items()}
+    letters = {(m, _tag(c)): v for (m, c), v in tdef.paper_letters.items()}
+    fmt = dict(column_name=lambda c: label[c], paper=paper, paper_letters=letters)
+    cols = [_tag(c) for c in columns]
+    md = tables.markdown(table, methods, cols, title=tdef.title, **fmt)
+    thr_line = ", ".join(f"{k}: {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})"
+                                            if calibrate and _has_paper(tdef, k) else "")
+                         for k, v in threshold.items())
+    rule_text = ("return ≥ threshold" + (f" − {margin:g}" if margin else "") + " (the reference's rule)"
+                 if args.return_only else "return ≥ threshold" + (f" − {margin:g}" if margin else "")
+                 + " with the trajectory in the target homotopy class")
+    md += (f"\n\nSuccess: {rule_text}. Thresholds ({'calibrated' if calibrate else 'paper'}): {thr_line}. "
+           f"Budget {budget}; {seeds} seeds; failed or unconverged runs count as the budget.\n")
     (out / "table.md").write_text(md)
-    (out / "table.tex").write_text(tables.latex(table, methods, sizes, caption=table1.TITLE, **fmt))
+    (out / "table.tex").write_text(tables.latex(table, methods, cols, caption=tdef.title, **fmt))
     print(md, flush=True)
     figures = []
     if not args.no_plots:
-        thr_plot = {s: threshold[f"size{float(s):g}"] - margin for s in sizes}
-        figures.append(str(plots.learning_curves(records, methods, sizes, thr_plot, out / "learning_curves.png")))
-        if "ours" in methods:
-            figures.append(str(plots.trajectories(records, sizes, schedules, out / "trajectories.png")))
+        figures += plots.table_figures(tdef, records, methods, columns, out)
     wall = time.perf_counter() - t_start
-    summary = {"table": table1.NAME, "sizes": sizes, "methods": methods, "seeds": seeds, "budget": budget,
+    summary = {"table": tdef.name, "columns": cols, "methods": methods, "seeds": seeds, "budget": budget,
                "thresholds": threshold, "wall_time_s": wall, "n_records": len(records), "figures": figures,
-               "devices": jax.device_count(), "argv": vars(args)}
+               "devices": jax.device_count(), "argv": {k: v for k, v in vars(args).items() if k != "columns"}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     log(f"== done in {wall:.0f}s: {out / 'table.md'}, {out / 'results.jsonl'}")
     return summary
 
+
+def _tag(column) -> str:
+    """A column as text for ids and records: ``7`` for a size, ``LL-LR`` for a pair."""
+    return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
+        else str(column)
+
+
+def _has_paper(tdef, name) -> bool:
+    try:
+        tdef.paper_threshold(name)
+        return True
+    except ValueError:
+        return False
+
+
+def _curriculum(plan, target, stage_thr):
+    from eieo_jax import curriculum
+
+    if plan.kind == "scale":
+        if plan.field == "barrier_size":
+            return curriculum.barrier_scale(target, plan.values, stage_thr)
+        return curriculum.barrier_widths(target, plan.values, stage_thr, field=plan.field)
+    if plan.kind == "reward":
+        return curriculum.reward_weight(target, plan.values, stage_thr)
+    raise ValueError(f"no curriculum builder for plan kind {plan.kind!r}")
 
 if __name__ == "__main__":
     main()

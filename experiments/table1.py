@@ -7,11 +7,14 @@ paper's thresholds and numbers.
 from __future__ import annotations
 
 import envs
+from envs.core import CLASS_NAMES
+from experiments.tabledef import StagePlan, TableDef
 
 NAME = "nav1"
 TITLE = "Table 1 — Navigation 1, barrier sizes, Right → Left (steps ×1000 to reach the threshold)"
 SIZES = (1, 3, 5, 7)
 METHODS = ("ours", "pnn", "l2sp", "bss", "finetune", "random")
+ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-auto-reward", "ours-auto-barrier")
 SEEDS = 5
 BUDGET = 256_000
 SOURCE_CLASS, TARGET_CLASS = "right", "left"
@@ -75,3 +78,81 @@ def paper_threshold(name: str) -> float:
     if size == 4.0:
         return (PAPER_THRESHOLDS[3] + PAPER_THRESHOLDS[5]) / 2
     raise ValueError(f"the paper has no threshold for {name}; calibrate it instead")
+
+
+#: automatic curricula: rows of the auto-reward table (its budget share is budget / rows), and Algorithm 2's
+#: barrier grid and number of barrier-set stages
+AUTO_REWARD_ROWS = 6
+AUTO_BARRIER_CELLS = 8  # cells per side of the barrier
+AUTO_BARRIER_STAGES = 3
+
+
+class Table1(TableDef):
+    """Table 1 for the sweep (columns: barrier sizes)."""
+
+    name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
+    columns, seeds, budget, margin, calibrate = SIZES, SEEDS, BUDGET, THRESHOLD_MARGIN, True
+    paper, paper_letters = PAPER, {("ours", c): v for c, v in PAPER_LETTERS.items()}
+
+    def make_env(self, cells: int = 1):
+        return envs.Navigation1(cells_per_side=cells)
+
+    def parse_column(self, text):
+        size = float(text)
+        if size <= 0:
+            raise ValueError(f"barrier size must be positive, got {text}")
+        return int(size) if size == int(size) else size
+
+    def column_label(self, column):
+        return f"size {column}"
+
+    def source_key(self, column):
+        return column
+
+    def source_task(self, env, key):
+        return task(env, key, SOURCE_CLASS)
+
+    def source_class_name(self, key):
+        return SOURCE_CLASS
+
+    def class_name(self, codes):
+        return CLASS_NAMES[int(codes[0])]
+
+    def target_task(self, env, column):
+        return task(env, column, TARGET_CLASS)
+
+    def class_codes(self, column):
+        codes = {"left": envs.LEFT, "right": envs.RIGHT}
+        return [codes[TARGET_CLASS]], [codes[SOURCE_CLASS]]
+
+    def success_task(self, column):
+        return f"size{float(column):g}"
+
+    def threshold_tasks(self, columns, methods):
+        return threshold_tasks(columns)
+
+    def task_of(self, env, name):
+        return task_of(env, name, TARGET_CLASS)
+
+    def paper_threshold(self, name):
+        return paper_threshold(name)
+
+    def plan(self, column, method, budget, rows):
+        target = self.success_task(column)
+        if method == "ours":
+            sched = schedule(column)
+            return StagePlan("scale", tuple(sched), "barrier_size",
+                             ("relaxed",) + tuple(f"size{s:g}" for s in sched), len(sched) + 1)
+        if method == "ours-auto-reward":
+            return StagePlan("reward", (1.0,), threshold_names=("relaxed", target), rows=AUTO_REWARD_ROWS,
+                             stage_budget=budget // AUTO_REWARD_ROWS)
+        if method == "ours-auto-barrier":
+            n = AUTO_BARRIER_STAGES
+            return StagePlan("auto-barrier", threshold_names=("relaxed",) + (target,) * n, rows=n + 1, n_stages=n)
+        raise ValueError(f"Table 1 has no curriculum {method!r}")
+
+    def describe_column(self, column):
+        return {"size": column}
+
+
+TABLE = Table1()

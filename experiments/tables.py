@@ -19,18 +19,21 @@ import numpy as np
 from scipy import stats
 
 LETTERS = {"pnn": "p", "l2sp": "l", "bss": "b", "finetune": "f"}
-LABELS = {"ours": "Ours", "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
+LABELS = {"ours": "Ours", "ours-forward": "Ours: barrier (forward)", "ours-backward": "Ours: barrier (backward)",
+          "ours-reward": "Ours: reward", "ours-auto-reward": "Ours: auto-reward",
+          "ours-auto-barrier": "Ours: auto-barrier (Alg. 2)", "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
           "random": "Random", "entropy": "Entropy", "deeper": "Deeper", "dropout": "Dropout"}
 LATEX_LABELS = {**LABELS, "l2sp": r"L$^2$-SP"}
 
 
 def steps_to_threshold(history: Mapping, threshold: float, required_class: int | None = None) -> int | None:
-    """First ``steps`` whose target return is ≥ ``threshold`` (and, if ``required_class`` is given, whose
-    trajectory is in that homotopy class); None if never."""
+    """First ``steps`` whose target return is ≥ ``threshold`` (and, if ``required_class`` is given — a code,
+    or one code per barrier — whose trajectory is in that homotopy class); None if never."""
     rets = np.asarray([-np.inf if r is None else r for r in history["target_return"]])
     ok = rets >= threshold
     if required_class:
-        ok &= np.asarray(history["target_class"]) == required_class
+        seen = np.asarray(history["target_class"]).reshape(len(rets), -1)
+        ok &= np.all(seen == np.asarray(required_class).reshape(1, -1), axis=1)
     hit = np.nonzero(ok)[0]
     return int(history["steps"][hit[0]]) if hit.size else None
 
@@ -84,10 +87,15 @@ def beats(ours: Cell, other: Cell, alpha: float = 0.05) -> bool:
     return bool(np.isfinite(p) and p < alpha)
 
 
-def significance(cells: Mapping[str, Cell]) -> str:
-    if "ours" not in cells:
+def significance(cells: Mapping[str, Cell], ours: str = "ours") -> str:
+    """Letters of the baselines that ``ours`` (any Ours variant) beats in one column."""
+    if ours not in cells:
         return ""
-    return "".join(LETTERS[m] for m in LETTERS if m in cells and beats(cells["ours"], cells[m]))
+    return "".join(LETTERS[m] for m in LETTERS if m in cells and beats(cells[ours], cells[m]))
+
+
+def is_ours(method: str) -> bool:
+    return method == "ours" or method.startswith("ours-")
 
 
 def build(records: list[dict], methods: list[str], columns: list, column_of, threshold_of) -> dict:
@@ -108,7 +116,8 @@ def _paper_text(value, letters="") -> str:
 
 def markdown(table: dict, methods: list[str], columns: list, column_name, paper=None, paper_letters=None,
              title: str = "") -> str:
-    """One row per method; per column our cell and (if given) the paper's value beside it."""
+    """One row per method; per column our cell and (if given) the paper's value beside it. ``paper``:
+    ``{method: {column: (mean, std) | None}}``; ``paper_letters``: ``{(method, column): letters}``."""
     head = ["method"]
     for c in columns:
         head += [f"{column_name(c)} (ours)"] + ([f"{column_name(c)} (paper)"] if paper else [])
@@ -117,11 +126,11 @@ def markdown(table: dict, methods: list[str], columns: list, column_name, paper=
     for m in methods:
         row = [LABELS.get(m, m)]
         for c in columns:
-            letters = significance(table[c]) if m == "ours" else ""
+            letters = significance(table[c], m) if is_ours(m) else ""
             row.append(table[c][m].text(letters))
             if paper:
-                pl = (paper_letters or {}).get(c, "") if m == "ours" else ""
-                row.append(_paper_text(paper.get(m, {}).get(c), pl) if m in paper else "–")
+                pl = (paper_letters or {}).get((m, c), "")
+                row.append(_paper_text(paper[m][c], pl) if c in paper.get(m, {}) else "–")
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -146,10 +155,10 @@ def latex(table: dict, methods: list[str], columns: list, column_name, paper=Non
     for m in methods:
         row = [LATEX_LABELS.get(m, m)]
         for c in columns:
-            row.append(tex(table[c][m].text(significance(table[c]) if m == "ours" else "")))
+            row.append(tex(table[c][m].text(significance(table[c], m) if is_ours(m) else "")))
             if paper:
-                pl = (paper_letters or {}).get(c, "") if m == "ours" else ""
-                row.append(tex(_paper_text(paper.get(m, {}).get(c), pl)) if m in paper else "--")
+                pl = (paper_letters or {}).get((m, c), "")
+                row.append(tex(_paper_text(paper[m][c], pl)) if c in paper.get(m, {}) else "--")
         lines.append(" & ".join(row) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{caption}}}", r"\end{table}"]
     return "\n".join(lines)

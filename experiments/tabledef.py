@@ -1,0 +1,115 @@
+"""What the sweep needs to know about a paper table (:class:`TableDef`), and the Ours curriculum variants.
+
+A table is a grid of *columns* (Table 1: barrier sizes; Table 2: ordered source → target class pairs) × methods ×
+seeds. For each column the definition gives the target task and its classes, the source it transfers from, the
+name of the task whose threshold decides success, and Ours' curricula. The sweep (``experiments.sweep``) does the
+rest the same way for every table: sources, thresholds, grouped vmapped runs, records, tables, plots.
+
+Ours variants (methods ``ours`` …, all the same compiled program as the reference MLP when their tables have the
+same number of rows):
+
+* ``ours`` — the paper's hand-made schedule of the table (Table 1: barrier sizes; Table 2: the barrier-set order
+  the reference used for the pair, SPEC §3.5);
+* ``ours-forward`` / ``ours-backward`` — Table 2's barrier-set schedules growing the upper / the lower barrier
+  first; ``ours-reward`` — the reward-weight schedule;
+* ``ours-auto-reward`` — relaxed stage, then the target at α = 1; a stage that has not converged within its
+  share of the budget gets a stage at the midpoint α inserted before it, inside the jit
+  (:func:`eieo_jax.ppo.insert_midpoint`);
+* ``ours-auto-barrier`` — relaxed stage, then Algorithm 2 (:mod:`eieo_jax.homotopy`) builds the barrier-set
+  schedule from the source and the relaxed trajectories (two phases; see ``experiments.sweep``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Hashable, Sequence
+
+#: curriculum kind of each Ours method
+OURS_KINDS = {"ours": "hand", "ours-forward": "forward", "ours-backward": "backward", "ours-reward": "reward",
+              "ours-auto-reward": "auto-reward", "ours-auto-barrier": "auto-barrier"}
+
+
+@dataclasses.dataclass(frozen=True)
+class StagePlan:
+    """A column's curriculum for one Ours variant, before it becomes a :class:`~eieo_jax.ppo.Curriculum`.
+
+    kind: ``"scale"`` (``values`` are barrier sizes/width vectors of ``field``), ``"reward"`` (``values`` are
+    weights α) or ``"auto-barrier"`` (``n_stages`` barrier sets from Algorithm 2). threshold_names: the task
+    whose threshold each stage (relaxed first) must reach. rows: table rows the program needs. stage_budget:
+    env steps before a stuck stage is split (auto-reward; 0 = off)."""
+
+    kind: str
+    values: tuple = ()
+    field: str = "barrier_size"
+    threshold_names: tuple = ()
+    rows: int = 0
+    stage_budget: int = 0
+    n_stages: int = 0
+
+
+class TableDef:
+    """Interface of a paper table for the sweep; see the module docstring. Subclasses set the attributes and
+    implement the methods."""
+
+    name: str
+    title: str
+    methods: tuple
+    all_methods: tuple
+    columns: tuple
+    seeds: int
+    budget: int
+    margin: float
+    calibrate: bool  # default: calibrate thresholds (Table 1) or use the paper's (Table 2)
+    paper: dict
+    paper_letters: dict
+    paper_thresholds_note: str = ""
+
+    def make_env(self, cells: int = 1) -> Any:
+        raise NotImplementedError
+
+    def parse_column(self, text: str) -> Hashable:
+        raise NotImplementedError
+
+    def column_label(self, column) -> str:
+        return str(column)
+
+    def source_key(self, column) -> Hashable:
+        """Columns with the same key share one source policy."""
+        raise NotImplementedError
+
+    def source_task(self, env, key) -> Any:
+        raise NotImplementedError
+
+    def source_class_name(self, key) -> str:
+        """Class name the source must be in (compared with :meth:`class_name` of its check)."""
+        raise NotImplementedError
+
+    def class_name(self, codes: Sequence[int]) -> str:
+        raise NotImplementedError
+
+    def target_task(self, env, column) -> Any:
+        raise NotImplementedError
+
+    def class_codes(self, column) -> tuple[list[int], list[int]]:
+        """(target class codes, source class codes), one per barrier."""
+        raise NotImplementedError
+
+    def success_task(self, column) -> str:
+        """Name of the task whose threshold decides success in ``column``."""
+        raise NotImplementedError
+
+    def threshold_tasks(self, columns, methods) -> list[str]:
+        raise NotImplementedError
+
+    def task_of(self, env, name: str) -> Any:
+        raise NotImplementedError
+
+    def paper_threshold(self, name: str) -> float:
+        raise NotImplementedError
+
+    def plan(self, column, method: str, budget: int, rows: int) -> StagePlan:
+        raise NotImplementedError
+
+    def describe_column(self, column) -> dict:
+        """JSON-able metadata of a column for the records."""
+        raise NotImplementedError
