@@ -7,8 +7,8 @@ Pipeline (DESIGN §5): (1) source policies per source task (PPO from scratch on 
 checkpoint, verified by the homotopy oracle, cached with orbax) and success thresholds (Table 1: the paper's
 rule, calibrated from 3 from-scratch runs per task, cached; Table 2: the paper's 3000) — all of this phase in one
 vmapped program per network architecture; (2) the grid columns × methods × seeds, grouped by compiled program
-(reference MLP: the Ours variants, Fine-tune, L²-SP, entropy, Random; BSS; PNN; deeper; dropout; Ours with
-Algorithm 2 in two phases), each group one vmapped jit run in chunks with progress and a checkpoint after every
+(the Ours variants; the other reference-MLP methods: Fine-tune, L²-SP, entropy, Random; BSS; PNN; deeper;
+dropout; Ours with Algorithm 2 in two phases), each group one vmapped jit run in chunks with progress and a checkpoint after every
 chunk; (3) one record per run appended to ``<out>/results.jsonl`` (a rerun skips finished runs), the
 Markdown/LaTeX table beside the paper's numbers, and PNG plots.
 
@@ -144,7 +144,10 @@ def _group_of(method, base, n_stages):
         return "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
     if method.network != ej.NetworkConfig():
         return method.name, ej.PPOConfig(**{**base.__dict__, "network": method.network})
-    return "mlp", ej.PPOConfig(**{**base.__dict__, "n_stages": n_stages})
+    if method.curriculum:
+        return "mlp-curriculum", ej.PPOConfig(**{**base.__dict__, "n_stages": n_stages})
+    # without a curriculum the stage evaluation would repeat the target's: a one-row program evaluates once
+    return "mlp", base
 
 
 def run_table(args, tdef) -> dict:

@@ -58,10 +58,16 @@ class Cell:
         if self.n == 0:
             return "–"
         if self.over_budget:
-            return f"> {self.budget / 1000:g} ({self.successes}/{self.n})"
+            return f"> {_thousands(self.budget)} ({self.successes}/{self.n})"
         mean, std = self.scores.mean() / 1000, self.scores.std(ddof=1) / 1000 if self.n > 1 else 0.0
         sup = f" ^{letters}" if letters else ""
         return f"{mean:.1f} ± {std:.1f}{sup} ({self.successes}/{self.n})"
+
+
+def _thousands(budget: int) -> str:
+    """A budget in thousands of steps: ``300`` for 299 904 (whole updates), ``0.64`` for tiny test budgets."""
+    k = budget / 1000
+    return f"{k:.0f}" if k >= 10 else f"{k:g}"
 
 
 def cell(records: Iterable[dict], threshold_of) -> Cell:

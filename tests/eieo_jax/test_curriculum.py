@@ -79,3 +79,30 @@ def test_barrier_set_validation():
 def test_relaxed_never_shrinks_the_geometry():
     r = curriculum.relaxed(TARGET)
     assert float(r.barrier_size) == 7.0 and not bool(jnp.any(r.barrier_mask))
+
+
+def test_navigation2_forward_and_backward_schedules():
+    """SPEC §3.5 lists [upper, lower]; our barrier_scale is (lower, upper). Forward grows the upper first."""
+    from experiments import table2
+
+    env = envs.Navigation2()
+    target = env.make_params(homotopy="LR")
+    assert table2.FORWARD[0] == (0.0, 0.2) and table2.FORWARD[5] == (0.0, 9.0) and len(table2.FORWARD) == 16
+    assert table2.BACKWARD[0] == (0.2, 0.0) and table2.BACKWARD[6] == (9.0, 0.01) and len(table2.BACKWARD) == 15
+    for sched in (table2.FORWARD, table2.BACKWARD):
+        table = curriculum.barrier_widths(target, sched, [3000.0] * (len(sched) + 1))
+        assert int(table.n_stages) == len(sched) + 1
+        assert not bool(table.stages.barrier_mask[0].any())  # relaxed: central barriers off (walls stay)
+        np.testing.assert_allclose(table.stages.barrier_scale[1:], np.asarray(sched))
+
+
+def test_barrier_widths_validation():
+    target = envs.Navigation2().make_params()
+    with pytest.raises(ValueError, match="must grow"):
+        curriculum.barrier_widths(target, [(1, 0), (0.5, 1), (9, 9)], [0.0] * 4)
+    with pytest.raises(ValueError, match="must end at the target"):
+        curriculum.barrier_widths(target, [(1, 0), (9, 1)], [0.0] * 3)
+    with pytest.raises(ValueError, match="has shape"):
+        curriculum.barrier_widths(target, [(9,)], [0.0] * 2)
+    with pytest.raises(ValueError, match="between 0 and the target"):
+        curriculum.barrier_widths(target, [(10, 9), (9, 9)], [0.0] * 3)

@@ -256,3 +256,41 @@ def test_class_requirements_for_success_and_stage_convergence(mixed):
     assert bool(plain.history.advanced[ours, 1])
     stuck = train(keys, runs.replace(source_class=jnp.full((n, 1), stage0_class, jnp.int32)))
     assert not bool(stuck.history.advanced[ours, 1])
+
+
+def test_insert_midpoint_shifts_rows_and_halves_the_gap():
+    target = _target(7.0)
+    table = ej.curriculum.pad(ej.curriculum.reward_weight(target, [0.1, 1.0], [1.0, 2.0, 3.0]), 5)
+    mid = ej.ppo.insert_midpoint(table, jnp.asarray(2))
+    np.testing.assert_allclose(mid.stages.barrier_alpha[1:4], [0.1, 0.55, 1.0], rtol=1e-6)
+    np.testing.assert_array_equal(mid.thresholds[:4], [1.0, 2.0, 3.0, 3.0])
+    assert int(mid.n_stages) == 4
+    first = ej.ppo.insert_midpoint(table, jnp.asarray(1))  # after the relaxed stage: half of the first weight
+    np.testing.assert_allclose(first.stages.barrier_alpha[1:4], [0.05, 0.1, 1.0], rtol=1e-6)
+    assert not bool(first.stages.barrier_mask[0].any()) and bool(first.stages.barrier_mask[1].all())
+
+
+def test_auto_reward_inserts_one_midpoint_stage_when_a_stage_is_stuck():
+    """A fixed policy (learning rate 0) that drives into the size-7 barrier: its α = 1 return is below the stage
+    threshold, its α = 0.5 return above. After ``stage_budget`` steps stuck at α = 1, a stage at α = 0.5 is
+    inserted, converges at once, and training returns to α = 1 — one insertion (the table then is full)."""
+    cfg = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=2, total_steps=256, n_stages=3, with_bss=False)
+    trainer = ej.make_train(ENV, cfg)
+    key = jax.random.key(3)
+    params = trainer.network.init(key, ENV.obs_size)
+    target = _target(7.0)
+    ret = {a: float(trainer.evaluate(params, target.replace(barrier_alpha=jnp.float32(a)), key).ret)
+           for a in (0.5, 1.0)}
+    assert ret[0.5] > ret[1.0] + 100  # the fixed policy collides
+    thr = (ret[0.5] + ret[1.0]) / 2
+    cur = ej.curriculum.reward_weight(target, [1.0], [-math.inf, thr])
+    run = ej.make_run(trainer, key, "ours", target, source_params=params, curriculum=cur, stage_budget=64,
+                      learning_rate=0.0)
+    out = jax.jit(trainer.train)(key, run)
+    np.testing.assert_array_equal(out.history.stage, [0, 0, 1, 1, 1, 2, 2, 2, 2])
+    np.testing.assert_array_equal(np.nonzero(np.asarray(out.history.inserted))[0], [3])
+    assert int(out.final.inserted) == 1 and int(out.final.curriculum.n_stages) == 3
+    np.testing.assert_allclose(out.final.curriculum.stages.barrier_alpha[1:], [0.5, 1.0])
+    np.testing.assert_array_equal(out.final.stage_start, 128)  # the last switch: into the α = 1 stage
+    off = jax.jit(trainer.train)(key, run.replace(stage_budget=jnp.asarray(0, jnp.int32)))
+    assert int(off.final.inserted) == 0 and np.all(np.asarray(off.history.stage)[2:] == 1)

@@ -11,7 +11,7 @@ import pytest
 from experiments import sweep
 from experiments.runner import Interrupted
 
-ALL_METHODS = ["ours", "pnn", "l2sp", "bss", "finetune", "random", "entropy", "deeper", "dropout"]
+ALL_METHODS = ["ours", "pnn", "l2sp", "bss", "finetune", "random", "entropy", "deeper", "dropout", "ours-auto-reward"]
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -58,9 +58,9 @@ def test_quick_sweep_runs_every_method(tmp_path, cache):
 def test_resume_after_a_crash_gives_the_same_records(tmp_path, cache):
     methods = ["ours", "finetune", "pnn"]
     _quick(tmp_path / "whole", cache, methods, sizes=("7",))
-    # crash in the second group (pnn), after the first group (ours + finetune) was recorded
+    # crash in the third group (pnn), after the first two (ours; finetune) were recorded
     with pytest.raises(Interrupted):
-        _quick(tmp_path / "crashed", cache, methods, sizes=("7",), extra=["--crash-after-chunks", "2"])
+        _quick(tmp_path / "crashed", cache, methods, sizes=("7",), extra=["--crash-after-chunks", "4"])
     partial = _records(tmp_path / "crashed")
     assert {r["method"] for r in partial} == {"ours", "finetune"}
     assert list((tmp_path / "crashed" / "checkpoints").glob("pnn-*.npz"))  # mid-group checkpoint kept

@@ -55,3 +55,19 @@ def test_markdown_and_latex_show_paper_values_beside_ours():
     assert "> budget" in md
     tex = tables.latex(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper)
     assert r"\begin{tabular}" in tex and r"$\pm$" in tex
+
+
+def test_steps_to_threshold_with_a_class_per_barrier():
+    h = {"steps": [0, 128, 256, 384], "target_return": [3100.0, 3200.0, 3300.0, 3400.0],
+         "target_class": [[1, 1], [1, 3], [1, 2], [1, 2]]}
+    assert tables.steps_to_threshold(h, 3000.0, [1, 2]) == 256  # LR needed: LL and L-through do not count
+    assert tables.steps_to_threshold(h, 3000.0, [2, 2]) is None
+    assert tables.steps_to_threshold(h, 3000.0) == 0
+
+
+def test_every_ours_variant_gets_its_own_letters():
+    fast = tables.Cell(np.full(5, 40_000.0) + np.arange(5), 5, 300_000)
+    never = tables.Cell(np.full(5, 300_000.0), 0, 300_000)
+    cells = {"ours-reward": fast, "ours-forward": never, "bss": never, "finetune": fast}
+    assert tables.significance(cells, "ours-reward") == "b"
+    assert tables.significance(cells, "ours-forward") == ""
