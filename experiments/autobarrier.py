@@ -13,7 +13,8 @@ Counting: a run's record is phase A's history up to the relaxed policy, then pha
 steps, cut at the budget — so steps-to-threshold counts every training step from the source on, as for the other
 methods. Phase B's program runs the full budget (its tail past ``budget − r`` is discarded): simple, at the
 price of compute. A run whose relaxed stage does not converge in phase A, or for which Algorithm 2 finds no
-separating set, keeps phase A's record with the reason in ``failure_reason`` and counts as the budget.
+separating set, stops there: it keeps phase A's record, with the reason in ``stopped``, and counts as the budget
+unless its target evaluation already succeeded during phase A.
 """
 
 from __future__ import annotations
@@ -159,7 +160,10 @@ def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, m
 
 
 def _fail(rec: dict, p: Pending, why: str, budget: int) -> dict:
-    return {**rec, "run_id": p.run_id, "failed": True, "failure_reason": why, "solved_at": None, "budget": budget}
+    """Phase A's record as the run's: it stopped there (``stopped`` says why). Not a numerical failure: a target
+    evaluation that already succeeded during the relax phase counts; otherwise the run counts as the budget."""
+    return {**rec, "run_id": p.run_id, "stopped": why, "budget": budget,
+            "solved_at": tables.steps_to_threshold(rec["history"], rec["threshold"], rec.get("target_class"))}
 
 
 def _join(rec_a: dict, rec_b: dict, j: int, r: int, budget: int) -> dict:

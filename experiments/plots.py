@@ -38,9 +38,8 @@ def learning_curves(records: list[dict], methods: list[str], sizes: list, thresh
             runs = [r for r in records if r["method"] == m and column_of(r) == size]
             if not runs:
                 continue
-            steps = np.asarray(runs[0]["history"]["steps"]) / 1000
-            rets = np.asarray([[-np.inf if v is None else v for v in r["history"]["target_return"]] for r in runs])
-            best = np.clip(np.maximum.accumulate(rets, axis=1), *ylim)
+            steps = np.asarray(max((r["history"]["steps"] for r in runs), key=len)) / 1000
+            best = np.clip(np.stack([_best_so_far(r["history"], steps * 1000) for r in runs]), *ylim)
             mean, std = best.mean(0), best.std(0)
             top.plot(steps, mean, color=COLORS.get(m), label=LABELS.get(m, m), lw=1.2)
             top.fill_between(steps, mean - std, mean + std, color=COLORS.get(m), alpha=0.12, lw=0)
@@ -63,6 +62,15 @@ def learning_curves(records: list[dict], methods: list[str], sizes: list, thresh
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _best_so_far(history: dict, grid: np.ndarray) -> np.ndarray:
+    """Best target return at or before each step count of ``grid`` (runs may have different lengths, e.g. the
+    two-phase auto-barrier runs); −inf before the first evaluation."""
+    rets = np.asarray([-np.inf if v is None else v for v in history["target_return"]], float)
+    best = np.maximum.accumulate(rets)
+    idx = np.searchsorted(np.asarray(history["steps"]), grid, side="right") - 1
+    return np.where(idx >= 0, best[np.clip(idx, 0, len(best) - 1)], -np.inf)
 
 
 TRAJ_STYLE = {"initial": ("source", "tab:blue", "-"), "stage_0_end": ("relaxed", "tab:orange", "--"),
@@ -129,7 +137,9 @@ def nav2_trajectories(records: list[dict], columns: list, path: Path, methods: l
     world(axes[0][0], "sources (4 classes)")
     colors = {"LL": "tab:blue", "LR": "tab:orange", "RL": "tab:green", "RR": "tab:purple"}
     for cls, color in colors.items():
-        rec = next((r for r in records if r.get("source_class") == cls and "trajectories" in r), None)
+        # the source is the initial policy of methods that start from it unchanged (not Random, not PNN's new heads)
+        rec = next((r for r in records if r.get("source_class") == cls and "trajectories" in r
+                    and (r["method"] in ("finetune", "l2sp", "bss") or is_ours(r["method"]))), None)
         if rec is not None:
             xy = np.asarray(rec["trajectories"]["initial"])
             if xy.size:

@@ -195,7 +195,7 @@ def run_table(args, tdef) -> dict:
             net = method.network if method.network.kind == "mlp" else ej.NetworkConfig()
             archs[repr(net)] = net
     src_keys = list(dict.fromkeys(tdef.source_key(c) for c in columns))
-    src_specs, source_of = {}, {}
+    src_specs, source_of, missing = {}, {}, {}
     src_base = ej.PPOConfig(**{**base.__dict__, "total_steps": src_budget})
     for arch_key, net in archs.items():
         trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
@@ -254,7 +254,12 @@ def run_table(args, tdef) -> dict:
                 calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
         for d, cands in by_digest.items():
             skey = cands[0]["key"]
-            chosen = sources.pick_source(cands, tdef.source_class_name(skey), require_class=not quick)
+            try:
+                chosen = sources.pick_source(cands, tdef.source_class_name(skey), require_class=not quick)
+            except RuntimeError as e:  # the other sources' columns go on; this one is reported, not run
+                missing[(arch_key, skey)] = str(e)
+                log(f"ERROR source {skey} ({net.hidden}): {e}; its columns are skipped for transfer methods")
+                continue
             meta = {"key": _tag(skey), "seed": chosen["seed"], "best_return": chosen["best_return"],
                     "check": chosen["check"], "class_ok": chosen["class_ok"], "digest": d,
                     "candidates": [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]}
@@ -290,6 +295,8 @@ def run_table(args, tdef) -> dict:
             target = tdef.target_task(env, col)
             success = threshold[tdef.success_task(col)] - margin
             src_arch = repr(method.network if method.network.kind == "mlp" else ej.NetworkConfig())
+            if method.from_source and (src_arch, tdef.source_key(col)) in missing:
+                continue
             src = source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
             plan = plans.get((col, m))
             tgt_code, src_code = (None, None) if args.return_only else tdef.class_codes(col)
@@ -352,6 +359,8 @@ def run_table(args, tdef) -> dict:
                  + " with the trajectory in the target homotopy class")
     md += (f"\n\nSuccess: {rule_text}. Thresholds ({'calibrated' if calibrate else 'paper'}): {thr_line}. "
            f"Budget {budget}; {seeds} seeds; failed or unconverged runs count as the budget.\n")
+    for (arch, skey), why in missing.items():
+        md += f"\nNo source for {skey} ({arch}): its transfer cells are empty. {why}\n"
     (out / "table.md").write_text(md)
     (out / "table.tex").write_text(tables.latex(table, methods, cols, caption=tdef.title, **fmt))
     print(md, flush=True)
@@ -361,7 +370,8 @@ def run_table(args, tdef) -> dict:
     wall = time.perf_counter() - t_start
     summary = {"table": tdef.name, "columns": cols, "methods": methods, "seeds": seeds, "budget": budget,
                "thresholds": threshold, "wall_time_s": wall, "n_records": len(records), "figures": figures,
-               "devices": jax.device_count(), "argv": {k: v for k, v in vars(args).items() if k != "columns"}}
+               "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in missing.items()},
+               "argv": {k: v for k, v in vars(args).items() if k != "columns"}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     log(f"== done in {wall:.0f}s: {out / 'table.md'}, {out / 'results.jsonl'}")
     return summary

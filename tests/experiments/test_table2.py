@@ -49,7 +49,8 @@ def test_quick_nav2_sweep_runs_every_method(tmp_path):
     ours = {r["method"]: r for r in rows}
     assert len(ours["ours-forward"]["stage_thresholds"]) == 17 and len(ours["ours-reward"]["stage_thresholds"]) == 8
     # with 512 steps the relaxed stage cannot converge: auto-barrier stops in its first phase and says why
-    assert "relaxed stage did not converge" in ours["ours-auto-barrier"]["failure_reason"]
+    assert "relaxed stage did not converge" in ours["ours-auto-barrier"]["stopped"]
+    assert ours["ours-auto-barrier"]["budget"] == 512 and ours["ours-auto-barrier"]["failed"] is False
     table = Path(summary["figures"][0]).parent / "table.md"
     text = table.read_text()
     assert "| Ours: barrier (forward) |" in text and "48.1 ± 13.2 ^plbf" in text

@@ -71,3 +71,18 @@ def test_every_ours_variant_gets_its_own_letters():
     cells = {"ours-reward": fast, "ours-forward": never, "bss": never, "finetune": fast}
     assert tables.significance(cells, "ours-reward") == "b"
     assert tables.significance(cells, "ours-forward") == ""
+
+
+def test_learning_curves_accept_runs_of_different_lengths(tmp_path):
+    from experiments import plots
+
+    long = _record("ours", [0.0, 10.0, 5.0, 30.0, 20.0])
+    short = _record("ours", [0.0, 40.0])  # e.g. a two-phase run cut at the budget
+    for r in (long, short):
+        r["column"] = "1"
+    np.testing.assert_array_equal(plots._best_so_far(long["history"], np.asarray([0, 128, 256, 384, 512])),
+                                  [0.0, 10.0, 10.0, 30.0, 30.0])
+    np.testing.assert_array_equal(plots._best_so_far(short["history"], np.asarray([0, 128, 512])), [0.0, 40.0, 40.0])
+    path = plots.learning_curves([long, short], ["ours"], ["1"], {"1": 60.0}, tmp_path / "c.png",
+                                 column_of=lambda r: r["column"])
+    assert path.stat().st_size > 5_000
