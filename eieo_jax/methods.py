@@ -94,6 +94,7 @@ def make_run(
     target_class=None,
     source_class=None,
     stage_budget: int = 0,
+    max_stages: int | None = None,
     **hp_overrides: float,
 ) -> Run:
     """Build the traced :class:`Run` of one method. Curriculum methods need ``curriculum`` (at most
@@ -101,7 +102,8 @@ def make_run(
     ``source_class``: homotopy-class codes (``envs.LEFT`` ...; one per barrier or a scalar for all) for the
     success and stage-convergence rules of :class:`~eieo_jax.ppo.Run`; None = no class requirement.
     ``stage_budget``: env steps after which a stuck reward-weight stage gets a midpoint stage inserted (0 = off;
-    needs free rows: ``trainer.config.n_stages`` larger than the curriculum)."""
+    needs free rows: ``trainer.config.n_stages`` larger than the curriculum). ``max_stages``: rows the table may
+    grow to (default: the program's ``n_stages``)."""
     method = get_method(method) if isinstance(method, str) else method
     if method.network != trainer.network.config:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
@@ -117,7 +119,8 @@ def make_run(
     codes = lambda c: jnp.broadcast_to(jnp.asarray(0 if c is None else c, jnp.int32), (n_bar,))  # noqa: E731
     return Run(init_params=params, anchor_params=params, curriculum=curriculum, target=target,
                target_threshold=jnp.asarray(target_threshold, jnp.float32), target_class=codes(target_class),
-               source_class=codes(source_class), hp=hp, stage_budget=jnp.asarray(stage_budget, jnp.int32))
+               source_class=codes(source_class), hp=hp, stage_budget=jnp.asarray(stage_budget, jnp.int32),
+               max_stages=jnp.asarray(trainer.config.n_stages if max_stages is None else max_stages, jnp.int32))
 
 
 def stack_runs(runs: list[Run]) -> Run:

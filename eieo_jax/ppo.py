@@ -169,6 +169,8 @@ class Run:
     stage_budget: i32[] — automatic reward-weight refinement (``--curriculum auto-reward``): when a stage
         ``k ≥ 1`` has trained this many env steps without converging and the table has a free row, a stage at the
         midpoint weight is inserted before it (:func:`insert_midpoint`) and training moves to it. 0 = off.
+    max_stages: i32[] — stages the table may grow to by insertion (also capped by the program's ``K`` rows), so a
+        run's refinement does not depend on which other runs share its program.
     """
 
     init_params: Any
@@ -180,6 +182,7 @@ class Run:
     source_class: jax.Array
     hp: Hyperparams
     stage_budget: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+    max_stages: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(1 << 30, jnp.int32))
 
 
 def insert_midpoint(curriculum: Curriculum, k: jax.Array) -> Curriculum:
@@ -237,7 +240,8 @@ class UpdateRecord:
 
     steps: env steps consumed after the update. stage: the stage trained on. stage_return: deterministic return
     under that stage (equals ``target.ret`` when ``K = 1``). advanced: the run moved to the next stage after this
-    update. inserted: a midpoint stage was inserted after this update (automatic refinement). target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation (mean over episodes for
+    update. inserted: a midpoint stage was inserted after this update (automatic refinement).
+    target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation (mean over episodes for
     floats, any/last for flags). losses: :class:`~eieo_jax.losses.LossTerms`. failed: the run has failed.
     """
 
@@ -483,7 +487,7 @@ class Trainer:
         # ---- automatic refinement: a stage over its step budget gets an easier stage inserted before it ----
         stuck = (run.stage_budget > 0) & (state.steps - state.stage_start >= run.stage_budget)
         insert = (may_advance & ~advanced & ~state.failed & stuck & (state.stage >= 1)
-                  & (cur.n_stages < self.config.n_stages))
+                  & (cur.n_stages < jnp.minimum(run.max_stages, self.config.n_stages)))
         if self.config.n_stages > 1:
             cur = jax.tree.map(lambda new, old: jnp.where(insert, new, old), insert_midpoint(cur, state.stage), cur)
         switched = advanced | insert

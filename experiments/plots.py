@@ -14,7 +14,8 @@ import numpy as np  # noqa: E402
 from experiments.tables import LABELS  # noqa: E402
 
 COLORS = {"ours": "tab:red", "ours-forward": "tab:red", "ours-backward": "darkred", "ours-reward": "tab:orange",
-          "ours-auto-reward": "gold", "ours-auto-barrier": "magenta", "pnn": "tab:purple", "l2sp": "tab:green", "bss": "tab:brown",
+          "ours-auto-reward": "gold", "ours-auto-barrier": "magenta",
+          "pnn": "tab:purple", "l2sp": "tab:green", "bss": "tab:brown",
           "finetune": "tab:blue", "random": "tab:gray", "entropy": "tab:olive", "deeper": "tab:cyan",
           "dropout": "tab:pink"}
 

@@ -8,9 +8,9 @@ checkpoint, verified by the homotopy oracle, cached with orbax) and success thre
 rule, calibrated from 3 from-scratch runs per task, cached; Table 2: the paper's 3000) — all of this phase in one
 vmapped program per network architecture; (2) the grid columns × methods × seeds, grouped by compiled program
 (the Ours variants; the other reference-MLP methods: Fine-tune, L²-SP, entropy, Random; BSS; PNN; deeper;
-dropout; Ours with Algorithm 2 in two phases), each group one vmapped jit run in chunks with progress and a checkpoint after every
-chunk; (3) one record per run appended to ``<out>/results.jsonl`` (a rerun skips finished runs), the
-Markdown/LaTeX table beside the paper's numbers, and PNG plots.
+dropout; Ours with Algorithm 2 in two phases), each group one vmapped jit run in chunks with progress and a
+checkpoint after every chunk; (3) one record per run appended to ``<out>/results.jsonl`` (a rerun skips
+finished runs), the Markdown/LaTeX table beside the paper's numbers, and PNG plots.
 
 Curricula (``--curriculum``): ``auto-reward`` and ``auto-barrier`` add the automatic Ours variants
 (``experiments.tabledef``) to the methods.
@@ -319,7 +319,8 @@ def run_table(args, tdef) -> dict:
                 run = ej.make_run(trainer, key, method, target, success,
                                   source_params=src.params if src else None, curriculum=cur,
                                   target_class=tgt_code, source_class=src_code,
-                                  stage_budget=plan.stage_budget if plan else 0)
+                                  stage_budget=plan.stage_budget if plan else 0,
+                                  max_stages=plan.rows if plan else None)
                 specs.append(RunSpec(rid, meta, key, run))
     skipped = len(set(wanted) & finished)
     if skipped:

@@ -13,8 +13,8 @@ same number of rows):
 * ``ours-forward`` / ``ours-backward`` — Table 2's barrier-set schedules growing the upper / the lower barrier
   first; ``ours-reward`` — the reward-weight schedule;
 * ``ours-auto-reward`` — relaxed stage, then the target at α = 1; a stage that has not converged within its
-  share of the budget gets a stage at the midpoint α inserted before it, inside the jit
-  (:func:`eieo_jax.ppo.insert_midpoint`);
+  share of the budget (budget / ``rows``) gets a stage at the midpoint α inserted before it, inside the jit
+  (:func:`eieo_jax.ppo.insert_midpoint`), while the table has fewer than ``rows`` stages;
 * ``ours-auto-barrier`` — relaxed stage, then Algorithm 2 (:mod:`eieo_jax.homotopy`) builds the barrier-set
   schedule from the source and the relaxed trajectories (two phases; see ``experiments.sweep``).
 """

@@ -21,7 +21,8 @@ from scipy import stats
 LETTERS = {"pnn": "p", "l2sp": "l", "bss": "b", "finetune": "f"}
 LABELS = {"ours": "Ours", "ours-forward": "Ours: barrier (forward)", "ours-backward": "Ours: barrier (backward)",
           "ours-reward": "Ours: reward", "ours-auto-reward": "Ours: auto-reward",
-          "ours-auto-barrier": "Ours: auto-barrier (Alg. 2)", "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
+          "ours-auto-barrier": "Ours: auto-barrier (Alg. 2)",
+          "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
           "random": "Random", "entropy": "Entropy", "deeper": "Deeper", "dropout": "Dropout"}
 LATEX_LABELS = {**LABELS, "l2sp": r"L$^2$-SP"}
 

@@ -286,11 +286,15 @@ def test_auto_reward_inserts_one_midpoint_stage_when_a_stage_is_stuck():
     cur = ej.curriculum.reward_weight(target, [1.0], [-math.inf, thr])
     run = ej.make_run(trainer, key, "ours", target, source_params=params, curriculum=cur, stage_budget=64,
                       learning_rate=0.0)
-    out = jax.jit(trainer.train)(key, run)
+    train = jax.jit(trainer.train)
+    out = train(key, run)
+    assert int(run.max_stages) == 3  # default: the program's rows
     np.testing.assert_array_equal(out.history.stage, [0, 0, 1, 1, 1, 2, 2, 2, 2])
     np.testing.assert_array_equal(np.nonzero(np.asarray(out.history.inserted))[0], [3])
     assert int(out.final.inserted) == 1 and int(out.final.curriculum.n_stages) == 3
     np.testing.assert_allclose(out.final.curriculum.stages.barrier_alpha[1:], [0.5, 1.0])
     np.testing.assert_array_equal(out.final.stage_start, 128)  # the last switch: into the α = 1 stage
-    off = jax.jit(trainer.train)(key, run.replace(stage_budget=jnp.asarray(0, jnp.int32)))
-    assert int(off.final.inserted) == 0 and np.all(np.asarray(off.history.stage)[2:] == 1)
+    no_room = run.replace(max_stages=jnp.asarray(2, jnp.int32))
+    for off in (run.replace(stage_budget=jnp.asarray(0, jnp.int32)), no_room):
+        out = train(key, off)  # refinement off, or no room to grow: the run stays at α = 1
+        assert int(out.final.inserted) == 0 and np.all(np.asarray(out.history.stage)[2:] == 1)
