@@ -52,12 +52,6 @@ class Pending:
     source_class: list | None
 
 
-def _cells(tdef) -> int:
-    from experiments import table1, table2
-
-    return table1.AUTO_BARRIER_CELLS if tdef.name == "nav1" else table2.AUTO_BARRIER_CELLS
-
-
 def _trajectory(env, trainer, params, env_params) -> Trajectory:
     _, traj = run_episode(env, trainer.deterministic_policy(params), jax.random.key(0), env_params, record=True)
     return traj
@@ -81,7 +75,7 @@ def schedule_for(env, target, source_traj, relaxed_traj, target_class, source_cl
 
 
 def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, max_batch: int) -> list[dict]:
-    env = tdef.make_env(cells=_cells(tdef))
+    env = tdef.make_env(cells=tdef.auto_barrier_cells)
     budget = base.total_steps
     n = pending[0].plan.n_stages
     relax_cfg = ej.PPOConfig(**{**base.__dict__, "n_stages": 2,

@@ -93,6 +93,7 @@ class Table1(TableDef):
     name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
     columns, seeds, budget, margin, calibrate = SIZES, SEEDS, BUDGET, THRESHOLD_MARGIN, True
     paper, paper_letters = PAPER, {("ours", c): v for c, v in PAPER_LETTERS.items()}
+    auto_barrier_cells = AUTO_BARRIER_CELLS
 
     def make_env(self, cells: int = 1):
         return envs.Navigation1(cells_per_side=cells)

@@ -74,6 +74,7 @@ class Table2(TableDef):
     columns, seeds, budget, margin, calibrate = PAIRS, SEEDS, BUDGET, 0.0, False
     paper, paper_letters = PAPER, PAPER_LETTERS
     paper_thresholds_note = "3000 for every task (the paper's rule)"
+    auto_barrier_cells = AUTO_BARRIER_CELLS
 
     def make_env(self, cells: int = 1):
         return envs.Navigation2(cells_per_barrier=cells)

@@ -63,6 +63,7 @@ class TableDef:
     paper: dict
     paper_letters: dict
     paper_thresholds_note: str = ""
+    auto_barrier_cells: int = 8  # barrier cells (per side / per barrier) of ours-auto-barrier's env
 
     def make_env(self, cells: int = 1) -> Any:
         raise NotImplementedError
