@@ -1,10 +1,10 @@
 """eieo-jax: Ease-In-Ease-Out fine-tuning and its baselines as one jitted, vmapped PPO."""
 
 from eieo_jax import curriculum
+from eieo_jax.curriculum import Curriculum, StageRule
 from eieo_jax.methods import METHODS, Method, get_method, make_run, stack_runs
 from eieo_jax.networks import NetworkConfig, make_network
 from eieo_jax.ppo import (
-    Curriculum,
     Hyperparams,
     PPOConfig,
     Run,
@@ -16,7 +16,7 @@ from eieo_jax.ppo import (
 )
 
 __all__ = [
-    "METHODS", "Curriculum", "Hyperparams", "Method", "NetworkConfig", "PPOConfig", "Run", "TrainOutput",
+    "METHODS", "Curriculum", "Hyperparams", "StageRule", "Method", "NetworkConfig", "PPOConfig", "Run", "TrainOutput",
     "TrainState", "Trainer", "UpdateRecord", "get_method", "make_network", "make_run", "make_train",
     "curriculum", "stack_runs",
 ]

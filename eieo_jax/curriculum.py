@@ -1,9 +1,23 @@
-"""Ease-In-Ease-Out curricula as tables of stages (DESIGN §4, PAPER "Method").
+"""Ease-In-Ease-Out curricula: stage tables, the stage rule, and the pure ``advance`` step (DESIGN §4).
 
-A curriculum is a :class:`~eieo_jax.ppo.Curriculum`: ``K`` rows of ``EnvParams`` — row 0 the relaxed task
-(barrier penalty removed, the barrier states kept), the last row the target task — and a convergence threshold
-per row. The trainer keeps the stage index in its state and gathers the row by traced indexing, so one compiled
-program serves every schedule with the same number of rows (pad shorter ones with :func:`pad`).
+A curriculum is a :class:`Curriculum`: ``K`` rows of ``EnvParams`` — row 0 the relaxed task (barrier penalty
+removed, the barrier states kept), the last row the target task — with a threshold and a step cap per row. The
+trainer keeps the stage index in its state and gathers the row by traced indexing, so one compiled program serves
+every schedule with the same number of rows (pad shorter ones with :func:`pad`).
+
+When a stage ends is decided by :func:`advance` from a :class:`StageProgress` (per-stage best, plateau and
+collapse counters) and the run's traced :class:`StageRule`. A non-target stage ends when
+
+* (a) its deterministic return reaches the row's threshold (``+inf`` = no threshold; the relaxed row has none by
+  default, intermediate rows may have one; only the target needs the target threshold), or
+* (b) it has plateaued: no gain above ``δ`` over the last ``W`` evaluations, or
+* (c) it has used its step cap (``Curriculum.caps``; 0 = none),
+
+and the next stage starts from the stage-best parameters. A return that stays below ``best − Δ`` for ``N``
+evaluations rolls the parameters back to the stage best (optional). The target stage never ends; success is
+decided separately, by the target evaluation. Three settings of the one mechanism (:meth:`StageRule.online`,
+:meth:`StageRule.threshold_only`, :meth:`StageRule.reference`) cover our default, the rule of earlier versions
+and the reference's fixed-steps protocol; they are traced, so they can share one compiled program.
 
 Builders validate the schedule on the host, before anything is traced, and raise ``ValueError`` naming the bad
 value:
@@ -21,10 +35,215 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
-from eieo_jax.ppo import Curriculum
+# ---- the stage table ------------------------------------------------------------------------------------------
 
 
+@struct.dataclass
+class Curriculum:
+    """A table of ``K`` stages (stage 0 the relaxed task, stage ``n_stages − 1`` the target).
+
+    stages: ``EnvParams`` whose leaves have a leading ``[K]`` axis.
+    thresholds: f[K] — deterministic-eval return at which a stage ends (rule (a)); ``+inf`` = none. The last
+        real row's is unused (the target stage never ends).
+    caps: i32[K] — env steps after which a stage ends (rule (c)); 0 = no cap.
+    n_stages: i32[] — real stages (≤ K); rows past it pad the table and are never reached.
+    """
+
+    stages: Any
+    thresholds: jax.Array
+    caps: jax.Array
+    n_stages: jax.Array
+
+    @classmethod
+    def single(cls, env_params: Any, threshold: float = float("inf")) -> "Curriculum":
+        """Train on one task (``K = 1``)."""
+        return cls(stages=jax.tree.map(lambda x: jnp.asarray(x)[None], env_params),
+                   thresholds=jnp.full((1,), threshold, jnp.float32), caps=jnp.zeros((1,), jnp.int32),
+                   n_stages=jnp.asarray(1, jnp.int32))
+
+    def row(self, k: jax.Array) -> Any:
+        """``EnvParams`` of stage ``k`` (traced index)."""
+        return jax.tree.map(lambda x: x[k], self.stages)
+
+    def with_caps(self, caps: Sequence[int] | int) -> "Curriculum":
+        """The table with step caps ``caps`` (one per row, or one for all; 0 = none)."""
+        k = self.thresholds.shape[0]
+        caps = np.broadcast_to(np.asarray(caps, np.int64), (k,))
+        if np.any(caps < 0):
+            raise ValueError(f"stage caps must be >= 0 (0 = no cap), got {caps.tolist()}")
+        return self.replace(caps=jnp.asarray(caps, jnp.int32))
+
+
+def insert_midpoint(curriculum: Curriculum, k: jax.Array) -> Curriculum:
+    """Insert a stage before row ``k`` (``k ≥ 1``) whose penalty weight is the midpoint of rows ``k − 1`` and
+    ``k`` (row 0, the relaxed task, counts as weight 0); rows ``k…`` shift down by one, the last row of the table
+    is dropped (callers insert only while ``n_stages < K``). The new row is row ``k`` with ``barrier_alpha``
+    replaced, and row ``k``'s threshold and cap. Pure and traceable (``k`` may be traced)."""
+    rows = curriculum.thresholds.shape[0]
+    idx = jnp.arange(rows)
+    src = jnp.where(idx <= k, idx, idx - 1)
+    stages = jax.tree.map(lambda x: x[src], curriculum.stages)
+    alpha = curriculum.stages.barrier_alpha
+    prev = jnp.where(k - 1 >= 1, alpha[jnp.maximum(k - 1, 0)], jnp.zeros((), alpha.dtype))
+    mid = (prev + alpha[k]) / 2
+    stages = stages.replace(barrier_alpha=jnp.where(idx == k, mid, stages.barrier_alpha))
+    return Curriculum(stages=stages, thresholds=curriculum.thresholds[src], caps=curriculum.caps[src],
+                      n_stages=curriculum.n_stages + 1)
+
+
+# ---- the stage rule -------------------------------------------------------------------------------------------
+
+#: why a stage ended (``UpdateRecord.end_reason``; 0 = it did not end at this evaluation)
+END_NONE, END_THRESHOLD, END_PLATEAU, END_CAP = 0, 1, 2, 3
+END_NAMES = ("", "threshold", "plateau", "cap")
+
+
+@struct.dataclass
+class StageRule:
+    """When a curriculum stage ends and what the next one starts from. Traced per run (every leaf an array), so
+    runs with different rules share one compiled program.
+
+    plateau_window: i32[] — ``W``: a stage has plateaued when ``W`` evaluations in a row brought no gain above
+        ``δ`` over the best return at the last gain (0 = no plateau rule).
+    plateau_delta: f32[] — ``δ`` as a fraction of ``scale``.
+    rollback_window: i32[] — ``N``: roll the parameters back to the stage best (fresh optimiser state) after
+        ``N`` evaluations in a row below ``best − Δ`` (0 = never).
+    rollback_drop: f32[] — ``Δ`` as a fraction of ``scale``.
+    from_best: bool[] — the next stage starts from the stage-best parameters (else from the last ones).
+    stage_class: bool[] — a non-target stage ends by threshold or plateau only once its evaluation has left the
+        source class (the rule of earlier versions; the reference never tested classes on stages).
+    scale: f32[] — return scale of ``δ`` and ``Δ`` (the sweep uses ``|target threshold|``: 3000 on Navigation 2,
+        ≈ 60 on Navigation 1), so one setting serves every table.
+    """
+
+    plateau_window: jax.Array
+    plateau_delta: jax.Array
+    rollback_window: jax.Array
+    rollback_drop: jax.Array
+    from_best: jax.Array
+    stage_class: jax.Array
+    scale: jax.Array
+
+    @classmethod
+    def make(cls, plateau_window: int = 0, plateau_delta: float = 0.0, rollback_window: int = 0,
+             rollback_drop: float = 0.0, from_best: bool = True, stage_class: bool = False,
+             scale: float = 1.0) -> "StageRule":
+        for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window)):
+            if int(v) < 0:
+                raise ValueError(f"StageRule.{name} must be >= 0 (0 = off), got {v}")
+        for name, v in (("plateau_delta", plateau_delta), ("rollback_drop", rollback_drop), ("scale", scale)):
+            if not float(v) >= 0:
+                raise ValueError(f"StageRule.{name} must be >= 0, got {v}")
+        i, f = (lambda v: jnp.asarray(v, jnp.int32)), (lambda v: jnp.asarray(v, jnp.float32))
+        return cls(plateau_window=i(plateau_window), plateau_delta=f(plateau_delta),
+                   rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
+                   from_best=jnp.asarray(from_best, bool), stage_class=jnp.asarray(stage_class, bool),
+                   scale=f(scale))
+
+    @classmethod
+    def online(cls, scale: float = 1.0, **overrides) -> "StageRule":
+        """Our default: threshold, plateau (``W`` = 20 evaluations, ``δ`` = 1 % of ``scale``) or cap; the next
+        stage starts from the stage best; rollback after 10 evaluations below ``best − 25 %·scale``.
+
+        Why these values (``experiments/stage_rule_probe.py``, committed results in
+        ``experiments/results/stage_rule_probe.md``): one update is 128 env steps, so ``W`` = 20 is 2 560 steps —
+        16 stages of Navigation 2 then cost ≥ 41 k steps, a seventh of its budget, while ``W`` = 5 ended relaxed
+        stages before the policy had left the source class's side; ``δ`` = 1 % of the threshold is below the
+        spread of one deterministic evaluation of a converged policy on both navigation tasks (so a plateau is
+        detected) and above PPO's drift; the rollback only fires on the large collapses the ±1e4–1e5 penalty
+        terms cause (a quarter of the threshold is 750 on Navigation 2, 15 on Navigation 1)."""
+        return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=10, rollback_drop=0.25,
+                                  scale=scale), **overrides})
+
+    @classmethod
+    def threshold_only(cls, **overrides) -> "StageRule":
+        """The rule of earlier versions: a stage ends only at its threshold, once it has left the source class;
+        the next stage starts from the last parameters (no plateau, no cap, no rollback)."""
+        return cls.make(**{**dict(from_best=False, stage_class=True), **overrides})
+
+    @classmethod
+    def reference(cls, **overrides) -> "StageRule":
+        """The reference's protocol (SPEC §1.3, §3.5): stages end only at their caps (fixed steps per stage; give
+        the table ``+inf`` thresholds) and the next starts from the stage best (our stand-in for ``find_best``,
+        which took the lowest-return checkpoint within 100 of the stage maximum — a choice that needs the stage's
+        future maximum)."""
+        return cls.make(**{**dict(from_best=True), **overrides})
+
+
+@struct.dataclass
+class StageProgress:
+    """Per-stage bookkeeping (scalars).
+
+    start: i32[] env steps at which the stage began. best_return: f32[] best evaluation of the stage so far,
+    best_step: i32[] its env steps. gain_ref: f32[] best return at the last gain above ``δ``; since_gain: i32[]
+    evaluations since. below: i32[] evaluations in a row below ``best − Δ``.
+    """
+
+    start: jax.Array
+    best_return: jax.Array
+    best_step: jax.Array
+    gain_ref: jax.Array
+    since_gain: jax.Array
+    below: jax.Array
+
+    @classmethod
+    def fresh(cls, steps: jax.Array) -> "StageProgress":
+        zero = jnp.zeros((), jnp.int32)
+        ninf = jnp.asarray(-jnp.inf, jnp.float32)
+        return cls(start=jnp.asarray(steps, jnp.int32), best_return=ninf, best_step=jnp.asarray(steps, jnp.int32),
+                   gain_ref=ninf, since_gain=zero, below=zero)
+
+
+@struct.dataclass
+class StageStep:
+    """What :func:`advance` decided after one evaluation.
+
+    progress: the updated :class:`StageProgress` (of the same stage; the caller starts a fresh one on an end).
+    improved: bool[] a new stage best (the caller copies the parameters). rollback: bool[] restore the stage best.
+    end_reason: i32[] ``END_*``: why the stage ends now (``END_NONE``: it goes on).
+    """
+
+    progress: StageProgress
+    improved: jax.Array
+    rollback: jax.Array
+    end_reason: jax.Array
+
+
+def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold: jax.Array, cap: jax.Array,
+            rule: StageRule, may_end: jax.Array, class_ok: jax.Array) -> StageStep:
+    """One evaluation of the current stage: update its best, plateau and collapse counters and decide whether it
+    ends. Pure and traceable; every argument may be traced.
+
+    ret: f32[] the stage's deterministic return after the update; steps: i32[] env steps consumed so far;
+    threshold: f32[] and cap: i32[] the row's; may_end: bool[] the stage may end (False for the target stage, the
+    evaluation before training and a failed run); class_ok: bool[] the evaluation has left the source class
+    (only consulted when ``rule.stage_class``).
+    """
+    ret = jnp.where(jnp.isfinite(ret), ret, -jnp.inf).astype(jnp.float32)
+    improved = ret > progress.best_return
+    best = jnp.maximum(progress.best_return, ret)
+    gain = ret > progress.gain_ref + rule.plateau_delta * rule.scale
+    since_gain = jnp.where(gain, 0, progress.since_gain + 1)
+    below = jnp.where(ret < best - rule.rollback_drop * rule.scale, progress.below + 1, 0)
+    rollback = (rule.rollback_window > 0) & (below >= rule.rollback_window)
+    progress = progress.replace(
+        best_return=best, best_step=jnp.where(improved, steps, progress.best_step),
+        gain_ref=jnp.where(gain, ret, progress.gain_ref), since_gain=since_gain,
+        below=jnp.where(rollback, 0, below))
+
+    class_ok = class_ok | ~rule.stage_class
+    by_threshold = (ret >= threshold) & class_ok
+    by_plateau = (rule.plateau_window > 0) & (since_gain >= rule.plateau_window) & class_ok
+    by_cap = (cap > 0) & (steps - progress.start >= cap)
+    reason = jnp.select([by_threshold, by_plateau, by_cap], [END_THRESHOLD, END_PLATEAU, END_CAP], END_NONE)
+    reason = jnp.where(may_end, reason, END_NONE).astype(jnp.int32)
+    return StageStep(progress=progress, improved=improved, rollback=rollback & (reason == END_NONE),
+                     end_reason=reason)
+
+
+# ---- builders -------------------------------------------------------------------------------------------------
 def relaxed(target: Any) -> Any:
     """The relaxed task: the target with every barrier cell's penalty off (never a zero-size barrier)."""
     return target.replace(barrier_mask=jnp.zeros_like(target.barrier_mask))
@@ -37,6 +256,7 @@ def _table(rows: Sequence[Any], thresholds: Sequence[float]) -> Curriculum:
     return Curriculum(
         stages=jax.tree.map(lambda *x: jnp.stack(x), *rows),
         thresholds=jnp.asarray(thresholds, jnp.float32),
+        caps=jnp.zeros((len(rows),), jnp.int32),
         n_stages=jnp.asarray(len(rows), jnp.int32),
     )
 
@@ -134,4 +354,4 @@ def pad(curriculum: Curriculum, n_rows: int) -> Curriculum:
         raise ValueError(f"curriculum has {k} stages, more than the {n_rows} rows of the program")
     idx = jnp.minimum(jnp.arange(n_rows), k - 1)
     return Curriculum(stages=jax.tree.map(lambda x: x[idx], curriculum.stages),
-                      thresholds=curriculum.thresholds[idx], n_stages=curriculum.n_stages)
+                      thresholds=curriculum.thresholds[idx], caps=curriculum.caps[idx], n_stages=curriculum.n_stages)

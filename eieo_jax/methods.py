@@ -15,7 +15,8 @@ import jax.numpy as jnp
 
 from eieo_jax.networks import NetworkConfig, pnn_from_source
 from eieo_jax import curriculum as curricula
-from eieo_jax.ppo import Curriculum, Hyperparams, Run, Trainer
+from eieo_jax.curriculum import Curriculum, StageRule
+from eieo_jax.ppo import Hyperparams, Run, Trainer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +96,7 @@ def make_run(
     source_class=None,
     stage_budget: int = 0,
     max_stages: int | None = None,
+    rule: StageRule | None = None,
     **hp_overrides: float,
 ) -> Run:
     """Build the traced :class:`Run` of one method. Curriculum methods need ``curriculum`` (at most
@@ -103,7 +105,9 @@ def make_run(
     success and stage-convergence rules of :class:`~eieo_jax.ppo.Run`; None = no class requirement.
     ``stage_budget``: env steps after which a stuck reward-weight stage gets a midpoint stage inserted (0 = off;
     needs free rows: ``trainer.config.n_stages`` larger than the curriculum). ``max_stages``: rows the table may
-    grow to (default: the program's ``n_stages``)."""
+    grow to (default: the program's ``n_stages``). ``rule``: the :class:`~eieo_jax.curriculum.StageRule`
+    (default :meth:`~eieo_jax.curriculum.StageRule.online` with ``|target_threshold|`` as the return scale when it
+    is finite)."""
     method = get_method(method) if isinstance(method, str) else method
     if method.network != trainer.network.config:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
@@ -115,12 +119,16 @@ def make_run(
         raise ValueError(f"method {method.name!r} trains on the target only; do not pass a curriculum")
     curriculum = curricula.pad(curriculum or curricula.single(target), trainer.config.n_stages)
     hp = Hyperparams.make(**{**method.hp, **hp_overrides})
+    if rule is None:
+        scale = abs(float(target_threshold)) if abs(float(target_threshold)) < float("inf") else 1.0
+        rule = StageRule.online(scale=max(scale, 1e-6))
     n_bar = trainer.env.n_barriers
     codes = lambda c: jnp.broadcast_to(jnp.asarray(0 if c is None else c, jnp.int32), (n_bar,))  # noqa: E731
     return Run(init_params=params, anchor_params=params, curriculum=curriculum, target=target,
                target_threshold=jnp.asarray(target_threshold, jnp.float32), target_class=codes(target_class),
                source_class=codes(source_class), hp=hp, stage_budget=jnp.asarray(stage_budget, jnp.int32),
-               max_stages=jnp.asarray(trainer.config.n_stages if max_stages is None else max_stages, jnp.int32))
+               max_stages=jnp.asarray(trainer.config.n_stages if max_stages is None else max_stages, jnp.int32),
+               rule=rule)
 
 
 def stack_runs(runs: list[Run]) -> Run:

@@ -18,8 +18,11 @@ passes over ``n_minibatches`` shuffled minibatches, per-minibatch advantage norm
 clipped value loss, global grad-norm clipping then Adam (eps 1e-5), unclipped sampled actions stored and
 clipped actions sent to the env, episode ends (time limits included) treated as terminal unless
 ``bootstrap_truncation``. After every update, a deterministic evaluation (``clip(mean)``) under the target task
-and, when ``K > 1``, under the current stage; a stage whose evaluation return reaches its threshold hands over
-to the next stage with a fresh optimiser state and freshly reset training envs (as a new ``learn()`` call did).
+and, when ``K > 1``, under the current stage; the run's :class:`~eieo_jax.curriculum.StageRule` decides from the
+stage evaluation (:func:`~eieo_jax.curriculum.advance`: threshold, plateau or step cap) when the stage ends; the
+next stage starts from the stage-best parameters with a fresh optimiser state and freshly reset training envs (as
+a new ``learn()`` call did). A collapse (return below the stage best by ``Δ`` for ``N`` evaluations) can roll
+the parameters back to the stage best.
 
 Counting (DESIGN §4): ``steps`` counts exactly the env steps consumed by training, from the initial parameters
 on, across all stages; evaluation steps are not counted. Per-update records are reduced scalars, so memory is
@@ -37,6 +40,7 @@ import optax
 from flax import struct
 
 from eieo_jax import losses
+from eieo_jax.curriculum import (END_NONE, Curriculum, StageProgress, StageRule, advance, insert_midpoint)
 from eieo_jax.networks import Network, NetworkConfig, make_network
 from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode
 
@@ -132,26 +136,6 @@ class Hyperparams:
 
 
 @struct.dataclass
-class Curriculum:
-    """A table of ``K`` stages (stage 0 the relaxed task, stage ``n_stages − 1`` the target).
-
-    stages: ``EnvParams`` whose leaves have a leading ``[K]`` axis.
-    thresholds: f[K] — deterministic-eval return at which a stage hands over to the next (the last is unused).
-    n_stages: i32[] — real stages (≤ K); rows past it pad the table and are never reached.
-    """
-
-    stages: Any
-    thresholds: jax.Array
-    n_stages: jax.Array
-
-    @classmethod
-    def single(cls, env_params: Any, threshold: float = float("inf")) -> "Curriculum":
-        """Train on one task (``K = 1``)."""
-        return cls(stages=jax.tree.map(lambda x: jnp.asarray(x)[None], env_params),
-                   thresholds=jnp.full((1,), threshold, jnp.float32), n_stages=jnp.asarray(1, jnp.int32))
-
-
-@struct.dataclass
 class Run:
     """Traced per-run settings (vmap over a batch of these).
 
@@ -171,6 +155,7 @@ class Run:
         midpoint weight is inserted before it (:func:`insert_midpoint`) and training moves to it. 0 = off.
     max_stages: i32[] — stages the table may grow to by insertion (also capped by the program's ``K`` rows), so a
         run's refinement does not depend on which other runs share its program.
+    rule: :class:`~eieo_jax.curriculum.StageRule` — when a stage ends, rollback, where the next stage starts.
     """
 
     init_params: Any
@@ -183,22 +168,7 @@ class Run:
     hp: Hyperparams
     stage_budget: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
     max_stages: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(1 << 30, jnp.int32))
-
-
-def insert_midpoint(curriculum: Curriculum, k: jax.Array) -> Curriculum:
-    """Insert a stage before row ``k`` (``k ≥ 1``) whose penalty weight is the midpoint of rows ``k − 1`` and
-    ``k`` (row 0, the relaxed task, counts as weight 0); rows ``k…`` shift down by one, the last row of the table
-    is dropped (callers insert only while ``n_stages < K``). The new row is row ``k`` with ``barrier_alpha``
-    replaced, and row ``k``'s threshold. Pure and traceable (``k`` may be traced)."""
-    rows = curriculum.thresholds.shape[0]
-    idx = jnp.arange(rows)
-    src = jnp.where(idx <= k, idx, idx - 1)
-    stages = jax.tree.map(lambda x: x[src], curriculum.stages)
-    alpha = curriculum.stages.barrier_alpha
-    prev = jnp.where(k - 1 >= 1, alpha[jnp.maximum(k - 1, 0)], jnp.zeros((), alpha.dtype))
-    mid = (prev + alpha[k]) / 2
-    stages = stages.replace(barrier_alpha=jnp.where(idx == k, mid, stages.barrier_alpha))
-    return Curriculum(stages=stages, thresholds=curriculum.thresholds[src], n_stages=curriculum.n_stages + 1)
+    rule: StageRule = dataclasses.field(default_factory=StageRule.online)
 
 
 # ---- state and outputs ----------------------------------------------------------------------------------------
@@ -212,10 +182,13 @@ class TrainState:
     key: PRNG key. stage: i32[] current curriculum stage. steps: i32[] env steps consumed. failed: bool[] a
     non-finite loss or gradient was met (updates stop). best_params, best_return: the best target evaluation so
     far and its params. solved_at: i32[] env steps at the first target evaluation ≥ threshold (−1: not yet).
-    stage_end_params: params with a leading ``[K]`` axis: row k holds the policy that completed stage k (the
+    progress: :class:`~eieo_jax.curriculum.StageProgress` of the current stage; stage_best_params: the params of
+    its best evaluation (where the next stage starts, and where a rollback returns to).
+    stage_end_params: params with a leading ``[K]`` axis: row k holds the policy stage k handed over (the
     initial params until then), e.g. the relaxed policy in row 0 — for trajectory plots.
-    curriculum: the run's stage table as trained (``run.curriculum`` plus any stage inserted by automatic
-    refinement). stage_start: i32[] env steps at which the current stage began. inserted: i32[] stages inserted.
+    stage_end_step: i32[K] env steps at which stage k ended (−1: not ended); stage_end_reason: i32[K] why
+    (``END_*`` of :mod:`eieo_jax.curriculum`). curriculum: the run's stage table as trained (``run.curriculum``
+    plus any stage inserted by automatic refinement). inserted: i32[] stages inserted. rollbacks: i32[].
     """
 
     params: Any
@@ -228,10 +201,14 @@ class TrainState:
     best_params: Any
     best_return: jax.Array
     solved_at: jax.Array
+    progress: StageProgress
+    stage_best_params: Any
     stage_end_params: Any
+    stage_end_step: jax.Array
+    stage_end_reason: jax.Array
     curriculum: Curriculum
-    stage_start: jax.Array
     inserted: jax.Array
+    rollbacks: jax.Array
 
 
 @struct.dataclass
@@ -239,16 +216,21 @@ class UpdateRecord:
     """Reduced metrics of one update (entry 0: the evaluation before any training).
 
     steps: env steps consumed after the update. stage: the stage trained on. stage_return: deterministic return
-    under that stage (equals ``target.ret`` when ``K = 1``). advanced: the run moved to the next stage after this
-    update. inserted: a midpoint stage was inserted after this update (automatic refinement).
-    target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation (mean over episodes for
-    floats, any/last for flags). losses: :class:`~eieo_jax.losses.LossTerms`. failed: the run has failed.
+    under that stage (equals ``target.ret`` when ``K = 1``). stage_class: i32[N_BARRIERS] its class.
+    advanced: the run moved to the next stage after this update; end_reason: why (``END_*``; 0 = it did not).
+    rolled_back: the params were restored to the stage best. inserted: a midpoint stage was inserted after this
+    update (automatic refinement). target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation
+    (mean over episodes for floats, any/last for flags). losses: :class:`~eieo_jax.losses.LossTerms`.
+    failed: the run has failed.
     """
 
     steps: jax.Array
     stage: jax.Array
     stage_return: jax.Array
+    stage_class: jax.Array
     advanced: jax.Array
+    end_reason: jax.Array
+    rolled_back: jax.Array
     inserted: jax.Array
     target: EpisodeSummary
     losses: losses.LossTerms
@@ -296,11 +278,11 @@ class Trainer:
     def init(self, key: jax.Array, run: Run) -> tuple[TrainState, UpdateRecord]:
         """Initial state and the record of the evaluation before any training (``steps = 0``)."""
         key, env_key, eval_key = jax.random.split(key, 3)
-        stage_params = self._stage_params(run.curriculum, jnp.zeros((), jnp.int32))
+        k = self.config.n_stages
         state = TrainState(
             params=run.init_params,
             opt_state=self._optimizer(run.hp).init(run.init_params),
-            env=self._reset_envs(env_key, stage_params),
+            env=self._reset_envs(env_key, run.curriculum.row(0)),
             key=key,
             stage=jnp.zeros((), jnp.int32),
             steps=jnp.zeros((), jnp.int32),
@@ -308,11 +290,14 @@ class Trainer:
             best_params=run.init_params,
             best_return=jnp.asarray(-jnp.inf, jnp.float32),
             solved_at=jnp.asarray(-1, jnp.int32),
-            stage_end_params=jax.tree.map(
-                lambda x: jnp.broadcast_to(x, (self.config.n_stages,) + x.shape), run.init_params),
+            progress=StageProgress.fresh(jnp.zeros((), jnp.int32)),
+            stage_best_params=run.init_params,
+            stage_end_params=jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), run.init_params),
+            stage_end_step=jnp.full((k,), -1, jnp.int32),
+            stage_end_reason=jnp.zeros((k,), jnp.int32),
             curriculum=run.curriculum,
-            stage_start=jnp.zeros((), jnp.int32),
             inserted=jnp.zeros((), jnp.int32),
+            rollbacks=jnp.zeros((), jnp.int32),
         )
         zero = jnp.zeros((), jnp.float32)
         no_losses = losses.LossTerms(*(zero,) * len(dataclasses.fields(losses.LossTerms)))
@@ -332,7 +317,7 @@ class Trainer:
         """One PPO update: collect, advantages, optimise, evaluate, maybe advance the stage."""
         cfg, hp = self.config, run.hp
         key, rollout_key, sgd_key, eval_key = jax.random.split(state.key, 4)
-        stage_params = self._stage_params(state.curriculum, state.stage)
+        stage_params = state.curriculum.row(state.stage)
 
         # ---- collect ----
         env_state, traj = self._collect(state.params, state.env, stage_params, rollout_key)
@@ -374,9 +359,6 @@ class Trainer:
         )
         return optax.chain(clip, optax.scale_by_adam(eps=self.config.adam_eps),
                            optax.scale_by_learning_rate(hp.learning_rate))
-
-    def _stage_params(self, curriculum: Curriculum, stage: jax.Array) -> Any:
-        return jax.tree.map(lambda x: x[stage], curriculum.stages)
 
     def _reset_envs(self, key: jax.Array, env_params: Any) -> State:
         keys = jax.random.split(key, self.config.n_envs)
@@ -469,54 +451,87 @@ class Trainer:
         )
 
     def _evaluate_and_advance(self, state: TrainState, run: Run, key, terms, may_advance: bool):
+        """Evaluate on the target (and the current stage), record, then apply the stage rule."""
         target_key, stage_key, reset_key = jax.random.split(key, 3)
-        cur = state.curriculum
         target = self.evaluate(state.params, run.target, target_key)
         if self.config.n_stages > 1:
-            stage_eval = self.evaluate(state.params, self._stage_params(cur, state.stage), stage_key)
+            stage_eval = self.evaluate(state.params, state.curriculum.row(state.stage), stage_key)
         else:
             stage_eval = target
-        stage_return = stage_eval.ret
+        state = self._track_target(state, run, target)
+        state, decision = self._stage_rule(state, run, stage_eval, reset_key, may_advance)
+        record = UpdateRecord(
+            steps=state.steps, stage=decision.stage, stage_return=stage_eval.ret,
+            stage_class=stage_eval.homotopy_class, advanced=decision.end_reason != END_NONE,
+            end_reason=decision.end_reason, rolled_back=decision.rollback, inserted=decision.inserted,
+            target=target, losses=terms, failed=state.failed)
+        return state, record
 
-        # ---- curriculum: move on when the stage's evaluation reaches its threshold ----
-        left_source = (jnp.all(run.source_class == 0)
-                       | jnp.any(stage_eval.homotopy_class != run.source_class))
-        last = cur.n_stages - 1
-        advanced = (may_advance & (state.stage < last) & ~state.failed & left_source
-                    & (stage_return >= cur.thresholds[state.stage]))
-        # ---- automatic refinement: a stage over its step budget gets an easier stage inserted before it ----
-        stuck = (run.stage_budget > 0) & (state.steps - state.stage_start >= run.stage_budget)
-        insert = (may_advance & ~advanced & ~state.failed & stuck & (state.stage >= 1)
-                  & (cur.n_stages < jnp.minimum(run.max_stages, self.config.n_stages)))
-        if self.config.n_stages > 1:
-            cur = jax.tree.map(lambda new, old: jnp.where(insert, new, old), insert_midpoint(cur, state.stage), cur)
-        switched = advanced | insert
-        stage = state.stage + advanced.astype(jnp.int32)
-        fresh_opt = self._optimizer(run.hp).init(state.params)
-        fresh_env = self._reset_envs(reset_key, self._stage_params(cur, stage))
-        switch = lambda new, old: jnp.where(switched, new, old)  # noqa: E731
-
+    def _track_target(self, state: TrainState, run: Run, target: EpisodeSummary) -> TrainState:
+        """Best target evaluation so far, and the first that meets the success rule (``solved_at``)."""
         improved = target.ret > state.best_return
         in_class = jnp.all((run.target_class == 0) | (target.homotopy_class == run.target_class))
         solved = (state.solved_at < 0) & (target.ret >= run.target_threshold) & in_class
-        record = UpdateRecord(steps=state.steps, stage=state.stage, stage_return=stage_return, advanced=advanced,
-                              inserted=insert, target=target, losses=terms, failed=state.failed)
-        state = state.replace(
-            stage=stage,
-            opt_state=jax.tree.map(switch, fresh_opt, state.opt_state),
-            env=jax.tree.map(switch, fresh_env, state.env),
-            best_params=jax.tree.map(lambda new, old: jnp.where(improved, new, old), state.params,
-                                     state.best_params),
+        return state.replace(
+            best_params=_select(improved, state.params, state.best_params),
             best_return=jnp.maximum(state.best_return, target.ret),
-            solved_at=jnp.where(solved, state.steps, state.solved_at),
-            stage_end_params=jax.tree.map(
-                lambda rows, p: rows.at[state.stage].set(jnp.where(advanced, p, rows[state.stage])),
-                state.stage_end_params, state.params),
+            solved_at=jnp.where(solved, state.steps, state.solved_at))
+
+    def _stage_rule(self, state: TrainState, run: Run, stage_eval: EpisodeSummary, key, may_advance: bool):
+        """Apply :func:`~eieo_jax.curriculum.advance` to the stage evaluation; on an end (or an inserted stage)
+        move on from the stage-best params with a fresh optimiser and fresh envs; on a collapse roll back."""
+        cur, k, rule = state.curriculum, state.stage, run.rule
+        last = cur.n_stages - 1
+        left_source = jnp.all(run.source_class == 0) | jnp.any(stage_eval.homotopy_class != run.source_class)
+        step = advance(state.progress, stage_eval.ret, state.steps, cur.thresholds[k], cur.caps[k], rule,
+                       may_end=jnp.asarray(may_advance) & (k < last) & ~state.failed, class_ok=left_source)
+        ended = step.end_reason != END_NONE
+        stage_best = _select(step.improved, state.params, state.stage_best_params)
+
+        # ---- automatic refinement: a stage over its step budget gets an easier stage inserted before it ----
+        stuck = (run.stage_budget > 0) & (state.steps - state.progress.start >= run.stage_budget)
+        insert = (jnp.asarray(may_advance) & ~ended & ~state.failed & stuck & (k >= 1)
+                  & (cur.n_stages < jnp.minimum(run.max_stages, self.config.n_stages)))
+        if self.config.n_stages > 1:
+            cur = _select(insert, insert_midpoint(cur, k), cur)
+        switched = ended | insert
+        new_stage = k + ended.astype(jnp.int32)
+        handover = _select(rule.from_best, stage_best, state.params)
+        params = _select(switched, handover, _select(step.rollback, stage_best, state.params))
+        reset_opt = switched | step.rollback
+        progress = _select(switched, StageProgress.fresh(state.steps), step.progress)
+        state = state.replace(
+            params=params,
+            opt_state=_select(reset_opt, self._optimizer(run.hp).init(params), state.opt_state),
+            env=_select(switched, self._reset_envs(key, cur.row(new_stage)), state.env),
+            stage=new_stage,
+            progress=progress,
+            stage_best_params=_select(switched, params, stage_best),
+            stage_end_params=jax.tree.map(lambda rows, p: rows.at[k].set(jnp.where(ended, p, rows[k])),
+                                          state.stage_end_params, handover),
+            stage_end_step=state.stage_end_step.at[k].set(jnp.where(ended, state.steps, state.stage_end_step[k])),
+            stage_end_reason=state.stage_end_reason.at[k].set(
+                jnp.where(ended, step.end_reason, state.stage_end_reason[k])),
             curriculum=cur,
-            stage_start=jnp.where(switched, state.steps, state.stage_start),
             inserted=state.inserted + insert.astype(jnp.int32),
+            rollbacks=state.rollbacks + step.rollback.astype(jnp.int32),
         )
-        return state, record
+        return state, _Decision(stage=k, end_reason=step.end_reason, rollback=step.rollback, inserted=insert)
+
+
+@struct.dataclass
+class _Decision:
+    """What the stage rule did after one evaluation (for the record)."""
+
+    stage: jax.Array
+    end_reason: jax.Array
+    rollback: jax.Array
+    inserted: jax.Array
+
+
+def _select(pred: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` where ``pred`` else ``old``, leaf by leaf (``pred`` a traced scalar)."""
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), new, old)
 
 
 def make_train(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:

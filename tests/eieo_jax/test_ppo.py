@@ -9,7 +9,7 @@ import pytest
 
 import eieo_jax as ej
 import envs
-from eieo_jax.ppo import Curriculum
+from eieo_jax.curriculum import Curriculum, StageRule
 
 ENV = envs.Navigation1()
 SMOKE = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=2, total_steps=128, n_stages=2)
@@ -25,7 +25,7 @@ def _curriculum(size, first_threshold):
     relaxed, full = _target(size).replace(barrier_mask=jnp.zeros(1, bool)), _target(size)
     return Curriculum(stages=jax.tree.map(lambda a, b: jnp.stack([a, b]), relaxed, full),
                       thresholds=jnp.asarray([first_threshold, math.inf], jnp.float32),
-                      n_stages=jnp.asarray(2, jnp.int32))
+                      caps=jnp.zeros(2, jnp.int32), n_stages=jnp.asarray(2, jnp.int32))
 
 
 def _mixed_runs(trainer, seed, size, **overrides):
@@ -233,9 +233,17 @@ def test_stage_switch_resets_the_optimiser_and_snapshots_the_stage_policy(mixed)
     ours = MIXED.index("ours")
     assert counts[ours] == (SMOKE.n_updates - 1) * per_update  # fresh Adam after the switch at update 1
     assert all(c == SMOKE.n_updates * per_update for i, c in enumerate(counts) if i != ours)
-    # row 0 of the snapshots is the policy that completed stage 0: trained for one update from the source
+    # row 0 of the snapshots is the policy stage 0 handed over: its best of the initial and the first evaluation
     row0 = jax.tree.map(lambda x: x[ours, 0], out.final.stage_end_params)
     init = jax.tree.map(lambda x: x[ours], runs.init_params)
+    same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(row0), jax.tree.leaves(init)))
+    r0, r1 = (float(out.history.stage_return[ours, i]) for i in (0, 1))
+    assert same == (r1 <= r0)
+    assert int(out.final.stage_end_step[ours, 0]) == SMOKE.batch_size
+    assert int(out.final.stage_end_reason[ours, 0]) == ej.curriculum.END_THRESHOLD
+    # the old rule hands over the last parameters: trained for one update from the source
+    last = train(keys, runs.replace(rule=jax.vmap(lambda _: StageRule.threshold_only())(jnp.arange(len(MIXED)))))
+    row0 = jax.tree.map(lambda x: x[ours, 0], last.final.stage_end_params)
     assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(row0), jax.tree.leaves(init)))
 
 
@@ -251,21 +259,25 @@ def test_class_requirements_for_success_and_stage_convergence(mixed):
     diff = train(keys, runs.replace(target_class=jnp.full((n, 1), other, jnp.int32)))
     assert int(same.final.solved_at[r]) == 0
     assert int(diff.final.solved_at[r]) != 0
-    # a stage converges only once its evaluation has left the source class
-    stage0_class = int(plain.history.target.homotopy_class[ours, 1, 0])
+    # with the old rule's class test, a stage converges only once its evaluation has left the source class;
+    # the default rule (like the reference) does not test classes on stages
+    stage0_class = int(plain.history.stage_class[ours, 1, 0])
     assert bool(plain.history.advanced[ours, 1])
-    stuck = train(keys, runs.replace(source_class=jnp.full((n, 1), stage0_class, jnp.int32)))
+    same_class = runs.replace(source_class=jnp.full((n, 1), stage0_class, jnp.int32))
+    assert bool(train(keys, same_class).history.advanced[ours, 1])
+    old = jax.vmap(lambda _: StageRule.threshold_only())(jnp.arange(n))
+    stuck = train(keys, same_class.replace(rule=old))
     assert not bool(stuck.history.advanced[ours, 1])
 
 
 def test_insert_midpoint_shifts_rows_and_halves_the_gap():
     target = _target(7.0)
     table = ej.curriculum.pad(ej.curriculum.reward_weight(target, [0.1, 1.0], [1.0, 2.0, 3.0]), 5)
-    mid = ej.ppo.insert_midpoint(table, jnp.asarray(2))
+    mid = ej.curriculum.insert_midpoint(table, jnp.asarray(2))
     np.testing.assert_allclose(mid.stages.barrier_alpha[1:4], [0.1, 0.55, 1.0], rtol=1e-6)
     np.testing.assert_array_equal(mid.thresholds[:4], [1.0, 2.0, 3.0, 3.0])
     assert int(mid.n_stages) == 4
-    first = ej.ppo.insert_midpoint(table, jnp.asarray(1))  # after the relaxed stage: half of the first weight
+    first = ej.curriculum.insert_midpoint(table, jnp.asarray(1))  # after the relaxed stage: half of the first weight
     np.testing.assert_allclose(first.stages.barrier_alpha[1:4], [0.05, 0.1, 1.0], rtol=1e-6)
     assert not bool(first.stages.barrier_mask[0].any()) and bool(first.stages.barrier_mask[1].all())
 
@@ -293,7 +305,7 @@ def test_auto_reward_inserts_one_midpoint_stage_when_a_stage_is_stuck():
     np.testing.assert_array_equal(np.nonzero(np.asarray(out.history.inserted))[0], [3])
     assert int(out.final.inserted) == 1 and int(out.final.curriculum.n_stages) == 3
     np.testing.assert_allclose(out.final.curriculum.stages.barrier_alpha[1:], [0.5, 1.0])
-    np.testing.assert_array_equal(out.final.stage_start, 128)  # the last switch: into the α = 1 stage
+    np.testing.assert_array_equal(out.final.progress.start, 128)  # the last switch: into the α = 1 stage
     no_room = run.replace(max_stages=jnp.asarray(2, jnp.int32))
     for off in (run.replace(stage_budget=jnp.asarray(0, jnp.int32)), no_room):
         out = train(key, off)  # refinement off, or no room to grow: the run stays at α = 1
