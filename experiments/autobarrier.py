@@ -32,7 +32,7 @@ import eieo_jax as ej
 from eieo_jax import curriculum, homotopy
 from envs.core import Trajectory, run_episode
 from experiments import tables
-from experiments.runner import Group, RunSpec, run_group
+from experiments.runner import Group, RunSpec, run_group, split_batches
 from experiments.store import load_pytree, save_pytree
 
 
@@ -50,6 +50,7 @@ class Pending:
     source: Any
     target_class: list | None
     source_class: list | None
+    rule: Any = None
 
 
 def _trajectory(env, trainer, params, env_params) -> Trajectory:
@@ -88,11 +89,11 @@ def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, m
     ckpt = Path(out) / "checkpoints" / f"auto-barrier-relax-{digest}"
     specs = []
     for p, target in zip(pending, targets):
-        thr = p.meta["stage_thresholds"]
-        cur = curriculum.reward_weight(target, [1.0], [thr[0], thr[-1]])
+        thr, caps = p.meta["stage_thresholds"], p.meta.get("stage_caps") or [0]
+        cur = curriculum.reward_weight(target, [1.0], [thr[0], thr[-1]]).with_caps(caps[0])
         specs.append(RunSpec(p.run_id + "/relax", p.meta, p.key, ej.make_run(
             relax_tr, p.key, "ours", target, p.success, source_params=p.source.params, curriculum=cur,
-            target_class=p.target_class, source_class=p.source_class)))
+            target_class=p.target_class, source_class=p.source_class, rule=p.rule)))
     like_params = jax.tree.map(lambda x: np.zeros((len(specs),) + x.shape, x.dtype), pending[0].source.params)
     if ckpt.with_suffix(".json").exists():
         records_a = json.loads(ckpt.with_suffix(".json").read_text())
@@ -128,9 +129,10 @@ def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, m
             done[p.run_id] = _fail(rec, p, str(e), budget)
             continue
         thr = p.meta["stage_thresholds"]
-        cur = curriculum.barrier_set(target, masks, [-np.inf] + list(thr[1:]))
+        caps = p.meta.get("stage_caps") or [0] * len(thr)
+        cur = curriculum.barrier_set(target, masks, [-np.inf] + list(thr[1:])).with_caps([0] + list(caps[1:]))
         run = ej.make_run(main_tr, p.key, "ours", target, p.success, source_params=params, curriculum=cur,
-                          target_class=p.target_class, source_class=p.source_class)
+                          target_class=p.target_class, source_class=p.source_class, rule=p.rule)
         run = run.replace(anchor_params=p.source.params)
         meta = {**p.meta, "relax_steps": r, "first_set": np.nonzero(first)[0].tolist(),
                 "schedule_sizes": [int(m.sum()) for m in masks]}
@@ -141,8 +143,6 @@ def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, m
 
     # ---- phase B: the barrier-set curriculum ----
     if specs_b:
-        from experiments.sweep import split_batches
-
         batches, size = split_batches(specs_b, max_batch, jax.device_count())
         for bi, batch in enumerate(batches):
             name = "auto-barrier" if len(batches) == 1 else f"auto-barrier-{bi + 1}of{len(batches)}"
@@ -167,8 +167,8 @@ def _join(rec_a: dict, rec_b: dict, j: int, r: int, budget: int) -> dict:
     keep = [k for k in range(1, len(hb["steps"])) if hb["steps"][k] + r <= budget]
     hist = {}
     for name in ha:
-        if name == "inserted":
-            hist[name] = []
+        if name in ("inserted", "rolled_back"):  # update indices: phase A's before j, phase B's shifted
+            hist[name] = [k for k in ha[name] if k <= j] + [j + 1 + keep.index(k) for k in hb[name] if k in keep]
             continue
         tail = [hb[name][k] for k in keep]
         if name == "steps":

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from eieo_jax.curriculum import END_NAMES
 from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
 from envs.core import run_episode
 from experiments.store import load_pytree, save_pytree
@@ -61,6 +62,17 @@ class GroupResult:
 
     final: TrainState
     records: list[dict]
+
+
+def split_batches(specs: list, max_batch: int, n_dev: int) -> tuple[list[list], int]:
+    """Split into the fewest batches of at most ``max_batch`` runs, all padded to one size (a multiple of
+    ``n_dev``) so they share one compiled program. Returns (batches, padded size)."""
+    n = len(specs)
+    if n == 0:
+        return [], 0
+    k = -(-n // max(1, max_batch))
+    size = -(-(-(-n // k)) // n_dev) * n_dev
+    return [specs[i:i + size] for i in range(0, n, size)], size
 
 
 def _chunk_size(n_updates: int, target: int) -> int:
@@ -202,6 +214,9 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
         "best_return": _finite(final.best_return[i]),
         "final_stage": int(final.stage[i]),
         "inserted_stages": int(final.inserted[i]),
+        "stage_end_steps": [int(x) for x in final.stage_end_step[i]],
+        "stage_end_reasons": [END_NAMES[int(x)] for x in final.stage_end_reason[i]],
+        "rollbacks": int(final.rollbacks[i]),
         "failed": failed,
         "failure_reason": failure,
         "wall_time_s": wall,
@@ -213,6 +228,8 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
             "stage": h.stage.tolist(),
             "stage_return": [_finite(x) for x in h.stage_return],
             "inserted": [int(k) for k in np.nonzero(np.asarray(h.inserted))[0]],
+            "end_reason": [int(x) for x in h.end_reason],
+            "rolled_back": [int(k) for k in np.nonzero(np.asarray(h.rolled_back))[0]],
         },
     }
     if trajectories is not None:

@@ -27,12 +27,14 @@ import sys
 import time
 import zlib
 from pathlib import Path
+from typing import Any
 
 from experiments.hostdevices import use_host_devices
 
 TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Left",
           "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)"}
 CURRICULA = ("auto-reward", "auto-barrier")
+PROTOCOLS = ("online", "threshold", "reference")
 DEFAULT_ARGS = ["nav1", "--sizes", "1", "7", "--seeds", "3", "--out", "results/default"]
 
 
@@ -58,6 +60,20 @@ def parse_args(argv):
     ap.add_argument("--cache-dir", default="results/cache", help="where sources and thresholds are cached")
     ap.add_argument("--paper-thresholds", action="store_true",
                     help="use the paper's thresholds instead of calibrating them (nav2 always does)")
+    ap.add_argument("--protocol", choices=PROTOCOLS, default="online",
+                    help="how curriculum stages end: online (default: threshold, plateau or cap; every step counted), "
+                         "threshold (every stage at its threshold only, earlier versions), reference (the paper's "
+                         "code: fixed steps per stage, counted afterwards; its table shows counted and spent steps)")
+    ap.add_argument("--plateau-window", type=int, default=None,
+                    help="online: evaluations without a gain that end a stage (default 20; 0 = off)")
+    ap.add_argument("--plateau-delta", type=float, default=None,
+                    help="online: a gain is above this fraction of |target threshold| (default 0.01)")
+    ap.add_argument("--stage-cap", type=float, default=0.25,
+                    help="online: a stage's step cap as a fraction of the budget (default 0.25; 0 = none)")
+    ap.add_argument("--rollback-window", type=int, default=None,
+                    help="online: evaluations below best − drop that roll back to the stage best (default 10; 0 = off)")
+    ap.add_argument("--rollback-drop", type=float, default=None,
+                    help="online: the drop as a fraction of |target threshold| (default 0.25)")
     ap.add_argument("--return-only", action="store_true",
                     help="the reference's literal rule: success and stage convergence by return alone (default also "
                          "requires the target homotopy class, and stages to have left the source class)")
@@ -79,19 +95,37 @@ def parse_args(argv):
     bad = sorted(set(args.methods or []) - set(tdef.all_methods))
     if bad:
         ap.error(f"table {args.table} has no method(s) {bad}; it has {list(tdef.all_methods)}")
-    given = args.sizes if args.table == "nav1" else args.pairs
-    other = args.pairs if args.table == "nav1" else args.sizes
-    if other:
-        ap.error(f"{'--pairs' if args.table == 'nav1' else '--sizes'} does not apply to table {args.table}")
+    flags = {"sizes": args.sizes, "pairs": args.pairs}
+    for flag, value in flags.items():
+        if value and flag != tdef.column_flag:
+            ap.error(f"--{flag} does not apply to table {args.table} (it takes --{tdef.column_flag})")
     try:
-        args.columns = _columns(tdef, given)
+        args.columns = _columns(tdef, flags[tdef.column_flag])
     except ValueError as e:
         ap.error(str(e))
     for name, value in (("seeds", args.seeds), ("budget", args.budget), ("source_budget", args.source_budget),
                         ("calibration_runs", args.calibration_runs), ("source_candidates", args.source_candidates),
-                        ("chunk", args.chunk), ("max_batch", args.max_batch)):
+                        ("chunk", args.chunk), ("max_batch", args.max_batch), ("devices", args.devices)):
         if value is not None and value < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    one_update = 128  # n_envs · n_steps of the reference PPO
+    for name, value in (("budget", args.budget), ("source_budget", args.source_budget)):
+        if value is not None and value < one_update:
+            ap.error(f"--{name.replace('_', '-')} = {value} is less than one PPO update ({one_update} env steps)")
+    for name in ("plateau_window", "rollback_window"):
+        if getattr(args, name) is not None and getattr(args, name) < 0:
+            ap.error(f"--{name.replace('_', '-')} must be >= 0 (0 = off), got {getattr(args, name)}")
+    for name in ("plateau_delta", "rollback_drop", "stage_cap"):
+        if getattr(args, name) is not None and not getattr(args, name) >= 0:
+            ap.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    out = Path(args.out or "results")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        ap.error(f"cannot write to the output directory {out}: {e.strerror or e}")
     return args
 
 
@@ -104,10 +138,8 @@ def table_def(name: str):
 def _columns(tdef, given) -> list:
     if not given:
         return list(tdef.columns)
-    if tdef.name == "nav2" and given in (["all"], ["table2"]):
-        from experiments import table2
-
-        return list(table2.PAIRS if given == ["all"] else table2.TABLE2_PAIRS)
+    if len(given) == 1 and given[0] in tdef.column_sets:
+        return list(tdef.column_sets[given[0]])
     cols = [tdef.parse_column(t) for t in given]
     return list(dict.fromkeys(cols))
 
@@ -119,27 +151,19 @@ def main(argv=None) -> dict:
     return run_table(args, table_def(args.table))
 
 
-def split_batches(specs: list, max_batch: int, n_dev: int) -> tuple[list[list], int]:
-    """Split into the fewest batches of at most ``max_batch`` runs, all padded to one size (a multiple of
-    ``n_dev``) so they share one compiled program. Returns (batches, padded size)."""
-    n = len(specs)
-    if n == 0:
-        return [], 0
-    k = -(-n // max(1, max_batch))
-    size = -(-(-(-n // k)) // n_dev) * n_dev
-    return [specs[i:i + size] for i in range(0, n, size)], size
-
-
 def _key(text: str):
     import jax
 
     return jax.random.key(zlib.crc32(text.encode()))
 
 
-def _group_of(method, base, n_stages):
-    """(group name, PPOConfig) of a method: one compiled program per architecture / loss set / env."""
+def _group_of(method, base, n_stages, budget=None):
+    """(group name, PPOConfig) of a method: one compiled program per architecture / loss set / env / budget."""
     import eieo_jax as ej
 
+    if budget is not None and budget != base.total_steps:
+        name, cfg = _group_of(method, base, n_stages)
+        return f"{name}-{budget // 1000}k", ej.PPOConfig(**{**cfg.__dict__, "total_steps": budget})
     if method.name == "bss":
         return "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
     if method.network != ej.NetworkConfig():
@@ -150,83 +174,149 @@ def _group_of(method, base, n_stages):
     return "mlp", base
 
 
-def run_table(args, tdef) -> dict:
-    import jax
-    import numpy as np
+@dataclasses.dataclass
+class Settings:
+    """The sweep's resolved options (CLI values with the table's and quick mode's defaults filled in)."""
 
-    import eieo_jax as ej
-    from experiments import autobarrier, plots, sources, tables
-    from experiments.runner import Group, RunSpec, run_group
-    from experiments.store import ResultStore
+    columns: list
+    methods: list
+    seeds: int
+    budget: int
+    src_budget: int
+    n_cal: int
+    n_src: int
+    chunk: int
+    calibrate: bool
+    out: Path
+    cache: Path
+    protocol: str
+    return_only: bool
+    rule: dict
+    stage_cap: float
+    max_batch: int
+    quick: bool
+    plots: bool
 
-    t_start = time.perf_counter()
+
+def resolve(args, tdef) -> Settings:
     quick = args.quick
-    columns = list(args.columns)
+    budget = args.budget or (512 if quick else tdef.budget)
     methods = list(args.methods or tdef.methods)
     methods += [f"ours-{c}" for c in args.curriculum if f"ours-{c}" not in methods]
-    seeds = args.seeds or (2 if quick else tdef.seeds)
-    budget = args.budget or (512 if quick else tdef.budget)
-    src_budget = args.source_budget or (budget if tdef.name == "nav1" or quick else 4 * budget)
-    n_cal = args.calibration_runs or (1 if quick else 3)
-    n_src = args.source_candidates or (1 if quick else (2 if tdef.name == "nav1" else 6))
-    chunk = args.chunk or (2 if quick else 100)
-    calibrate = tdef.calibrate and not args.paper_thresholds
-    out = Path(args.out or f"results/{tdef.name}{'-quick' if quick else ''}")
-    cache = Path(args.cache_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    logfile = (out / "sweep.log").open("a")
+    rule = {k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
+                              ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
+            if v is not None}
+    return Settings(
+        columns=list(args.columns), methods=methods, seeds=args.seeds or (2 if quick else tdef.seeds),
+        budget=budget,
+        src_budget=args.source_budget or (budget if tdef.source_budget_factor == 1 or quick
+                                          else tdef.source_budget_factor * budget),
+        n_cal=args.calibration_runs or (1 if quick else 3),
+        n_src=args.source_candidates or (1 if quick else tdef.source_candidates),
+        chunk=args.chunk or (2 if quick else 100), calibrate=tdef.calibrate and not args.paper_thresholds,
+        out=Path(args.out or f"results/{tdef.name}{'-' + args.protocol if args.protocol != 'online' else ''}"
+                 f"{'-quick' if quick else ''}"),
+        cache=Path(args.cache_dir), protocol=args.protocol, return_only=args.return_only, rule=rule,
+        stage_cap=args.stage_cap, max_batch=args.max_batch, quick=quick, plots=not args.no_plots)
+
+
+@dataclasses.dataclass
+class Prepared:
+    """Phase 1's results: the env, the base config, the source policies and the success thresholds."""
+
+    env: Any
+    base: Any
+    source_of: dict
+    missing: dict
+    threshold: dict
+
+
+def run_table(args, tdef) -> dict:
+    """The whole sweep of one table: :func:`prepare` (sources, thresholds), :func:`plan_grid`, :func:`run_grid`,
+    :func:`report`."""
+    t_start = time.perf_counter()
+    s = resolve(args, tdef)
+    s.out.mkdir(parents=True, exist_ok=True)
+    logfile = (s.out / "sweep.log").open("a")
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
         logfile.write(msg + "\n")
         logfile.flush()
 
-    env = tdef.make_env()
-    base = ej.PPOConfig(total_steps=budget, with_bss=False)
-    log(f"== sweep {tdef.name}: columns {[tdef.column_label(c) for c in columns]}, methods {methods}, {seeds} "
-        f"seeds, budget {budget}, {jax.device_count()} device(s), out {out}")
-    crash = {"left": args.crash_after_chunks}
+    import jax
 
-    # ---------------- phase 1: sources and thresholds ----------------
+    crash = {"left": args.crash_after_chunks}
+    log(f"== sweep {tdef.name} ({s.protocol} protocol): columns {[tdef.column_label(c) for c in s.columns]}, "
+        f"methods {s.methods}, {s.seeds} seeds, budget {s.budget}, {jax.device_count()} device(s), out {s.out}")
+    prep = prepare(s, tdef, log, crash)
+    plan = plan_grid(s, tdef, prep)
+    from experiments.store import ResultStore
+
+    store = ResultStore(s.out / "results.jsonl")
+    run_grid(s, tdef, plan, store, log, crash)
+    summary = report(s, tdef, prep, plan, store, vars(args))
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    log(f"== done in {summary['wall_time_s']:.0f}s: {s.out / 'table.md'}, {s.out / 'results.jsonl'}")
+    return summary
+
+
+def _arch_tag(net) -> str:
+    return f"{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}"
+
+
+def prepare(s: Settings, tdef, log, crash) -> Prepared:
+    """Phase 1: source policies per source task and architecture (cached) and the success thresholds (Table 1:
+    calibrated from ``n_cal`` from-scratch runs per task, cached; otherwise the paper's), one vmapped program
+    per architecture."""
+    import jax
+    import numpy as np
+
+    import eieo_jax as ej
+    from experiments import sources
+    from experiments.runner import Group, RunSpec, run_group
+
+    env = tdef.make_env()
+    base = ej.PPOConfig(total_steps=s.budget, with_bss=False)
     archs = {}
-    for m in methods:
+    for m in s.methods:
         method = ej.get_method(m)
         if method.from_source:
             net = method.network if method.network.kind == "mlp" else ej.NetworkConfig()
             archs[repr(net)] = net
-    src_keys = list(dict.fromkeys(tdef.source_key(c) for c in columns))
+    src_keys = list(dict.fromkeys(tdef.source_key(c) for c in s.columns))
     src_specs, source_of, missing = {}, {}, {}
-    src_base = ej.PPOConfig(**{**base.__dict__, "total_steps": src_budget})
+    src_base = ej.PPOConfig(**{**base.__dict__, "total_steps": s.src_budget})
     for arch_key, net in archs.items():
         trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
-        tag = f"{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}"
         for skey in src_keys:
-            d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), n_src)
+            d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), s.n_src)
             like = trainer.network.init(jax.random.key(0), env.obs_size)
-            found = sources.load_source(cache / "sources" / d, like)
+            found = sources.load_source(s.cache / "sources" / d, like)
             if found is not None:
                 source_of[(arch_key, skey)] = found
                 log(f"source {skey} ({net.hidden}): cached {d} ({found.meta['check']})")
                 continue
             scratch = dataclasses.replace(ej.get_method("random"), network=net)
-            for c in range(n_src):
+            for c in range(s.n_src):
                 # the seed depends on the task and candidate only (the digest is for caching, not for seeding)
-                key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{tag}/c{c}")
+                key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{_arch_tag(net)}/c{c}")
                 src_specs.setdefault(arch_key, []).append(RunSpec(
                     f"source/{d}/c{c}", {"kind": "source", "key": skey, "seed": c, "digest": d}, key,
                     ej.make_run(trainer, key, scratch, tdef.source_task(env, skey))))
 
     cal_trainer = ej.make_train(env, src_base)
-    thr_tasks = tdef.threshold_tasks(columns, methods)
-    thr_digest = sources.digest(repr(env), repr(cal_trainer.config), "thresholds", tdef.name, n_cal)
-    thr_path = cache / "thresholds" / f"{thr_digest}.json"
-    calibrated = (sources.load_thresholds(thr_path) or {}) if calibrate else {}
+    thr_tasks = tdef.threshold_tasks(s.columns, s.methods)
+    thr_digest = sources.digest(repr(env), repr(cal_trainer.config), "thresholds", tdef.name, s.n_cal)
+    thr_path = s.cache / "thresholds" / f"{thr_digest}.json"
+    calibrated = (sources.load_thresholds(thr_path) or {}) if s.calibrate else {}
     cal_specs = []
-    if calibrate:
+    if s.calibrate:
         for name in thr_tasks:
             if name in calibrated:
                 continue
-            for c in range(n_cal):
+            for c in range(s.n_cal):
                 key = _key(f"calibration/{tdef.name}/{name}/c{c}")
                 cal_specs.append(RunSpec(f"calibration/{thr_digest}/{name}/c{c}",
                                          {"kind": "calibration", "task": name, "seed": c}, key,
@@ -238,9 +328,8 @@ def run_table(args, tdef) -> dict:
         if not specs:
             continue
         trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
-        tag = f"{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}"
-        result = run_group(Group(f"phase1-{tag}", trainer, specs), ckpt_dir=out / "checkpoints",
-                           chunk_updates=chunk, log=log, crash_after_chunks=crash, record_trajectories=False)
+        result = run_group(Group(f"phase1-{_arch_tag(net)}", trainer, specs), ckpt_dir=s.out / "checkpoints",
+                           chunk_updates=s.chunk, log=log, crash_after_chunks=crash, record_trajectories=False)
         by_digest = {}
         for i, spec in enumerate(specs):
             if spec.meta["kind"] == "source":
@@ -255,7 +344,7 @@ def run_table(args, tdef) -> dict:
         for d, cands in by_digest.items():
             skey = cands[0]["key"]
             try:
-                chosen = sources.pick_source(cands, tdef.source_class_name(skey), require_class=not quick)
+                chosen = sources.pick_source(cands, tdef.source_class_name(skey), require_class=not s.quick)
             except RuntimeError as e:  # the other sources' columns go on; this one is reported, not run
                 missing[(arch_key, skey)] = str(e)
                 log(f"ERROR source {skey} ({net.hidden}): {e}; its columns are skipped for transfer methods")
@@ -263,119 +352,206 @@ def run_table(args, tdef) -> dict:
             meta = {"key": _tag(skey), "seed": chosen["seed"], "best_return": chosen["best_return"],
                     "check": chosen["check"], "class_ok": chosen["class_ok"], "digest": d,
                     "candidates": [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]}
-            sources.save_source(cache / "sources" / d, chosen["params"], meta)
+            sources.save_source(s.cache / "sources" / d, chosen["params"], meta)
             source_of[(arch_key, skey)] = sources.Source(chosen["params"], meta)
             log(f"source {skey} ({net.hidden}): seed {chosen['seed']}, {chosen['check']}"
                 + ("" if chosen["class_ok"] else "  [NOT in the source class: quick mode only]"))
     if cal_specs:
         calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
         sources.save_thresholds(thr_path, calibrated)
-    threshold = {name: (calibrated[name] if calibrate else tdef.paper_threshold(name)) for name in thr_tasks}
-    margin = tdef.margin
-    log("thresholds" + (f" (success at −{margin:g})" if margin else "") + ": " + ", ".join(
-        f"{k} {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})" if calibrate and _has_paper(tdef, k) else "")
+    threshold = {name: (calibrated[name] if s.calibrate else tdef.paper_threshold(name)) for name in thr_tasks}
+    log("thresholds" + (f" (success at −{tdef.margin:g})" if tdef.margin else "") + ": " + ", ".join(
+        f"{k} {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})" if s.calibrate and _has_paper(tdef, k) else "")
         for k, v in threshold.items()))
+    return Prepared(env=env, base=base, source_of=source_of, missing=missing, threshold=threshold)
 
-    # ---------------- phase 2: the grid ----------------
-    store = ResultStore(out / "results.jsonl")
-    finished = store.finished()
-    plans = {(c, m): tdef.plan(c, m, budget, 0) for c in columns for m in methods if ej.get_method(m).curriculum}
-    n_stages = max([p.rows for (c, m), p in plans.items() if p.kind != "auto-barrier"] or [1])
-    rule = "return" if args.return_only else "return+class"
+
+@dataclasses.dataclass
+class GridPlan:
+    """Phase 2's runs: ``groups`` name → (trainer, specs) (one compiled program each), the auto-barrier runs
+    (two phases, planned later), and every run id the table wants."""
+
+    groups: dict
+    auto_specs: list
+    wanted: list
+
+
+def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
+    """A curriculum method's stage thresholds, caps, rule and budget under the sweep's protocol.
+
+    online: the relaxed stage has no threshold (it trains to a plateau), the other stages keep theirs; every
+    stage is capped at ``stage_cap × budget``; :meth:`~eieo_jax.curriculum.StageRule.online`.
+    threshold: every stage ends at its threshold only (earlier versions). reference: fixed steps per stage
+    (``tdef.reference_steps``), no thresholds, the run's budget is their sum. Returns
+    (thresholds, caps, rule, budget)."""
+    from eieo_jax.curriculum import StageRule
+
+    n = len(stage_thr)
+    scale = max(abs(success), 1e-6)
+    if s.protocol == "reference" and plan.kind == "auto-barrier":
+        raise ValueError("the reference protocol has no automatic barrier curriculum (the paper's code has none); "
+                         "drop --curriculum auto-barrier or use --protocol online")
+    if s.protocol == "reference":
+        caps = tdef.reference_steps(n)
+        return [float("inf")] * n, caps, StageRule.reference(scale=scale), int(sum(caps))
+    if s.protocol == "threshold":
+        return stage_thr, [0] * n, StageRule.threshold_only(stage_class=not s.return_only, scale=scale), s.budget
+    cap = max(128, int(s.stage_cap * s.budget) // 128 * 128)
+    return ([float("inf")] + list(stage_thr[1:]), [cap] * n, StageRule.online(scale=scale, **s.rule), s.budget)
+
+
+def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
+    """Every run of the grid columns × methods × seeds, grouped by compiled program."""
+    import eieo_jax as ej
+    from eieo_jax.curriculum import StageRule
+    from experiments import autobarrier, sources
+    from experiments.runner import RunSpec
+
+    env = tdef.make_env(reference=s.protocol == "reference")
+    plans = {(c, m): tdef.plan(c, m, s.budget, 0) for c in s.columns for m in s.methods
+             if ej.get_method(m).curriculum}
+    n_stages = max([p.rows for p in plans.values() if p.kind != "auto-barrier"] or [1])
+    rule_name = "return" if s.return_only else "return+class"
     groups: dict[str, tuple] = {}
-    auto_specs = []
-    wanted = []
-    for m in methods:
+    auto_specs, wanted = [], []
+    for m in s.methods:
         method = ej.get_method(m)
-        gname, cfg = _group_of(method, base, n_stages)
-        if gname not in groups:
-            groups[gname] = (ej.make_train(env, cfg), [])
-        trainer, specs = groups[gname]
-        for col in columns:
+        for col in s.columns:
             target = tdef.target_task(env, col)
-            success = threshold[tdef.success_task(col)] - margin
+            success = prep.threshold[tdef.success_task(col)] - tdef.margin
             src_arch = repr(method.network if method.network.kind == "mlp" else ej.NetworkConfig())
-            if method.from_source and (src_arch, tdef.source_key(col)) in missing:
+            if method.from_source and (src_arch, tdef.source_key(col)) in prep.missing:
                 continue
-            src = source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
+            src = prep.source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
             plan = plans.get((col, m))
-            tgt_code, src_code = (None, None) if args.return_only else tdef.class_codes(col)
-            stage_thr = [threshold[n] - margin for n in plan.threshold_names] if plan else None
-            setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule,
-                                     plan)
-            for seed in range(seeds):
+            tgt_code, src_code = (None, None) if s.return_only else tdef.class_codes(col)
+            budget, rule, caps = s.budget, StageRule.online(scale=max(abs(success), 1e-6), **s.rule), None
+            stage_thr, count_thr = None, [success]
+            if plan:
+                count_thr = [prep.threshold[n] - tdef.margin for n in plan.threshold_names]
+                stage_thr, caps, rule, budget = stage_protocol(s, tdef, plan, count_thr, success)
+            gname, cfg = _group_of(method, prep.base, n_stages, budget)
+            if gname not in groups:
+                groups[gname] = (ej.make_train(env, cfg), [])
+            trainer, specs = groups[gname]
+            setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule_name,
+                                     plan, s.protocol, caps, jax_tree_text(rule))
+            for seed in range(s.seeds):
                 rid = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
                 key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
                 meta = {"table": tdef.name, **tdef.describe_column(col), "column": _tag(col), "method": m,
-                        "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule,
-                        "stage_thresholds": stage_thr, "source": src.meta["digest"] if src else None,
+                        "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule_name,
+                        "protocol": s.protocol, "stage_thresholds": stage_thr, "stage_caps": caps,
+                        "count_thresholds": count_thr,
+                        "stage_rule": jax_tree_dict(rule), "source": src.meta["digest"] if src else None,
                         "curriculum": dataclasses.asdict(plan) if plan else None}
                 if plan and plan.kind == "auto-barrier":
                     auto_specs.append(autobarrier.Pending(rid, meta, key, col, plan, target, success, src,
-                                                          tgt_code, src_code))
+                                                          tgt_code, src_code, rule))
                     continue
-                cur = _curriculum(plan, target, stage_thr) if plan else None
+                cur = None
+                if plan:
+                    cur = tdef.stage_rows(_curriculum(plan, target, stage_thr).with_caps(caps), col, plan,
+                                          reference=s.protocol == "reference")
                 run = ej.make_run(trainer, key, method, target, success,
                                   source_params=src.params if src else None, curriculum=cur,
                                   target_class=tgt_code, source_class=src_code,
                                   stage_budget=plan.stage_budget if plan else 0,
-                                  max_stages=plan.rows if plan else None)
+                                  max_stages=plan.rows if plan else None, rule=rule)
                 specs.append(RunSpec(rid, meta, key, run))
-    skipped = len(set(wanted) & finished)
+    return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted)
+
+
+def jax_tree_dict(tree) -> dict:
+    """A flax struct of scalars as a JSON-able dict (for records and digests)."""
+    return {f.name: getattr(tree, f.name).item() for f in dataclasses.fields(tree)}
+
+
+def jax_tree_text(tree) -> str:
+    return json.dumps(jax_tree_dict(tree), sort_keys=True)
+
+
+def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash) -> None:
+    """Run every group in fixed batches (finished runs skipped, records appended after each batch)."""
+    import jax
+
+    from experiments import autobarrier
+    from experiments.runner import Group, run_group, split_batches
+
+    finished = store.finished()
+    skipped = len(set(plan.wanted) & finished)
     if skipped:
-        log(f"resuming: {skipped} of {len(wanted)} runs already recorded in {store.path}")
+        log(f"resuming: {skipped} of {len(plan.wanted)} runs already recorded in {store.path}")
     n_dev = jax.device_count()
-    for gname, (trainer, specs) in groups.items():
+    for gname, (trainer, specs) in plan.groups.items():
         # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
         # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
-        batches, size = split_batches(specs, args.max_batch, n_dev)
+        batches, size = split_batches(specs, s.max_batch, n_dev)
         for i, batch in enumerate(batches):
-            if all(s.run_id in finished for s in batch):
+            if all(sp.run_id in finished for sp in batch):
                 continue
             name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
-            records = run_group(Group(name, trainer, batch), ckpt_dir=out / "checkpoints", chunk_updates=chunk,
+            records = run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
                                 log=log, crash_after_chunks=crash, pad_to=size).records
             store.append([r for r in records if r["run_id"] not in finished])
-    if auto_specs and not all(p.run_id in finished for p in auto_specs):
-        records = autobarrier.run(tdef, auto_specs, base, out, chunk, log, crash, args.max_batch)
+    if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
+        import eieo_jax as ej
+
+        base = ej.PPOConfig(total_steps=s.budget, with_bss=False)
+        records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
         store.append([r for r in records if r["run_id"] not in finished])
 
-    # ---------------- outputs ----------------
-    wanted_set = set(wanted)
-    records = [r for r in store.load() if r["run_id"] in wanted_set]
-    table = tables.build(records, methods, [_tag(c) for c in columns], lambda r: r["column"],
-                         lambda r: r["threshold"])
-    label = {_tag(c): tdef.column_label(c) for c in columns}
-    paper = {m: {_tag(c): v for c, v in cols.items()} for m, cols in tdef.paper.items()}
+
+def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict) -> dict:
+    """The table (Markdown, LaTeX; the reference protocol adds counted vs spent steps), figures, summary."""
+    import jax
+
+    from experiments import plots, tables
+
+    wanted = set(plan.wanted)
+    records = [r for r in store.load() if r["run_id"] in wanted]
+    cols = [_tag(c) for c in s.columns]
+    table = tables.build(records, s.methods, cols, lambda r: r["column"], lambda r: r["threshold"])
+    label = {_tag(c): tdef.column_label(c) for c in s.columns}
+    paper = {m: {_tag(c): v for c, v in by_col.items()} for m, by_col in tdef.paper.items()}
     letters = {(m, _tag(c)): v for (m, c), v in tdef.paper_letters.items()}
     fmt = dict(column_name=lambda c: label[c], paper=paper, paper_letters=letters)
-    cols = [_tag(c) for c in columns]
-    md = tables.markdown(table, methods, cols, title=tdef.title, **fmt)
+    md = tables.markdown(table, s.methods, cols, title=tdef.title, **fmt)
     thr_line = ", ".join(f"{k}: {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})"
-                                            if calibrate and _has_paper(tdef, k) else "")
-                         for k, v in threshold.items())
+                                            if s.calibrate and _has_paper(tdef, k) else "")
+                         for k, v in prep.threshold.items())
+    margin = tdef.margin
     rule_text = ("return ≥ threshold" + (f" − {margin:g}" if margin else "") + " (the reference's rule)"
-                 if args.return_only else "return ≥ threshold" + (f" − {margin:g}" if margin else "")
+                 if s.return_only else "return ≥ threshold" + (f" − {margin:g}" if margin else "")
                  + " with the trajectory in the target homotopy class")
-    md += (f"\n\nSuccess: {rule_text}. Thresholds ({'calibrated' if calibrate else 'paper'}): {thr_line}. "
-           f"Budget {budget}; {seeds} seeds; failed or unconverged runs count as the budget.\n")
-    for (arch, skey), why in missing.items():
+    md += (f"\n\nSuccess: {rule_text}, counting every env step spent (relaxed and every curriculum stage "
+           f"included). Thresholds ({'calibrated' if s.calibrate else 'paper'}): {thr_line}. Budget {s.budget}; "
+           f"{s.seeds} seeds; failed or unconverged runs count as the budget. Stage protocol: {s.protocol}"
+           f"{PROTOCOL_NOTES[s.protocol]}.\n")
+    md += tables.stage_summary_markdown(records, s.methods, cols, column_name=lambda c: label[c])
+    if s.protocol == "reference":
+        ref = tables.reference_counts(records, tdef.reference_margin)
+        md += tables.reference_markdown(ref, s.methods, cols, column_name=lambda c: label[c], paper=paper)
+    for (arch, skey), why in prep.missing.items():
         md += f"\nNo source for {skey} ({arch}): its transfer cells are empty. {why}\n"
-    (out / "table.md").write_text(md)
-    (out / "table.tex").write_text(tables.latex(table, methods, cols, caption=tdef.title, **fmt))
+    (s.out / "table.md").write_text(md)
+    (s.out / "table.tex").write_text(tables.latex(table, s.methods, cols, caption=tdef.title, **fmt))
     print(md, flush=True)
-    figures = []
-    if not args.no_plots:
-        figures += plots.table_figures(tdef, records, methods, columns, out)
-    wall = time.perf_counter() - t_start
-    summary = {"table": tdef.name, "columns": cols, "methods": methods, "seeds": seeds, "budget": budget,
-               "thresholds": threshold, "wall_time_s": wall, "n_records": len(records), "figures": figures,
-               "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in missing.items()},
-               "argv": {k: v for k, v in vars(args).items() if k != "columns"}}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    log(f"== done in {wall:.0f}s: {out / 'table.md'}, {out / 'results.jsonl'}")
-    return summary
+    figures = plots.table_figures(tdef, records, s.methods, s.columns, s.out) if s.plots else []
+    return {"table": tdef.name, "protocol": s.protocol, "columns": cols, "methods": s.methods, "seeds": s.seeds,
+            "budget": s.budget, "thresholds": prep.threshold, "n_records": len(records), "figures": figures,
+            "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in prep.missing.items()},
+            "cells": {m: {c: table[c][m].summary() for c in cols} for m in s.methods},
+            "argv": {k: (str(v) if isinstance(v, Path) else v) for k, v in argv.items() if k != "columns"}}
+
+
+PROTOCOL_NOTES = {
+    "online": " (a stage ends at its threshold — the relaxed stage has none —, at a plateau or at its cap, and the "
+              "next starts from the stage-best parameters; eieo_jax.curriculum)",
+    "threshold": " (every stage ends only at its threshold, as in earlier versions)",
+    "reference": " (fixed steps per stage as the reference's code; the steps it counted are in the second table)",
+}
 
 
 def _tag(column) -> str:

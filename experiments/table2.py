@@ -75,9 +75,26 @@ class Table2(TableDef):
     paper, paper_letters = PAPER, PAPER_LETTERS
     paper_thresholds_note = "3000 for every task (the paper's rule)"
     auto_barrier_cells = AUTO_BARRIER_CELLS
+    column_flag, column_sets = "pairs", {"all": PAIRS, "table2": TABLE2_PAIRS}
+    source_budget_factor, source_candidates = 4, 6
+    reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0  # SPEC §1.3, §3.5
 
-    def make_env(self, cells: int = 1):
-        return envs.Navigation2(cells_per_barrier=cells)
+    def make_env(self, cells: int = 1, reference: bool = False):
+        return envs.Navigation2(cells_per_barrier=cells, persist_pid=reference)
+
+    def stage_rows(self, cur, column, plan, reference: bool = False):
+        """The reference's reward-weight envs (SPEC §3.4) charge walls 0 and, for LL/RR targets, drop the goal
+        bonus — in every weighted stage; the relaxed stage and the target evaluation are the clean envs."""
+        if not (reference and plan.kind == "reward"):
+            return cur
+        import jax.numpy as jnp
+
+        rows = jnp.arange(cur.thresholds.shape[0]) >= 1
+        st = cur.stages
+        bonus = 0.0 if column[1] in ("LL", "RR") else 1.0
+        return cur.replace(stages=st.replace(
+            wall_penalty=jnp.where(rows, 0.0, st.wall_penalty).astype(st.wall_penalty.dtype),
+            goal_bonus=jnp.where(rows, st.goal_bonus * bonus, st.goal_bonus).astype(st.goal_bonus.dtype)))
 
     def parse_column(self, text):
         if text == "all":

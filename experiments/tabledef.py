@@ -64,9 +64,29 @@ class TableDef:
     paper_letters: dict
     paper_thresholds_note: str = ""
     auto_barrier_cells: int = 8  # barrier cells (per side / per barrier) of ours-auto-barrier's env
+    column_flag: str = "sizes"  # the CLI flag that picks columns (--sizes / --pairs)
+    column_sets: dict = {}  # named column lists for that flag (e.g. nav2 --pairs table2)
+    source_budget_factor: int = 1  # sources train for this many × the budget
+    source_candidates: int = 2  # source seeds per source task, the best kept
+    #: the reference protocol (``--protocol reference``, SPEC §1.3): fixed env steps of the relaxed stage and of
+    #: every later stage, and the counting rule's margin (first checkpoint with return > stage max − margin or
+    #: ≥ the stage's threshold)
+    reference_relax_steps: int = 0
+    reference_stage_steps: int = 0
+    reference_margin: float = 0.0
 
-    def make_env(self, cells: int = 1) -> Any:
+    def make_env(self, cells: int = 1, reference: bool = False) -> Any:
+        """The table's env; ``reference``: with the reference code's quirks that are env options (PID state
+        carried across training episodes)."""
         raise NotImplementedError
+
+    def reference_steps(self, n_stages: int) -> list[int]:
+        """Fixed steps per stage under the reference protocol (relaxed stage first)."""
+        return [self.reference_relax_steps] + [self.reference_stage_steps] * (n_stages - 1)
+
+    def stage_rows(self, cur, column, plan, reference: bool = False):
+        """Hook: adjust a curriculum's rows (e.g. the reference's bugs in its reward-weight envs)."""
+        return cur
 
     def parse_column(self, text: str) -> Hashable:
         raise NotImplementedError

@@ -65,6 +65,13 @@ class Cell:
         return f"{mean:.1f} ± {std:.1f}{sup} ({self.successes}/{self.n})"
 
 
+    def summary(self) -> dict:
+        """JSON-able summary (steps in thousands; failures count as the budget)."""
+        mean = float(self.scores.mean() / 1000) if self.n else None
+        std = float(self.scores.std(ddof=1) / 1000) if self.n > 1 else None
+        return {"n": self.n, "successes": self.successes, "mean_k": mean, "std_k": std, "text": self.text()}
+
+
 def _thousands(budget: int) -> str:
     """A budget in thousands of steps: ``300`` for 299 904 (whole updates), ``0.64`` for tiny test budgets."""
     k = budget / 1000
@@ -174,3 +181,99 @@ def latex(table: dict, methods: list[str], columns: list, column_name, paper=Non
 def mean_or_nan(values) -> float:
     values = [v for v in values if v is not None and math.isfinite(v)]
     return float(np.mean(values)) if values else float("nan")
+
+
+# ---- the curriculum's stages, and the reference's own counting ---------------------------------------------
+
+def stage_summary_markdown(records: list[dict], methods: list[str], columns: list, column_name) -> str:
+    """Per Ours variant and column: how far the runs got through their stages and why each stage ended."""
+    lines = []
+    for m in [m for m in methods if is_ours(m)]:
+        for c in columns:
+            rs = [r for r in records if r["method"] == m and r["column"] == c and r.get("stage_end_reasons")]
+            if not rs:
+                continue
+            n_st = [len(r["stage_thresholds"] or [0]) for r in rs]
+            reached = [r["final_stage"] for r in rs]
+            reasons = [x for r in rs for x in r["stage_end_reasons"] if x]
+            relax = [r["stage_end_steps"][0] for r in rs if r["stage_end_steps"][0] >= 0]
+            lines.append(f"| {LABELS.get(m, m)} | {column_name(c)} | "
+                         f"{np.mean(reached) + 1:.1f} of {np.mean(n_st):.0f} | "
+                         f"{sum(r['final_stage'] == n - 1 for r, n in zip(rs, n_st))}/{len(rs)} | "
+                         f"{reasons.count('threshold')} / {reasons.count('plateau')} / {reasons.count('cap')} | "
+                         f"{(np.mean(relax) / 1000 if relax else float('nan')):.1f} | "
+                         f"{np.mean([r.get('rollbacks', 0) for r in rs]):.1f} |")
+    if not lines:
+        return ""
+    head = ["", "**Ours' stages** (mean stage reached; runs in the target stage; stage ends by threshold / "
+                "plateau / cap, summed over runs; mean env steps ×1000 of the relaxed stage; rollbacks per run)", "",
+            "| method | column | stage reached | in target stage | ends T / P / C | relaxed stage | rollbacks |",
+            "|---|---|---|---|---|---|---|"]
+    return "\n".join(head + lines) + "\n"
+
+
+def reference_count(record: dict, margin: float) -> dict:
+    """The reference's after-the-fact count (``compute_iterations.py``, SPEC §1.3) of one run's history.
+
+    Per stage ``k`` (a run without a curriculum has one), among its evaluations within its fixed steps, the
+    steps since the stage began of the first one with return > (stage max − ``margin``) or ≥ the stage's
+    threshold (``record["count_thresholds"]``); summed over stages. Returns ``counted`` (that sum), ``spent``
+    (env steps consumed up to the last stage's counted checkpoint — every earlier stage in full), ``final_ok``
+    (the last stage reached its threshold) and ``stages_ok`` (stages whose maximum reached their threshold) of
+    ``n_stages``."""
+    h = record["history"]
+    steps, stage = np.asarray(h["steps"]), np.asarray(h["stage"])
+    rets = np.asarray([-np.inf if x is None else x for x in h["stage_return"]], float)
+    thr = record.get("count_thresholds") or [record["threshold"]]
+    caps = record.get("stage_caps") or [record["budget"]] * len(thr)
+    counted, start, stages_ok, final_ok, spent = 0, 0, 0, False, None
+    for k in range(len(thr)):
+        idx = np.nonzero(stage == k)[0]
+        if not idx.size:
+            break
+        in_stage = steps[idx] - start
+        keep = in_stage <= (caps[k] if caps[k] > 0 else np.inf)
+        idx, in_stage = idx[keep], in_stage[keep]
+        best = rets[idx].max()
+        ok = (rets[idx] > best - margin) | (rets[idx] >= thr[k])
+        first = int(in_stage[np.argmax(ok)])
+        counted += first
+        stages_ok += bool(best >= thr[k])
+        if k == len(thr) - 1:
+            final_ok, spent = bool(best >= thr[k]), start + first
+        start = int(steps[idx[-1]]) if k < len(thr) - 1 else start
+    return {"counted": counted, "spent": spent, "final_ok": final_ok, "stages_ok": stages_ok, "n_stages": len(thr)}
+
+
+def reference_counts(records: list[dict], margin: float) -> dict:
+    """``{(method, column): [reference_count, ...]}`` over the records."""
+    out: dict = {}
+    for r in records:
+        if not r.get("failed"):
+            out.setdefault((r["method"], r["column"]), []).append(reference_count(r, margin))
+    return out
+
+
+def reference_markdown(counts: dict, methods: list[str], columns: list, column_name, paper=None) -> str:
+    """The reference protocol's table: counted steps (its rule) beside the steps actually spent."""
+    def ms(xs):
+        xs = np.asarray(xs, float) / 1000
+        return f"{xs.mean():.1f} ± {xs.std(ddof=1) if len(xs) > 1 else 0.0:.1f}"
+
+    lines = ["", "**The reference's own count** (``--protocol reference``; SPEC §1.3): per stage the first checkpoint "
+             "within the margin of that stage's maximum or at its threshold, summed over stages (×1000 steps), "
+             "beside the env steps actually spent up to that checkpoint of the last stage, and how many runs' last "
+             "stage ever reached the threshold / how many stages did (mean).", "",
+             "| method | column | counted | paper | spent | last stage ≥ threshold | stages ≥ threshold |",
+             "|---|---|---|---|---|---|---|"]
+    for m in methods:
+        for c in columns:
+            cs = counts.get((m, c))
+            if not cs:
+                continue
+            pv = (paper or {}).get(m, {}).get(c, "–") if paper else "–"
+            ptxt = "> budget" if pv is None else pv if isinstance(pv, str) else f"{pv[0]:g} ± {pv[1]:g}"
+            lines.append(f"| {LABELS.get(m, m)} | {column_name(c)} | {ms([x['counted'] for x in cs])} | {ptxt} | "
+                         f"{ms([x['spent'] for x in cs])} | {sum(x['final_ok'] for x in cs)}/{len(cs)} | "
+                         f"{np.mean([x['stages_ok'] for x in cs]):.1f} of {cs[0]['n_stages']} |")
+    return "\n".join(lines) + "\n"

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import sweep
+from experiments import runner, sweep
 from experiments.runner import Interrupted
 
 ALL_METHODS = ["ours", "pnn", "l2sp", "bss", "finetune", "random", "entropy", "deeper", "dropout", "ours-auto-reward"]
@@ -101,9 +101,9 @@ def test_quickstart_notebook_executes(tmp_path):
 
 
 def test_split_batches_share_one_padded_size():
-    batches, size = sweep.split_batches(list(range(160)), 64, 2)
+    batches, size = runner.split_batches(list(range(160)), 64, 2)
     assert size == 54 and [len(b) for b in batches] == [54, 54, 52]
     assert sum(batches, []) == list(range(160))
-    batches, size = sweep.split_batches(list(range(5)), 64, 2)
+    batches, size = runner.split_batches(list(range(5)), 64, 2)
     assert size == 6 and [len(b) for b in batches] == [5]
-    assert sweep.split_batches([], 64, 2) == ([], 0)
+    assert runner.split_batches([], 64, 2) == ([], 0)
