@@ -171,6 +171,48 @@ def nav2_trajectories(records: list[dict], columns: list, path: Path, methods: l
     return path
 
 
+def stage_timelines(records: list[dict], methods: list[str], columns: list, path: Path, column_title=str,
+                    ylim=None) -> Path | None:
+    """One panel per Ours variant × column: for every run, its curriculum stage (top, step plot) and its stage
+    return (bottom) against env steps, so where runs stall, plateau or collapse can be seen."""
+    from experiments.tables import is_ours
+
+    ours = [m for m in methods if is_ours(m) and any(r["method"] == m for r in records)]
+    cols = [c for c in columns if any(r["column"] == c and is_ours(r["method"]) for r in records)]
+    if not ours or not cols:
+        return None
+    fig, axes = plt.subplots(2 * len(ours), len(cols), figsize=(4.2 * len(cols), 4.4 * len(ours)), squeeze=False,
+                             sharex="col", gridspec_kw={"height_ratios": [1, 1.4] * len(ours)})
+    cmap = plt.get_cmap("tab10")
+    for i, m in enumerate(ours):
+        for j, c in enumerate(cols):
+            ax_s, ax_r = axes[2 * i, j], axes[2 * i + 1, j]
+            runs = [r for r in records if r["method"] == m and r["column"] == c]
+            for k, r in enumerate(runs):
+                h = r["history"]
+                x = np.asarray(h["steps"]) / 1000
+                ax_s.step(x, np.asarray(h["stage"]) + 0.04 * k, where="post", color=cmap(k % 10), lw=1)
+                ret = np.asarray([np.nan if v is None else v for v in h["stage_return"]], float)
+                ax_r.plot(x, ret, color=cmap(k % 10), lw=0.6, alpha=0.8)
+                ends = [t for t, e in enumerate(h.get("end_reason", [])) if e]
+                ax_r.plot(x[ends], ret[ends], "o", ms=2.5, color=cmap(k % 10))
+                if r.get("solved_at") is not None:
+                    ax_s.axvline(r["solved_at"] / 1000, color=cmap(k % 10), ls=":", lw=0.8)
+            n_st = max(len(r.get("stage_thresholds") or [1]) for r in runs)
+            ax_s.set_ylim(-0.5, n_st - 0.5 + 0.04 * len(runs))
+            ax_s.set_title(f"{LABELS.get(m, m)} — {column_title(c)}", fontsize=9)
+            ax_s.set_ylabel("stage")
+            ax_r.set_ylabel("stage return")
+            if ylim:
+                ax_r.set_ylim(*ylim)
+            ax_r.set_xlabel("env steps ×1000 (dotted: solved)")
+    fig.suptitle("Ours: curriculum stage and stage return per run (dots: a stage ended)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def table_figures(tdef, records: list[dict], methods: list[str], columns: list, out: Path) -> list[str]:
     """The sweep's PNGs for a table: learning curves, and trajectories of Ours."""
     from experiments.tables import is_ours
@@ -184,6 +226,8 @@ def table_figures(tdef, records: list[dict], methods: list[str], columns: list, 
         figs.append(learning_curves(records, methods, [str(s) if not isinstance(s, float) else f"{s:g}"
                                                        for s in sizes], thr, out / "learning_curves.png",
                                     column_of=lambda r: r["column"], title=lambda c: f"barrier size {c}"))
+        figs.append(stage_timelines(records, methods, [str(c) for c in sizes], out / "stages.png",
+                                    column_title=lambda c: f"size {c}", ylim=(-100.0, 70.0)))
         if "ours" in methods:
             from experiments import table1
 
@@ -194,6 +238,8 @@ def table_figures(tdef, records: list[dict], methods: list[str], columns: list, 
         figs.append(learning_curves(records, methods, tags, thr, out / "learning_curves.png", ylim=(-2000.0, 5000.0),
                                     column_of=lambda r: r["column"], title=lambda c: c.replace("-", "→"),
                                     per_row=4))
+        figs.append(stage_timelines(records, methods, tags, out / "stages.png",
+                                    column_title=lambda c: c.replace("-", "→"), ylim=(-3000.0, 5000.0)))
         if any(is_ours(m) for m in methods):
             figs.append(nav2_trajectories(records, columns, out / "trajectories.png", methods))
-    return [str(f) for f in figs]
+    return [str(f) for f in figs if f is not None]

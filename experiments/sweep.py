@@ -118,15 +118,27 @@ def parse_args(argv):
     for name in ("plateau_delta", "rollback_drop", "stage_cap"):
         if getattr(args, name) is not None and not getattr(args, name) >= 0:
             ap.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
-    out = Path(args.out or "results")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as e:
-        ap.error(f"cannot write to the output directory {out}: {e.strerror or e}")
+    for flag, path in (("--out", args.out), ("--cache-dir", args.cache_dir)):
+        why = _unwritable(Path(path)) if path else None
+        if why:
+            ap.error(f"cannot write {flag} {path}: {why}")
     return args
+
+
+def _unwritable(path: Path) -> str | None:
+    """Why ``path`` cannot be made into a writable directory (None if it can), without creating anything."""
+    import os
+
+    if path.exists() and not path.is_dir():
+        return "it exists and is not a directory"
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"{probe} is not a directory"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"{probe} is not writable"
+    return None
 
 
 def table_def(name: str):

@@ -1,9 +1,11 @@
 """Curriculum tables: builders, validation before tracing, padding."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import eieo_jax as ej
 import envs
 from eieo_jax import curriculum
 
@@ -106,3 +108,70 @@ def test_barrier_widths_validation():
         curriculum.barrier_widths(target, [(9,)], [0.0] * 2)
     with pytest.raises(ValueError, match="between 0 and the target"):
         curriculum.barrier_widths(target, [(10, 9), (9, 9)], [0.0] * 3)
+
+
+# ---- the stage rule: advance() on hand-made evaluation sequences ----------------------------------------------
+
+from eieo_jax.curriculum import (END_CAP, END_NONE, END_PLATEAU, END_THRESHOLD, StageProgress, StageRule,  # noqa: E402
+                                 advance)
+
+_advance = jax.jit(advance)
+
+
+def _play(returns, rule, threshold=np.inf, cap=0, may_end=True, class_ok=True, steps_per_eval=128):
+    """Feed evaluations one by one; returns (end reasons, rollback flags, final progress)."""
+    prog = StageProgress.fresh(jnp.int32(0))
+    reasons, rollbacks = [], []
+    for i, r in enumerate(returns):
+        out = _advance(prog, jnp.float32(r), jnp.int32(i * steps_per_eval), jnp.float32(threshold),
+                       jnp.int32(cap), rule, jnp.asarray(may_end), jnp.asarray(class_ok))
+        prog = out.progress
+        reasons.append(int(out.end_reason))
+        rollbacks.append(bool(out.rollback))
+    return reasons, rollbacks, prog
+
+
+def test_plateau_ends_after_w_evaluations_without_a_gain_above_delta():
+    rule = StageRule.make(plateau_window=3, plateau_delta=0.01, scale=100.0)  # δ = 1
+    # gains of 5 then three evaluations within +1 of the best at the last gain -> plateau at the 3rd of them
+    reasons, _, prog = _play([0.0, 5.0, 5.5, 5.9, 5.2, 9.0], rule)
+    assert reasons == [END_NONE, END_NONE, END_NONE, END_NONE, END_PLATEAU, END_NONE]
+    assert float(prog.best_return) == 9.0 and int(prog.best_step) == 5 * 128
+    # a gain above δ resets the count
+    reasons, _, _ = _play([0.0, 0.5, 2.0, 2.5, 2.9, 2.95], rule)
+    assert reasons.index(END_PLATEAU) == 5
+
+
+def test_threshold_cap_and_may_end():
+    rule = StageRule.make(plateau_window=0)
+    assert _play([0.0, 1.0, 2.0], rule, threshold=2.0)[0] == [END_NONE, END_NONE, END_THRESHOLD]
+    assert _play([0.0, 1.0, 2.0], rule, cap=256)[0] == [END_NONE, END_NONE, END_CAP]  # steps 0, 128, 256
+    # threshold wins over cap; nothing ends where the stage may not (target stage, first evaluation)
+    assert _play([0.0, 3.0, 3.0], rule, threshold=2.0, cap=128)[0] == [END_NONE, END_THRESHOLD, END_THRESHOLD]
+    assert _play([0.0, 3.0, 3.0], rule, threshold=2.0, cap=128, may_end=False)[0] == [END_NONE] * 3
+
+
+def test_class_test_on_stages_is_an_option():
+    off, on = StageRule.make(), StageRule.make(stage_class=True, plateau_window=1)
+    assert _play([5.0], off, threshold=1.0, class_ok=False)[0] == [END_THRESHOLD]
+    assert _play([5.0, 5.0], on, threshold=1.0, class_ok=False, cap=128)[0] == [END_NONE, END_CAP]  # cap only
+
+
+def test_rollback_after_n_evaluations_below_best_minus_drop():
+    rule = StageRule.make(rollback_window=2, rollback_drop=0.1, scale=100.0)  # Δ = 10
+    _, rb, prog = _play([50.0, 45.0, 39.0, 30.0, 20.0, 10.0], rule)
+    assert rb == [False, False, False, True, False, True]  # 2 in a row below 40, counter restarts after one
+    assert float(prog.best_return) == 50.0
+    assert not any(_play([50.0, 30.0, 20.0], StageRule.make(rollback_drop=0.1, scale=100.0))[1])  # N = 0: off
+
+
+def test_rule_validation_and_presets():
+    with pytest.raises(ValueError, match="plateau_window"):
+        StageRule.make(plateau_window=-1)
+    with pytest.raises(ValueError, match="plateau_delta"):
+        StageRule.make(plateau_delta=-0.1)
+    old = StageRule.threshold_only()
+    assert int(old.plateau_window) == 0 and not bool(old.from_best) and bool(old.stage_class)
+    assert int(StageRule.online().plateau_window) > 0 and bool(StageRule.online().from_best)
+    with pytest.raises(ValueError, match="caps"):
+        ej.curriculum.single(ENV.default_params()).with_caps([-1])

@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from experiments import sweep, table2
@@ -55,3 +56,32 @@ def test_quick_nav2_sweep_runs_every_method(tmp_path):
     text = table.read_text()
     assert "| Ours: barrier (forward) |" in text and "48.1 ± 13.2 ^plbf" in text
     assert Path(summary["figures"][1]).stat().st_size > 10_000  # the trajectories figure
+
+
+def test_cli_rough_edges_are_one_line_errors(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for argv, words in ((["nav1", "--budget", "10"], "less than one PPO update"),
+                        (["nav1", "--devices", "0"], "--devices must be >= 1"),
+                        (["nav1", "--out", str(blocker / "out")], "not a directory"),
+                        (["nav1", "--plateau-window", "-1"], "--plateau-window must be >= 0"),
+                        (["nav1", "--protocol", "fixed"], "invalid choice")):
+        with pytest.raises(SystemExit):
+            sweep.parse_args(argv)
+        assert words in capsys.readouterr().err
+
+
+def test_reference_rows_carry_the_reference_bugs_in_reward_stages():
+    env = table2.TABLE.make_env()
+    target = table2.TABLE.target_task(env, ("LL", "RR"))
+    plan = table2.TABLE.plan(("LL", "RR"), "ours-reward", 300_000, 0)
+    from eieo_jax import curriculum
+
+    cur = curriculum.reward_weight(target, plan.values, [3000.0] * (len(plan.values) + 1))
+    ref = table2.TABLE.stage_rows(cur, ("LL", "RR"), plan, reference=True)
+    np.testing.assert_array_equal(ref.stages.wall_penalty, [1000.0] + [0.0] * len(plan.values))
+    np.testing.assert_array_equal(ref.stages.goal_bonus, [1000.0] + [0.0] * len(plan.values))
+    lr = table2.TABLE.stage_rows(cur, ("LL", "LR"), plan, reference=True)  # LR/RL keep the goal bonus
+    np.testing.assert_array_equal(lr.stages.goal_bonus, 1000.0)
+    assert table2.TABLE.stage_rows(cur, ("LL", "RR"), plan) is cur  # clean by default
+    assert table2.TABLE.reference_steps(4) == [300_000, 100_000, 100_000, 100_000]

@@ -86,3 +86,25 @@ def test_learning_curves_accept_runs_of_different_lengths(tmp_path):
     path = plots.learning_curves([long, short], ["ours"], ["1"], {"1": 60.0}, tmp_path / "c.png",
                                  column_of=lambda r: r["column"])
     assert path.stat().st_size > 5_000
+
+
+def test_reference_count_sums_the_first_checkpoint_near_each_stage_max():
+    """Two stages: relaxed (steps 0..384) and target. Stage 0's max is 50; its first checkpoint within 10 of it
+    is at 256. Stage 1 starts at 384; its evaluations at 512 (+128) reach 60 ≥ threshold 55."""
+    rec = {"budget": 1024, "threshold": 55.0, "count_thresholds": [1e9, 55.0], "stage_caps": [384, 384],
+           "history": {"steps": [0, 128, 256, 384, 512, 640, 768, 896],
+                       "stage": [0, 0, 0, 0, 1, 1, 1, 1],
+                       "stage_return": [0.0, 30.0, 45.0, 50.0, 60.0, 20.0, 58.0, 99.0]}}
+    c = tables.reference_count(rec, margin=10.0)
+    assert c["counted"] == 256 + 128 and c["spent"] == 384 + 128
+    assert c["final_ok"] and c["stages_ok"] == 1 and c["n_stages"] == 2
+    # the last stage only counts within its fixed steps: 99 at +512 is outside the 384-step cap
+    rec["history"]["stage_return"][4] = 0.0
+    c = tables.reference_count(rec, margin=10.0)
+    assert c["counted"] == 256 + 384  # within 10 of the in-window max 58 first at +384
+    assert c["final_ok"]  # 58 ≥ 55
+    # a plain run is one stage over its budget
+    plain = _record("random", [0.0, 10.0, 54.0, 56.0])
+    plain["history"]["stage"] = [0, 0, 0, 0]
+    plain["history"]["stage_return"] = plain["history"]["target_return"]
+    assert tables.reference_count(plain, margin=100.0)["counted"] == 0  # within 100 of the max at once
