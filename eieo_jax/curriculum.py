@@ -114,6 +114,10 @@ class StageRule:
     from_best: bool[] — the next stage starts from the stage-best parameters (else from the last ones).
     stage_class: bool[] — a non-target stage ends by threshold or plateau only once its evaluation has left the
         source class (the rule of earlier versions; the reference never tested classes on stages).
+    relax_class: bool[] — the relaxed stage (stage 0) ends by threshold or plateau only once its evaluation is in
+        the target class: its purpose is a well-trained relaxed policy that has moved into the target class, which
+        its return alone cannot show on Navigation 1 (left and right differ only in the first ~30 steps' annealed
+        homotopy term, so the relaxed return plateaus long before the class changes). The cap still applies.
     scale: f32[] — return scale of ``δ`` and ``Δ`` (the sweep uses ``|target threshold|``: 3000 on Navigation 2,
         ≈ 60 on Navigation 1), so one setting serves every table.
     """
@@ -124,12 +128,13 @@ class StageRule:
     rollback_drop: jax.Array
     from_best: jax.Array
     stage_class: jax.Array
+    relax_class: jax.Array
     scale: jax.Array
 
     @classmethod
     def make(cls, plateau_window: int = 0, plateau_delta: float = 0.0, rollback_window: int = 0,
              rollback_drop: float = 0.0, from_best: bool = True, stage_class: bool = False,
-             scale: float = 1.0) -> "StageRule":
+             relax_class: bool = False, scale: float = 1.0) -> "StageRule":
         for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window)):
             if int(v) < 0:
                 raise ValueError(f"StageRule.{name} must be >= 0 (0 = off), got {v}")
@@ -140,7 +145,7 @@ class StageRule:
         return cls(plateau_window=i(plateau_window), plateau_delta=f(plateau_delta),
                    rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
                    from_best=jnp.asarray(from_best, bool), stage_class=jnp.asarray(stage_class, bool),
-                   scale=f(scale))
+                   relax_class=jnp.asarray(relax_class, bool), scale=f(scale))
 
     @classmethod
     def online(cls, scale: float = 1.0, **overrides) -> "StageRule":
@@ -154,8 +159,8 @@ class StageRule:
         spread of one deterministic evaluation of a converged policy on both navigation tasks (so a plateau is
         detected) and above PPO's drift; the rollback only fires on the large collapses the ±1e4–1e5 penalty
         terms cause (a quarter of the threshold is 750 on Navigation 2, 15 on Navigation 1)."""
-        return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=10, rollback_drop=0.25,
-                                  scale=scale), **overrides})
+        return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=0, rollback_drop=0.25,
+                                  relax_class=True, scale=scale), **overrides})
 
     @classmethod
     def threshold_only(cls, **overrides) -> "StageRule":
@@ -212,14 +217,16 @@ class StageStep:
 
 
 def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold: jax.Array, cap: jax.Array,
-            rule: StageRule, may_end: jax.Array, class_ok: jax.Array) -> StageStep:
+            rule: StageRule, may_end: jax.Array, class_ok: jax.Array, relaxed: jax.Array = False,
+            in_target: jax.Array = True) -> StageStep:
     """One evaluation of the current stage: update its best, plateau and collapse counters and decide whether it
     ends. Pure and traceable; every argument may be traced.
 
     ret: f32[] the stage's deterministic return after the update; steps: i32[] env steps consumed so far;
     threshold: f32[] and cap: i32[] the row's; may_end: bool[] the stage may end (False for the target stage, the
     evaluation before training and a failed run); class_ok: bool[] the evaluation has left the source class
-    (only consulted when ``rule.stage_class``).
+    (only consulted when ``rule.stage_class``); relaxed: bool[] this is the relaxed stage; in_target: bool[] the
+    evaluation is in the target class (only consulted when ``rule.relax_class`` and ``relaxed``).
     """
     ret = jnp.where(jnp.isfinite(ret), ret, -jnp.inf).astype(jnp.float32)
     improved = ret > progress.best_return
@@ -233,7 +240,7 @@ def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold
         gain_ref=jnp.where(gain, ret, progress.gain_ref), since_gain=since_gain,
         below=jnp.where(rollback, 0, below))
 
-    class_ok = class_ok | ~rule.stage_class
+    class_ok = (class_ok | ~rule.stage_class) & (in_target | ~(rule.relax_class & relaxed))
     by_threshold = (ret >= threshold) & class_ok
     by_plateau = (rule.plateau_window > 0) & (since_gain >= rule.plateau_window) & class_ok
     by_cap = (cap > 0) & (steps - progress.start >= cap)

@@ -484,7 +484,9 @@ class Trainer:
         last = cur.n_stages - 1
         left_source = jnp.all(run.source_class == 0) | jnp.any(stage_eval.homotopy_class != run.source_class)
         step = advance(state.progress, stage_eval.ret, state.steps, cur.thresholds[k], cur.caps[k], rule,
-                       may_end=jnp.asarray(may_advance) & (k < last) & ~state.failed, class_ok=left_source)
+                       may_end=jnp.asarray(may_advance) & (k < last) & ~state.failed, class_ok=left_source,
+                       relaxed=k == 0, in_target=jnp.all((run.target_class == 0)
+                                                         | (stage_eval.homotopy_class == run.target_class)))
         ended = step.end_reason != END_NONE
         stage_best = _select(step.improved, state.params, state.stage_best_params)
 

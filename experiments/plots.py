@@ -214,32 +214,16 @@ def stage_timelines(records: list[dict], methods: list[str], columns: list, path
 
 
 def table_figures(tdef, records: list[dict], methods: list[str], columns: list, out: Path) -> list[str]:
-    """The sweep's PNGs for a table: learning curves, and trajectories of Ours."""
-    from experiments.tables import is_ours
-
-    figs = []
+    """The sweep's PNGs for a table: learning curves, Ours' stage timelines, and the table's trajectory figure
+    (``tdef.trajectory_figure``). Axis ranges and layout come from the table definition."""
     thr = {}
     for r in records:
         thr.setdefault(r["column"], r["threshold"])
-    if tdef.name == "nav1":
-        sizes = [c for c in columns]
-        figs.append(learning_curves(records, methods, [str(s) if not isinstance(s, float) else f"{s:g}"
-                                                       for s in sizes], thr, out / "learning_curves.png",
-                                    column_of=lambda r: r["column"], title=lambda c: f"barrier size {c}"))
-        figs.append(stage_timelines(records, methods, [str(c) for c in sizes], out / "stages.png",
-                                    column_title=lambda c: f"size {c}", ylim=(-100.0, 70.0)))
-        if "ours" in methods:
-            from experiments import table1
-
-            figs.append(trajectories(records, sizes, {s: table1.schedule(s) for s in sizes},
-                                     out / "trajectories.png"))
-    else:
-        tags = ["-".join(c) for c in columns]
-        figs.append(learning_curves(records, methods, tags, thr, out / "learning_curves.png", ylim=(-2000.0, 5000.0),
-                                    column_of=lambda r: r["column"], title=lambda c: c.replace("-", "→"),
-                                    per_row=4))
-        figs.append(stage_timelines(records, methods, tags, out / "stages.png",
-                                    column_title=lambda c: c.replace("-", "→"), ylim=(-3000.0, 5000.0)))
-        if any(is_ours(m) for m in methods):
-            figs.append(nav2_trajectories(records, columns, out / "trajectories.png", methods))
+    tags = [tdef.tag(c) for c in columns]
+    label = {tdef.tag(c): tdef.column_label(c) for c in columns}
+    figs = [learning_curves(records, methods, tags, thr, out / "learning_curves.png", ylim=tdef.curve_ylim,
+                            column_of=lambda r: r["column"], title=lambda c: label[c], per_row=tdef.curves_per_row),
+            stage_timelines(records, methods, tags, out / "stages.png", column_title=lambda c: label[c],
+                            ylim=tdef.stage_ylim),
+            tdef.trajectory_figure(records, methods, columns, out / "trajectories.png")]
     return [str(f) for f in figs if f is not None]

@@ -17,13 +17,15 @@ from pathlib import Path
 
 from experiments.hostdevices import use_host_devices
 
-#: (name, sweep options) — the default is W 20, δ 1 %, rollback after 10 evaluations 25 % below the stage best
+#: (name, sweep options) — the default is W 20, δ 1 %, no rollback, the relaxed stage must leave the source class
 SETTINGS = (
     ("W 5", ["--plateau-window", "5"]),
+    ("W 20, rollback 10 × 25 %, relaxed stage by return alone", ["--rollback-window", "10", "--relax-by-return"]),
+    ("W 20, relaxed stage by return alone", ["--relax-by-return"]),
+    ("W 20, rollback 10 × 25 %", ["--rollback-window", "10"]),
     ("W 20 (default)", []),
     ("W 50", ["--plateau-window", "50"]),
     ("W 20, δ 5 %", ["--plateau-delta", "0.05"]),
-    ("W 20, no rollback", ["--rollback-window", "0"]),
     ("threshold only (earlier rule)", ["--protocol", "threshold"]),
 )
 TASKS = (
@@ -39,6 +41,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", default="results/stage_rule_probe")
     ap.add_argument("--cache-dir", default="results/cache")
     ap.add_argument("--tasks", nargs="+", default=[t for t, _ in TASKS], choices=[t for t, _ in TASKS])
+    ap.add_argument("--settings", nargs="+", default=None, help="names of SETTINGS to run (default: all)")
     args = ap.parse_args(argv)
     use_host_devices()
     from experiments import sweep
@@ -49,7 +52,9 @@ def main(argv=None) -> dict:
         if task not in args.tasks:
             continue
         for name, extra in SETTINGS:
-            d = out / f"{task.split()[0]}-{len(rows)}"
+            if args.settings and name not in args.settings:
+                continue
+            d = out / f"{task.split()[0]}-{SETTINGS.index((name, extra))}"
             summary = sweep.main(task_args + extra + ["--seeds", str(args.seeds), "--out", str(d), "--cache-dir",
                                                       args.cache_dir, "--no-plots"])
             for m, by_col in summary["cells"].items():

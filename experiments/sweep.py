@@ -74,6 +74,8 @@ def parse_args(argv):
                     help="online: evaluations below best − drop that roll back to the stage best (default 10; 0 = off)")
     ap.add_argument("--rollback-drop", type=float, default=None,
                     help="online: the drop as a fraction of |target threshold| (default 0.25)")
+    ap.add_argument("--relax-by-return", action="store_true",
+                    help="online: the relaxed stage ends by plateau or cap without first leaving the source class")
     ap.add_argument("--return-only", action="store_true",
                     help="the reference's literal rule: success and stage convergence by return alone (default also "
                          "requires the target homotopy class, and stages to have left the source class)")
@@ -218,6 +220,8 @@ def resolve(args, tdef) -> Settings:
     rule = {k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
                               ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
             if v is not None}
+    if args.relax_by_return or args.return_only:
+        rule["relax_class"] = False
     return Settings(
         columns=list(args.columns), methods=methods, seeds=args.seeds or (2 if quick else tdef.seeds),
         budget=budget,
@@ -567,9 +571,9 @@ PROTOCOL_NOTES = {
 
 
 def _tag(column) -> str:
-    """A column as text for ids and records: ``7`` for a size, ``LL-LR`` for a pair."""
-    return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
-        else str(column)
+    from experiments.tabledef import TableDef
+
+    return TableDef.tag(column)
 
 
 def _has_paper(tdef, name) -> bool:

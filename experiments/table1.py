@@ -100,6 +100,13 @@ class Table1(TableDef):
     reference_relax_steps = reference_stage_steps = BUDGET
     reference_margin = THRESHOLD_MARGIN
 
+    def trajectory_figure(self, records, methods, columns, path):
+        if "ours" not in methods:
+            return None
+        from experiments import plots
+
+        return plots.trajectories(records, list(columns), {s: schedule(s) for s in columns}, path)
+
     def make_env(self, cells: int = 1, reference: bool = False):
         return envs.Navigation1(cells_per_side=cells, persist_pid=reference)
 

@@ -79,6 +79,14 @@ class Table2(TableDef):
     source_budget_factor, source_candidates = 4, 6
     reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0  # SPEC §1.3, §3.5
 
+    curve_ylim, stage_ylim, curves_per_row = (-2000.0, 5000.0), (-3000.0, 5000.0), 4
+
+    def trajectory_figure(self, records, methods, columns, path):
+        from experiments import plots
+        from experiments.tables import is_ours
+
+        return plots.nav2_trajectories(records, columns, path, methods) if any(map(is_ours, methods)) else None
+
     def make_env(self, cells: int = 1, reference: bool = False):
         return envs.Navigation2(cells_per_barrier=cells, persist_pid=reference)
 

@@ -71,6 +71,9 @@ class TableDef:
     #: the reference protocol (``--protocol reference``, SPEC §1.3): fixed env steps of the relaxed stage and of
     #: every later stage, and the counting rule's margin (first checkpoint with return > stage max − margin or
     #: ≥ the stage's threshold)
+    curve_ylim: tuple = (20.0, 70.0)  # learning curves' return axis
+    stage_ylim: tuple = (-100.0, 70.0)  # stage timelines' return axis
+    curves_per_row: int = 6
     reference_relax_steps: int = 0
     reference_stage_steps: int = 0
     reference_margin: float = 0.0
@@ -93,6 +96,16 @@ class TableDef:
 
     def column_label(self, column) -> str:
         return str(column)
+
+    @staticmethod
+    def tag(column) -> str:
+        """A column as text for ids and records: ``7`` for a size, ``LL-LR`` for a pair."""
+        return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
+            else str(column)
+
+    def trajectory_figure(self, records: list, methods: list, columns: list, path) -> Any:
+        """The table's trajectory PNG (None: none)."""
+        return None
 
     def source_key(self, column) -> Hashable:
         """Columns with the same key share one source policy."""

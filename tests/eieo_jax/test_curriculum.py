@@ -118,13 +118,15 @@ from eieo_jax.curriculum import (END_CAP, END_NONE, END_PLATEAU, END_THRESHOLD, 
 _advance = jax.jit(advance)
 
 
-def _play(returns, rule, threshold=np.inf, cap=0, may_end=True, class_ok=True, steps_per_eval=128):
+def _play(returns, rule, threshold=np.inf, cap=0, may_end=True, class_ok=True, relaxed=False, in_target=True,
+          steps_per_eval=128):
     """Feed evaluations one by one; returns (end reasons, rollback flags, final progress)."""
     prog = StageProgress.fresh(jnp.int32(0))
     reasons, rollbacks = [], []
     for i, r in enumerate(returns):
         out = _advance(prog, jnp.float32(r), jnp.int32(i * steps_per_eval), jnp.float32(threshold),
-                       jnp.int32(cap), rule, jnp.asarray(may_end), jnp.asarray(class_ok))
+                       jnp.int32(cap), rule, jnp.asarray(may_end), jnp.asarray(class_ok), jnp.asarray(relaxed),
+                       jnp.asarray(in_target))
         prog = out.progress
         reasons.append(int(out.end_reason))
         rollbacks.append(bool(out.rollback))
@@ -155,6 +157,11 @@ def test_class_test_on_stages_is_an_option():
     off, on = StageRule.make(), StageRule.make(stage_class=True, plateau_window=1)
     assert _play([5.0], off, threshold=1.0, class_ok=False)[0] == [END_THRESHOLD]
     assert _play([5.0, 5.0], on, threshold=1.0, class_ok=False, cap=128)[0] == [END_NONE, END_CAP]  # cap only
+    # the default's class test: the relaxed stage only, and it must be in the target class
+    relax = StageRule.make(relax_class=True, plateau_window=1)
+    assert _play([5.0, 5.0], relax, in_target=False, relaxed=True)[0] == [END_NONE, END_NONE]
+    assert _play([5.0, 5.0], relax, in_target=True, class_ok=False, relaxed=True)[0] == [END_NONE, END_PLATEAU]
+    assert _play([5.0, 5.0], relax, in_target=False, relaxed=False)[0] == [END_NONE, END_PLATEAU]
 
 
 def test_rollback_after_n_evaluations_below_best_minus_drop():
