@@ -159,7 +159,7 @@ class StageRule:
         spread of one deterministic evaluation of a converged policy on both navigation tasks (so a plateau is
         detected) and above PPO's drift; the rollback only fires on the large collapses the ±1e4–1e5 penalty
         terms cause (a quarter of the threshold is 750 on Navigation 2, 15 on Navigation 1)."""
-        return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=0, rollback_drop=0.25,
+        return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=10, rollback_drop=0.25,
                                   relax_class=True, scale=scale), **overrides})
 
     @classmethod
