@@ -114,10 +114,15 @@ class StageRule:
     from_best: bool[] — the next stage starts from the stage-best parameters (else from the last ones).
     stage_class: bool[] — a non-target stage ends by threshold or plateau only once its evaluation has left the
         source class (the rule of earlier versions; the reference never tested classes on stages).
-    relax_class: bool[] — the relaxed stage (stage 0) ends by threshold or plateau only once its evaluation is in
-        the target class: its purpose is a well-trained relaxed policy that has moved into the target class, which
-        its return alone cannot show on Navigation 1 (left and right differ only in the first ~30 steps' annealed
-        homotopy term, so the relaxed return plateaus long before the class changes). The cap still applies.
+    relax_class: bool[] — the relaxed stage (stage 0) is trained to a plateau that counts only once its evaluation
+        is in the target class and its best return has reached the row's threshold (a gate, not an end): its purpose
+        is a well-trained relaxed policy that has moved into the target class, which its return alone cannot show
+        (on Navigation 1 left and right differ only in the first ~30 steps' annealed homotopy term, so the relaxed
+        return plateaus long before the class changes; on Navigation 2 the first evaluation above 3000 can still
+        be inside the upper barrier). The cap still applies.
+    watch_target: bool[] — a stage has plateaued only when the *target* evaluation (made after every update
+        anyway) has also gone ``W`` evaluations without a gain above ``δ``: a stage goes on while it still
+        improves the policy on the task that counts.
     scale: f32[] — return scale of ``δ`` and ``Δ`` (the sweep uses ``|target threshold|``: 3000 on Navigation 2,
         ≈ 60 on Navigation 1), so one setting serves every table.
     """
@@ -129,12 +134,13 @@ class StageRule:
     from_best: jax.Array
     stage_class: jax.Array
     relax_class: jax.Array
+    watch_target: jax.Array
     scale: jax.Array
 
     @classmethod
     def make(cls, plateau_window: int = 0, plateau_delta: float = 0.0, rollback_window: int = 0,
              rollback_drop: float = 0.0, from_best: bool = True, stage_class: bool = False,
-             relax_class: bool = False, scale: float = 1.0) -> "StageRule":
+             relax_class: bool = False, watch_target: bool = False, scale: float = 1.0) -> "StageRule":
         for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window)):
             if int(v) < 0:
                 raise ValueError(f"StageRule.{name} must be >= 0 (0 = off), got {v}")
@@ -145,21 +151,29 @@ class StageRule:
         return cls(plateau_window=i(plateau_window), plateau_delta=f(plateau_delta),
                    rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
                    from_best=jnp.asarray(from_best, bool), stage_class=jnp.asarray(stage_class, bool),
-                   relax_class=jnp.asarray(relax_class, bool), scale=f(scale))
+                   relax_class=jnp.asarray(relax_class, bool), watch_target=jnp.asarray(watch_target, bool),
+                   scale=f(scale))
 
     @classmethod
     def online(cls, scale: float = 1.0, **overrides) -> "StageRule":
-        """Our default: threshold, plateau (``W`` = 20 evaluations, ``δ`` = 1 % of ``scale``) or cap; the next
-        stage starts from the stage best; rollback after 10 evaluations below ``best − 25 %·scale``.
+        """Our default: a stage ends at its threshold, at a plateau (``W`` = 20 evaluations without a gain above
+        ``δ`` = 1 % of ``scale``) or at its cap; the relaxed stage's plateau counts only in the target class and
+        above its threshold (``relax_class``); the next stage starts from the stage best; no rollback.
 
-        Why these values (``experiments/stage_rule_probe.py``, committed results in
-        ``experiments/results/stage_rule_probe.md``): one update is 128 env steps, so ``W`` = 20 is 2 560 steps —
-        16 stages of Navigation 2 then cost ≥ 41 k steps, a seventh of its budget, while ``W`` = 5 ended relaxed
-        stages before the policy had left the source class's side; ``δ`` = 1 % of the threshold is below the
-        spread of one deterministic evaluation of a converged policy on both navigation tasks (so a plateau is
-        detected) and above PPO's drift; the rollback only fires on the large collapses the ±1e4–1e5 penalty
-        terms cause (a quarter of the threshold is 750 on Navigation 2, 15 on Navigation 1)."""
-        return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=10, rollback_drop=0.25,
+        Why (``python -m experiments.stage_rule_probe``, 4 seeds, Ours on Navigation 2 LL→LR with the backward and
+        reward schedules and on Navigation 1 size 7; ``experiments/results/stage_rule_probe.md``):
+
+        * the relaxed stage's return is a poor signal by itself: plateaus of any ``W`` (5–50) and ``δ`` (0.1–5 %)
+          ended Navigation 1's relaxed stage after 3–11 k steps, before the relaxed policy reached the target, and
+          Ours then solved 1–3 of 4 seeds; gating the plateau by the target class and the relaxed threshold (the
+          relaxed stage then runs to 15–64 k steps) gives 4/4 at 15.8 ± 4.3 k;
+        * ``W`` = 20 (2 560 steps) keeps Navigation 2's 16 stages affordable (≥ 41 k of its 300 k budget);
+          ``W`` = 5 and ``W`` = 50 did no better on LL→LR (8/8 and 7/8 vs 8/8), ``δ`` = 5 % the same as 1 %;
+        * rollback (10 evaluations 25 % below the stage best) fired ~190 times per run on Navigation 2 (its
+          returns swing by more than 750 between updates) and hurt Navigation 1 (2/4 vs 4/4 with the gated
+          relaxed stage); on LL→LR it gave 7/8 vs 6/8 — so it is an option (``rollback_window``), off by default.
+        """
+        return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=0, rollback_drop=0.25,
                                   relax_class=True, scale=scale), **overrides})
 
     @classmethod
@@ -183,7 +197,8 @@ class StageProgress:
 
     start: i32[] env steps at which the stage began. best_return: f32[] best evaluation of the stage so far,
     best_step: i32[] its env steps. gain_ref: f32[] best return at the last gain above ``δ``; since_gain: i32[]
-    evaluations since. below: i32[] evaluations in a row below ``best − Δ``.
+    evaluations since. below: i32[] evaluations in a row below ``best − Δ``. target_gain_ref, target_since_gain:
+    the same gain bookkeeping for the target evaluation (``StageRule.watch_target``).
     """
 
     start: jax.Array
@@ -192,13 +207,15 @@ class StageProgress:
     gain_ref: jax.Array
     since_gain: jax.Array
     below: jax.Array
+    target_gain_ref: jax.Array
+    target_since_gain: jax.Array
 
     @classmethod
     def fresh(cls, steps: jax.Array) -> "StageProgress":
         zero = jnp.zeros((), jnp.int32)
         ninf = jnp.asarray(-jnp.inf, jnp.float32)
         return cls(start=jnp.asarray(steps, jnp.int32), best_return=ninf, best_step=jnp.asarray(steps, jnp.int32),
-                   gain_ref=ninf, since_gain=zero, below=zero)
+                   gain_ref=ninf, since_gain=zero, below=zero, target_gain_ref=ninf, target_since_gain=zero)
 
 
 @struct.dataclass
@@ -218,7 +235,7 @@ class StageStep:
 
 def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold: jax.Array, cap: jax.Array,
             rule: StageRule, may_end: jax.Array, class_ok: jax.Array, relaxed: jax.Array = False,
-            in_target: jax.Array = True) -> StageStep:
+            in_target: jax.Array = True, target_ret: jax.Array = -jnp.inf) -> StageStep:
     """One evaluation of the current stage: update its best, plateau and collapse counters and decide whether it
     ends. Pure and traceable; every argument may be traced.
 
@@ -226,23 +243,31 @@ def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold
     threshold: f32[] and cap: i32[] the row's; may_end: bool[] the stage may end (False for the target stage, the
     evaluation before training and a failed run); class_ok: bool[] the evaluation has left the source class
     (only consulted when ``rule.stage_class``); relaxed: bool[] this is the relaxed stage; in_target: bool[] the
-    evaluation is in the target class (only consulted when ``rule.relax_class`` and ``relaxed``).
+    evaluation is in the target class (only consulted when ``rule.relax_class`` and ``relaxed``); target_ret:
+    f32[] the target evaluation's return (only consulted when ``rule.watch_target``).
     """
     ret = jnp.where(jnp.isfinite(ret), ret, -jnp.inf).astype(jnp.float32)
     improved = ret > progress.best_return
     best = jnp.maximum(progress.best_return, ret)
     gain = ret > progress.gain_ref + rule.plateau_delta * rule.scale
     since_gain = jnp.where(gain, 0, progress.since_gain + 1)
+    target_ret = jnp.where(jnp.isfinite(target_ret), target_ret, -jnp.inf).astype(jnp.float32)
+    t_gain = target_ret > progress.target_gain_ref + rule.plateau_delta * rule.scale
+    t_since = jnp.where(t_gain, 0, progress.target_since_gain + 1)
     below = jnp.where(ret < best - rule.rollback_drop * rule.scale, progress.below + 1, 0)
     rollback = (rule.rollback_window > 0) & (below >= rule.rollback_window)
     progress = progress.replace(
         best_return=best, best_step=jnp.where(improved, steps, progress.best_step),
         gain_ref=jnp.where(gain, ret, progress.gain_ref), since_gain=since_gain,
-        below=jnp.where(rollback, 0, below))
+        below=jnp.where(rollback, 0, below),
+        target_gain_ref=jnp.where(t_gain, target_ret, progress.target_gain_ref), target_since_gain=t_since)
 
-    class_ok = (class_ok | ~rule.stage_class) & (in_target | ~(rule.relax_class & relaxed))
-    by_threshold = (ret >= threshold) & class_ok
-    by_plateau = (rule.plateau_window > 0) & (since_gain >= rule.plateau_window) & class_ok
+    gated = rule.relax_class & relaxed  # the relaxed stage's threshold is a gate for its plateau, not an end
+    class_ok = (class_ok | ~rule.stage_class) & (in_target | ~gated)
+    by_threshold = (ret >= threshold) & class_ok & ~gated
+    target_flat = (t_since >= rule.plateau_window) | ~rule.watch_target
+    above = (best >= threshold) | ~jnp.isfinite(threshold) | ~gated  # +inf: no threshold, no gate
+    by_plateau = (rule.plateau_window > 0) & (since_gain >= rule.plateau_window) & target_flat & class_ok & above
     by_cap = (cap > 0) & (steps - progress.start >= cap)
     reason = jnp.select([by_threshold, by_plateau, by_cap], [END_THRESHOLD, END_PLATEAU, END_CAP], END_NONE)
     reason = jnp.where(may_end, reason, END_NONE).astype(jnp.int32)

@@ -459,7 +459,7 @@ class Trainer:
         else:
             stage_eval = target
         state = self._track_target(state, run, target)
-        state, decision = self._stage_rule(state, run, stage_eval, reset_key, may_advance)
+        state, decision = self._stage_rule(state, run, stage_eval, target.ret, reset_key, may_advance)
         record = UpdateRecord(
             steps=state.steps, stage=decision.stage, stage_return=stage_eval.ret,
             stage_class=stage_eval.homotopy_class, advanced=decision.end_reason != END_NONE,
@@ -477,7 +477,8 @@ class Trainer:
             best_return=jnp.maximum(state.best_return, target.ret),
             solved_at=jnp.where(solved, state.steps, state.solved_at))
 
-    def _stage_rule(self, state: TrainState, run: Run, stage_eval: EpisodeSummary, key, may_advance: bool):
+    def _stage_rule(self, state: TrainState, run: Run, stage_eval: EpisodeSummary, target_ret, key,
+                    may_advance: bool):
         """Apply :func:`~eieo_jax.curriculum.advance` to the stage evaluation; on an end (or an inserted stage)
         move on from the stage-best params with a fresh optimiser and fresh envs; on a collapse roll back."""
         cur, k, rule = state.curriculum, state.stage, run.rule
@@ -486,7 +487,8 @@ class Trainer:
         step = advance(state.progress, stage_eval.ret, state.steps, cur.thresholds[k], cur.caps[k], rule,
                        may_end=jnp.asarray(may_advance) & (k < last) & ~state.failed, class_ok=left_source,
                        relaxed=k == 0, in_target=jnp.all((run.target_class == 0)
-                                                         | (stage_eval.homotopy_class == run.target_class)))
+                                                         | (stage_eval.homotopy_class == run.target_class)),
+                       target_ret=target_ret)
         ended = step.end_reason != END_NONE
         stage_best = _select(step.improved, state.params, state.stage_best_params)
 

@@ -26,6 +26,13 @@ SETTINGS = (
     ("W 20 (default)", []),
     ("W 50", ["--plateau-window", "50"]),
     ("W 20, δ 5 %", ["--plateau-delta", "0.05"]),
+    ("W 20, watching the target", ["--watch-target"]),
+    ("relaxed plateau gated by class and threshold", []),
+    ("gated relaxed plateau, no rollback", ["--rollback-window", "0"]),
+    ("W 50, watching the target", ["--watch-target", "--plateau-window", "50"]),
+    ("W 20, δ 0.3 %", ["--plateau-delta", "0.003"]),
+    ("W 20, δ 0.1 %", ["--plateau-delta", "0.001"]),
+    ("W 50, δ 0.1 %", ["--plateau-window", "50", "--plateau-delta", "0.001"]),
     ("threshold only (earlier rule)", ["--protocol", "threshold"]),
 )
 TASKS = (

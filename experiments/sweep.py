@@ -71,9 +71,11 @@ def parse_args(argv):
     ap.add_argument("--stage-cap", type=float, default=0.25,
                     help="online: a stage's step cap as a fraction of the budget (default 0.25; 0 = none)")
     ap.add_argument("--rollback-window", type=int, default=None,
-                    help="online: evaluations below best − drop that roll back to the stage best (default 10; 0 = off)")
+                    help="online: evaluations below best − drop that roll back to the stage best (default 0 = off)")
     ap.add_argument("--rollback-drop", type=float, default=None,
                     help="online: the drop as a fraction of |target threshold| (default 0.25)")
+    ap.add_argument("--watch-target", action="store_true",
+                    help="online: a stage plateaus only once the target evaluation has plateaued too")
     ap.add_argument("--relax-by-return", action="store_true",
                     help="online: the relaxed stage ends by plateau or cap without first leaving the source class")
     ap.add_argument("--return-only", action="store_true",
@@ -222,6 +224,8 @@ def resolve(args, tdef) -> Settings:
             if v is not None}
     if args.relax_by_return or args.return_only:
         rule["relax_class"] = False
+    if args.watch_target:
+        rule["watch_target"] = True
     return Settings(
         columns=list(args.columns), methods=methods, seeds=args.seeds or (2 if quick else tdef.seeds),
         budget=budget,
@@ -395,8 +399,9 @@ class GridPlan:
 def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
     """A curriculum method's stage thresholds, caps, rule and budget under the sweep's protocol.
 
-    online: the relaxed stage has no threshold (it trains to a plateau), the other stages keep theirs; every
-    stage is capped at ``stage_cap × budget``; :meth:`~eieo_jax.curriculum.StageRule.online`.
+    online: the relaxed stage trains to a plateau (its threshold only gates the plateau, see
+    ``StageRule.relax_class``), the other stages keep theirs; every stage is capped at ``stage_cap × budget``;
+    :meth:`~eieo_jax.curriculum.StageRule.online`.
     threshold: every stage ends at its threshold only (earlier versions). reference: fixed steps per stage
     (``tdef.reference_steps``), no thresholds, the run's budget is their sum. Returns
     (thresholds, caps, rule, budget)."""
@@ -408,12 +413,14 @@ def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
         raise ValueError("the reference protocol has no automatic barrier curriculum (the paper's code has none); "
                          "drop --curriculum auto-barrier or use --protocol online")
     if s.protocol == "reference":
-        caps = tdef.reference_steps(n)
+        caps = tdef.reference_steps(n) if not s.quick else [max(128, s.budget // n // 128 * 128)] * n
         return [float("inf")] * n, caps, StageRule.reference(scale=scale), int(sum(caps))
     if s.protocol == "threshold":
         return stage_thr, [0] * n, StageRule.threshold_only(stage_class=not s.return_only, scale=scale), s.budget
     cap = max(128, int(s.stage_cap * s.budget) // 128 * 128)
-    return ([float("inf")] + list(stage_thr[1:]), [cap] * n, StageRule.online(scale=scale, **s.rule), s.budget)
+    rule = StageRule.online(scale=scale, **s.rule)
+    relax_thr = stage_thr[0] if bool(rule.relax_class) else float("inf")  # a gate of the relaxed plateau
+    return [relax_thr] + list(stage_thr[1:]), [cap] * n, rule, s.budget
 
 
 def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:

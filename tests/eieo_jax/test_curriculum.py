@@ -162,6 +162,10 @@ def test_class_test_on_stages_is_an_option():
     assert _play([5.0, 5.0], relax, in_target=False, relaxed=True)[0] == [END_NONE, END_NONE]
     assert _play([5.0, 5.0], relax, in_target=True, class_ok=False, relaxed=True)[0] == [END_NONE, END_PLATEAU]
     assert _play([5.0, 5.0], relax, in_target=False, relaxed=False)[0] == [END_NONE, END_PLATEAU]
+    # ... and its threshold gates the plateau instead of ending the stage
+    assert _play([5.0, 5.0, 5.0], relax, threshold=4.0, relaxed=True)[0] == [END_NONE, END_PLATEAU, END_PLATEAU]
+    assert _play([5.0, 5.0], relax, threshold=6.0, relaxed=True, cap=128)[0] == [END_NONE, END_CAP]
+    assert _play([5.0], relax, threshold=4.0, relaxed=False, may_end=True)[0] == [END_THRESHOLD]
 
 
 def test_rollback_after_n_evaluations_below_best_minus_drop():
