@@ -180,7 +180,7 @@ def _group_of(method, base, n_stages, budget=None):
     if budget is not None and budget != base.total_steps:
         name, cfg = _group_of(method, base, n_stages)
         return f"{name}-{budget // 1000}k", ej.PPOConfig(**{**cfg.__dict__, "total_steps": budget})
-    if method.name == "bss":
+    if method.hp.get("bss_eta", 0.0):  # only a program that needs the BSS eigendecompositions pays for them
         return "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
     if method.network != ej.NetworkConfig():
         return method.name, ej.PPOConfig(**{**base.__dict__, "network": method.network})

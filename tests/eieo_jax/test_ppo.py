@@ -34,8 +34,10 @@ def _mixed_runs(trainer, seed, size, **overrides):
     runs = []
     for method, key in zip(MIXED, keys):
         curriculum = _curriculum(size, -math.inf) if method == "ours" else None
+        # thresholds end stages here (the default online rule only gates the relaxed stage's plateau by them)
         runs.append(ej.make_run(trainer, key, method, _target(size), target_threshold=-1e9,
-                                source_params=source, curriculum=curriculum, **overrides.get(method, {})))
+                                source_params=source, curriculum=curriculum, rule=StageRule.make(),
+                                **overrides.get(method, {})))
     return keys[: len(MIXED)], ej.stack_runs(runs), source
 
 
@@ -297,7 +299,7 @@ def test_auto_reward_inserts_one_midpoint_stage_when_a_stage_is_stuck():
     thr = (ret[0.5] + ret[1.0]) / 2
     cur = ej.curriculum.reward_weight(target, [1.0], [-math.inf, thr])
     run = ej.make_run(trainer, key, "ours", target, source_params=params, curriculum=cur, stage_budget=64,
-                      learning_rate=0.0)
+                      rule=StageRule.make(), learning_rate=0.0)
     train = jax.jit(trainer.train)
     out = train(key, run)
     assert int(run.max_stages) == 3  # default: the program's rows
@@ -310,3 +312,21 @@ def test_auto_reward_inserts_one_midpoint_stage_when_a_stage_is_stuck():
     for off in (run.replace(stage_budget=jnp.asarray(0, jnp.int32)), no_room):
         out = train(key, off)  # refinement off, or no room to grow: the run stays at α = 1
         assert int(out.final.inserted) == 0 and np.all(np.asarray(out.history.stage)[2:] == 1)
+
+
+def test_default_rule_trains_the_relaxed_stage_to_a_gated_plateau(mixed):
+    """The online default: the relaxed stage's threshold does not end it; with W = 2 it plateaus once its
+    evaluations are in the target class and at or above that threshold — here always, so after two evaluations
+    without a gain (the policy's deterministic return under lr 0 never changes)."""
+    trainer, train, _ = mixed
+    keys, runs, _ = _mixed_runs(trainer, 0, 3.0, ours=dict(learning_rate=0.0))
+    n, ours = len(MIXED), MIXED.index("ours")
+    default = jax.vmap(lambda _: StageRule.online(plateau_window=2))(jnp.arange(n))
+    out = train(keys, runs.replace(rule=default))
+    np.testing.assert_array_equal(out.history.stage[ours], [0, 0, 0, 1, 1])
+    assert int(out.final.stage_end_reason[ours, 0]) == ej.curriculum.END_PLATEAU
+    # in the wrong class, the relaxed stage does not end
+    cls = int(out.history.stage_class[ours, 1, 0])
+    wrong = envs.LEFT if cls != envs.LEFT else envs.RIGHT
+    stuck = train(keys, runs.replace(rule=default, target_class=jnp.full((n, 1), wrong, jnp.int32)))
+    assert not np.asarray(stuck.history.stage[ours]).any()
