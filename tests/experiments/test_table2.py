@@ -49,13 +49,17 @@ def test_quick_nav2_sweep_runs_every_method(tmp_path):
         assert all(len(c) == 2 for c in r["history"]["target_class"])  # a class per barrier
     ours = {r["method"]: r for r in rows}
     assert len(ours["ours-forward"]["stage_thresholds"]) == 17 and len(ours["ours-reward"]["stage_thresholds"]) == 8
-    # with 512 steps the relaxed stage cannot converge: auto-barrier stops in its first phase and says why
-    assert "relaxed stage did not converge" in ours["ours-auto-barrier"]["stopped"]
+    # with 512 steps the relaxed stage ends at its cap (one update) untrained: Algorithm 2 finds no separating
+    # half, and auto-barrier stops after its first phase and says why
+    assert "no half of the barrier separates" in ours["ours-auto-barrier"]["stopped"]
+    assert ours["ours-auto-barrier"]["stage_end_reasons"][0] == "cap"
     assert ours["ours-auto-barrier"]["budget"] == 512 and ours["ours-auto-barrier"]["failed"] is False
     table = Path(summary["figures"][0]).parent / "table.md"
     text = table.read_text()
     assert "| Ours: barrier (forward) |" in text and "48.1 ± 13.2 ^plbf" in text
-    assert Path(summary["figures"][1]).stat().st_size > 10_000  # the trajectories figure
+    figures = {Path(f).name: Path(f) for f in summary["figures"]}
+    assert figures["trajectories.png"].stat().st_size > 10_000
+    assert figures["stages.png"].stat().st_size > 10_000  # every Ours run's stages over env steps
 
 
 def test_cli_rough_edges_are_one_line_errors(tmp_path, capsys):
