@@ -570,8 +570,9 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
 
 
 PROTOCOL_NOTES = {
-    "online": " (a stage ends at its threshold — the relaxed stage has none —, at a plateau or at its cap, and the "
-              "next starts from the stage-best parameters; eieo_jax.curriculum)",
+    "online": " (a stage ends at its threshold, at a plateau or at its cap — the relaxed stage's plateau counts only "
+              "in the target class and at or above its threshold —, and the next starts from the stage-best "
+              "parameters; eieo_jax.curriculum)",
     "threshold": " (every stage ends only at its threshold, as in earlier versions)",
     "reference": " (fixed steps per stage as the reference's code; the steps it counted are in the second table)",
 }
