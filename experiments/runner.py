@@ -106,7 +106,9 @@ def run_group(
     n_dev = jax.device_count()
     padded = -(-max(n_runs, pad_to or 0) // n_dev) * n_dev
     keys = jnp.stack([s.key for s in group.specs])
-    runs = jax.tree.map(lambda *x: jnp.stack(x), *[s.run for s in group.specs])
+    # via the host: runs may mix leaves committed to different devices (a source just trained on the sharded
+    # phase-1 program next to fresh parameters), which one jitted stack would refuse
+    runs = jax.tree.map(lambda *x: jnp.asarray(np.stack([np.asarray(a) for a in x])), *[s.run for s in group.specs])
     keys, runs = _pad(keys, padded), _pad(runs, padded)
     mesh = Mesh(np.asarray(jax.devices()), ("runs",))
     sharding = NamedSharding(mesh, P("runs"))

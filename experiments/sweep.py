@@ -353,7 +353,8 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
         by_digest = {}
         for i, spec in enumerate(specs):
             if spec.meta["kind"] == "source":
-                params = jax.tree.map(lambda x: x[i], result.final.best_params)
+                # on the host, like a cached source: not committed to the phase-1 program's devices
+                params = jax.tree.map(lambda x: np.asarray(x[i]), result.final.best_params)
                 skey = spec.meta["key"]
                 check = sources.policy_check(trainer, params, tdef.source_task(env, skey), tdef.class_name)
                 by_digest.setdefault(spec.meta["digest"], []).append(

@@ -94,7 +94,7 @@ class Table1(TableDef):
     columns, seeds, budget, margin, calibrate = SIZES, SEEDS, BUDGET, THRESHOLD_MARGIN, True
     paper, paper_letters = PAPER, {("ours", c): v for c, v in PAPER_LETTERS.items()}
     auto_barrier_cells = AUTO_BARRIER_CELLS
-    column_flag, source_candidates = "sizes", 2
+    column_flag, source_candidates = "sizes", 4  # with 2, neither size-5 candidate of this session went right
     # SPEC §2.6: the reference trained every stage with its 256 k default and picked the stage checkpoints by
     # hand; we run each stage for the table budget and count with the ±2 of its thresholds (SPEC §2.4)
     reference_relax_steps = reference_stage_steps = BUDGET
