@@ -274,7 +274,7 @@ def run_table(args, tdef) -> dict:
     from experiments.store import ResultStore
 
     store = ResultStore(s.out / "results.jsonl")
-    run_grid(s, tdef, plan, store, log, crash)
+    run_grid(s, tdef, plan, store, log, crash, prep.base)
     summary = report(s, tdef, prep, plan, store, vars(args))
     summary["wall_time_s"] = time.perf_counter() - t_start
     (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -496,8 +496,9 @@ def jax_tree_text(tree) -> str:
     return json.dumps(jax_tree_dict(tree), sort_keys=True)
 
 
-def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash) -> None:
-    """Run every group in fixed batches (finished runs skipped, records appended after each batch)."""
+def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None:
+    """Run every group in fixed batches (finished runs skipped, records appended after each batch); ``base``:
+    phase 1's base ``PPOConfig`` (the two-phase auto-barrier runs build their programs from it)."""
     import jax
 
     from experiments import autobarrier
@@ -520,9 +521,6 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash) -> None:
                                 log=log, crash_after_chunks=crash, pad_to=size).records
             store.append([r for r in records if r["run_id"] not in finished])
     if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
-        import eieo_jax as ej
-
-        base = ej.PPOConfig(total_steps=s.budget, with_bss=False)
         records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
         store.append([r for r in records if r["run_id"] not in finished])
 
