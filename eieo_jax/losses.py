@@ -1,33 +1,19 @@
 """Pure loss functions: GAE, the PPO2 loss of the reference, and the baselines' extra terms.
 
 Every baseline is an *extra term* of the one PPO loss with a traced coefficient (DESIGN §4): L²-SP, BSS and the
-entropy bonus. A coefficient of 0 turns a term off without changing the program.
+entropy bonus. A coefficient of 0 turns a term off without changing the program. The PPO terms take
+log-probabilities, so the loss does not know the policy distribution (:mod:`eieo_jax.distributions`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-LOG_2PI_E = math.log(2 * math.pi * math.e)
-
-
-# ---- distributions ----------------------------------------------------------------------------------------
-
-def gaussian_log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
-    """Diagonal Gaussian log-density. ``mean, action: f[..., A]``, ``log_std: f[A]`` -> ``f[...]``."""
-    z = (action - mean) * jnp.exp(-log_std)
-    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi), axis=-1)
-
-
-def gaussian_entropy(log_std: jax.Array) -> jax.Array:
-    """``Σ (log σ + ½ ln 2πe)`` — state-independent, ``f[]``."""
-    return jnp.sum(log_std + 0.5 * LOG_2PI_E)
-
+from eieo_jax.networks import trainable
 
 # ---- advantages -------------------------------------------------------------------------------------------
 
@@ -64,7 +50,8 @@ def gae(
 class PPOBatch:
     """One minibatch of stored transitions, ``[N, ...]``.
 
-    obs f[N, OBS]; action f[N, A] (unclipped sample); log_prob f[N] (under the behaviour policy);
+    obs f[N, OBS]; action f[N, A] (unclipped Gaussian sample) or i32[N] (categorical); log_prob f[N] (under the
+    behaviour policy);
     value f[N] (V_old); advantage f[N] (GAE); ret f[N] (GAE return = advantage + V_old).
     """
 
@@ -91,8 +78,7 @@ class LossTerms:
 
 
 def ppo_terms(
-    mean: jax.Array,
-    log_std: jax.Array,
+    log_prob: jax.Array,
     value: jax.Array,
     batch: PPOBatch,
     clip_eps: jax.Array,
@@ -100,9 +86,9 @@ def ppo_terms(
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """The reference PPO2 terms (SPEC §1.1) for one minibatch.
 
+    ``log_prob: f[N]`` — log π_θ(a|s) of the stored actions under the current parameters; ``value: f[N]``.
     Advantages are normalised **per minibatch** (mean/std, +1e-8); the value loss is clipped around V_old by
     ``vf_clip`` and halved. Returns ``(policy_loss, value_loss, approx_kl, clip_frac)``."""
-    log_prob = gaussian_log_prob(mean, log_std, batch.action)
     adv = (batch.advantage - batch.advantage.mean()) / (batch.advantage.std() + 1e-8)
     ratio = jnp.exp(log_prob - batch.log_prob)
     policy_loss = jnp.mean(jnp.maximum(-adv * ratio, -adv * jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)))
@@ -119,7 +105,9 @@ def l2sp_penalty(params: Any, anchor: Any, alpha: jax.Array, beta: jax.Array) ->
     """L²-SP as the reference Nav1 code (SPEC §8.1): ``α·Σ_v mean((θ_v − θ⁰_v)²) + β·Σ_v mean(θ_v²)``.
 
     The sums run over every parameter tensor (both towers, both heads and ``log_std``); "mean" is the
-    per-tensor mean, as TF's ``mean_squared_error``. ``anchor`` (θ⁰) must have the structure of ``params``."""
+    per-tensor mean, as TF's ``mean_squared_error``. ``anchor`` (θ⁰) must have the structure of ``params``.
+    Observation statistics (:func:`eieo_jax.networks.trainable`) are not parameters and are left out."""
+    params, anchor = trainable(params), trainable(anchor)
     dist = sum(jnp.mean((p - a) ** 2) for p, a in zip(jax.tree.leaves(params), jax.tree.leaves(anchor)))
     decay = sum(jnp.mean(p**2) for p in jax.tree.leaves(params))
     return alpha * dist + beta * decay

@@ -2,9 +2,14 @@
 
 Every variant has the same interface, so one ``train`` signature serves them all::
 
-    net = make_network(NetworkConfig(...), action_size)
+    net = make_network(NetworkConfig(...), distribution)   # or an int: a Gaussian over that many actions
     params = net.init(key, obs_size)                       # a pytree of arrays
     out = net.apply(params, obs, key=key, train=True)      # -> NetOutput
+
+The policy head emits the distribution's parameters (:mod:`eieo_jax.distributions`: a Gaussian mean with a
+state-independent ``log_std``, or categorical logits). With ``NetworkConfig.normalize_obs`` the params also carry
+running observation statistics under ``"obs_norm"`` (mean, var, count; updated by the trainer from each rollout,
+never by the optimiser, excluded from the L²-SP and BSS terms, saved and restored with the policy).
 
 The reference "MlpPolicy" (SPEC §1.1): separate policy and value towers, each ``Linear–tanh`` ×2 with 64 units,
 orthogonal weights (gain √2, biases 0), policy head gain 0.01, value head gain 1, a state-independent
@@ -26,6 +31,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from eieo_jax.distributions import Distribution, Gaussian
+
 
 @dataclasses.dataclass(frozen=True)
 class NetworkConfig:
@@ -42,6 +49,7 @@ class NetworkConfig:
         "after" — ``h_i = tanh(W h_{i−1} + b) + h_i^old`` (the Ant/Feeding reference).
     pnn_freeze_source: True (default, the standard PNN and the Ant/Feeding reference) stops gradients into the
         source column; False trains it too, as the Nav1 reference did by accident (SPEC §8.3).
+    normalize_obs: running mean/variance observation normaliser (Brax-style; off in the reference PPO2 runs).
     """
 
     hidden: tuple[int, ...] = (64, 64)
@@ -51,6 +59,7 @@ class NetworkConfig:
     dropout_at_eval: bool = False
     pnn_lateral: Literal["inside", "after"] = "inside"
     pnn_freeze_source: bool = True
+    normalize_obs: bool = False
 
     def __post_init__(self):
         if self.kind not in ("mlp", "pnn"):
@@ -68,13 +77,19 @@ class NetworkConfig:
 
 @struct.dataclass
 class NetOutput:
-    """mean: f[..., ACT]; log_std: f[ACT]; value: f[...]; features: (pi f[..., H], vf f[..., H]) the last hidden
+    """pi: f[..., P] the distribution's parameters (Gaussian mean or categorical logits); log_std: f[A] (the
+    Gaussian's; ``f[0]`` for a categorical); value: f[...]; features: (pi f[..., H], vf f[..., H]) the last hidden
     layer of each tower (post-activation), used by BSS."""
 
-    mean: jax.Array
+    pi: jax.Array
     log_std: jax.Array
     value: jax.Array
     features: tuple[jax.Array, jax.Array]
+
+    @property
+    def mean(self) -> jax.Array:
+        """The Gaussian mean (alias of ``pi``)."""
+        return self.pi
 
 
 def _dense(features: int, gain: float, name: str | None = None) -> nn.Dense:
@@ -113,6 +128,7 @@ class ActorCritic(nn.Module):
 
     action_size: int
     config: NetworkConfig
+    log_std: bool = True
 
     @nn.compact
     def __call__(self, obs, train: bool = False):
@@ -132,6 +148,7 @@ class PNNActorCritic(nn.Module):
 
     action_size: int
     config: NetworkConfig
+    log_std: bool = True
 
     @nn.compact
     def __call__(self, obs, train: bool = False):
@@ -146,40 +163,96 @@ class PNNActorCritic(nn.Module):
 
 
 def _heads(module: nn.Module, pi, vf) -> NetOutput:
-    mean = _dense(module.action_size, 0.01, name="pi_head")(pi)
+    head = _dense(module.action_size, 0.01, name="pi_head")(pi)
     value = _dense(1, 1.0, name="vf_head")(vf)[..., 0]
-    log_std = module.param("log_std", nn.initializers.zeros, (module.action_size,))
-    return NetOutput(mean=mean, log_std=log_std, value=value, features=(pi, vf))
+    log_std = (module.param("log_std", nn.initializers.zeros, (module.action_size,)) if module.log_std
+               else jnp.zeros((0,), head.dtype))
+    return NetOutput(pi=head, log_std=log_std, value=value, features=(pi, vf))
+
+
+# ---- observation normaliser ----------------------------------------------------------------------------------
+
+OBS_NORM = "obs_norm"
+
+
+def init_obs_norm(obs_size: int) -> dict:
+    """Fresh running statistics: mean 0, var 1, count 0 (``f[OBS]``, ``f[OBS]``, ``f[]``)."""
+    return {"mean": jnp.zeros((obs_size,), jnp.float32), "var": jnp.ones((obs_size,), jnp.float32),
+            "count": jnp.zeros((), jnp.float32)}
+
+
+def update_obs_norm(stats: dict, obs: jax.Array) -> dict:
+    """Merge a batch ``obs: f[..., OBS]`` into the running statistics (Chan et al.'s parallel update)."""
+    x = obs.reshape((-1, obs.shape[-1])).astype(jnp.float32)
+    n = jnp.asarray(x.shape[0], jnp.float32)
+    mean_b, var_b = jnp.mean(x, 0), jnp.var(x, 0)
+    total = stats["count"] + n
+    delta = mean_b - stats["mean"]
+    mean = stats["mean"] + delta * n / total
+    m2 = stats["var"] * stats["count"] + var_b * n + delta**2 * stats["count"] * n / total
+    return {"mean": mean, "var": m2 / total, "count": total}
+
+
+def normalize(stats: dict, obs: jax.Array, clip: float = 10.0) -> jax.Array:
+    """``clip((obs − mean) / sqrt(var + 1e-8), ±clip)`` with the statistics held constant for gradients."""
+    stats = jax.lax.stop_gradient(stats)
+    z = (obs - stats["mean"].astype(obs.dtype)) / jnp.sqrt(stats["var"].astype(obs.dtype) + 1e-8)
+    return jnp.clip(z, -clip, clip)
+
+
+def trainable(params: Any) -> Any:
+    """``params`` without the observation statistics (what L²-SP, weight decay and BSS see)."""
+    return {k: v for k, v in params.items() if k != OBS_NORM} if isinstance(params, dict) else params
 
 
 @dataclasses.dataclass(frozen=True)
 class Network:
-    """A network factory bound to a static config: ``init`` and ``apply`` on plain param pytrees."""
+    """A network factory bound to a static config and policy distribution: ``init`` and ``apply`` on plain param
+    pytrees."""
 
     config: NetworkConfig
-    action_size: int
+    distribution: Distribution
+
+    @property
+    def action_size(self) -> int:
+        """Outputs of the policy head (the distribution's parameter count)."""
+        return self.distribution.param_size
 
     @property
     def module(self) -> nn.Module:
         cls = PNNActorCritic if self.config.kind == "pnn" else ActorCritic
-        return cls(self.action_size, self.config)
+        return cls(self.action_size, self.config, log_std=self.distribution.uses_log_std)
 
     @property
     def uses_rng(self) -> bool:
         return self.config.dropout > 0
 
     def init(self, key: jax.Array, obs_size: int) -> Any:
-        """Fresh parameters (reference initialisation)."""
-        return self.module.init({"params": key}, jnp.zeros((1, obs_size)))["params"]
+        """Fresh parameters (reference initialisation), plus fresh observation statistics when normalising."""
+        params = self.module.init({"params": key}, jnp.zeros((1, obs_size)))["params"]
+        if self.config.normalize_obs:
+            params = {**params, OBS_NORM: init_obs_norm(obs_size)}
+        return params
 
     def apply(self, params: Any, obs: jax.Array, key: jax.Array | None = None, train: bool = False) -> NetOutput:
         """``obs: f[..., OBS]``. ``key`` is needed only when dropout is active (train or dropout_at_eval)."""
         rngs = {"dropout": key} if (self.uses_rng and key is not None) else None
-        return self.module.apply({"params": params}, obs, train=train, rngs=rngs)
+        if self.config.normalize_obs:
+            obs = normalize(params[OBS_NORM], obs)
+        return self.module.apply({"params": trainable(params)}, obs, train=train, rngs=rngs)
+
+    def observe(self, params: Any, obs: jax.Array) -> Any:
+        """``params`` with the observation statistics updated by ``obs: f[..., OBS]`` (identity when off)."""
+        if not self.config.normalize_obs:
+            return params
+        return {**params, OBS_NORM: update_obs_norm(params[OBS_NORM], obs)}
 
 
-def make_network(config: NetworkConfig, action_size: int) -> Network:
-    return Network(config, int(action_size))
+def make_network(config: NetworkConfig, distribution: Distribution | int) -> Network:
+    """``distribution``: a :mod:`eieo_jax.distributions` object, or an int for an unbounded Gaussian."""
+    if isinstance(distribution, int):
+        distribution = Gaussian(distribution, -float("inf"), float("inf"))
+    return Network(config, distribution)
 
 
 def pnn_from_source(pnn_params: Any, source_params: Any) -> Any:
@@ -187,6 +260,8 @@ def pnn_from_source(pnn_params: Any, source_params: Any) -> Any:
 
     ``pnn_params``: freshly initialised PNN params; ``source_params``: MLP params with the same ``hidden``."""
     out = dict(pnn_params)
+    if OBS_NORM in source_params and OBS_NORM in out:
+        out[OBS_NORM] = source_params[OBS_NORM]
     for tower in ("pi", "vf"):
         src, dst = source_params[tower], pnn_params[f"source_{tower}"]
         if jax.tree.structure(src) != jax.tree.structure(dst) or any(

@@ -17,8 +17,10 @@ Semantics (SPEC §1.1, the reference's stable-baselines PPO2): rollouts of ``n_s
 passes over ``n_minibatches`` shuffled minibatches, per-minibatch advantage normalisation, clipped surrogate and
 clipped value loss, global grad-norm clipping then Adam (eps 1e-5), unclipped sampled actions stored and
 clipped actions sent to the env, episode ends (time limits included) treated as terminal unless
-``bootstrap_truncation``. After every update, a deterministic evaluation (``clip(mean)``) under the target task
-and, when ``K > 1``, under the current stage; the run's :class:`~eieo_jax.curriculum.StageRule` decides from the
+``bootstrap_truncation``. The policy distribution follows the env's action space (Gaussian for ``Box``,
+categorical for ``Discrete``; :mod:`eieo_jax.distributions`). After every ``eval_every`` updates (static; 1 = every
+update, the reference), a deterministic evaluation (clipped mean / argmax) under the target task and, when
+``K > 1``, under the current stage; the run's :class:`~eieo_jax.curriculum.StageRule` decides from the
 stage evaluation (:func:`~eieo_jax.curriculum.advance`: threshold, plateau or step cap) when the stage ends; the
 next stage starts from the stage-best parameters with a fresh optimiser state and freshly reset training envs (as
 a new ``learn()`` call did). A collapse (return below the stage best by ``Δ`` for ``N`` evaluations) can roll
@@ -26,7 +28,9 @@ the parameters back to the stage best.
 
 Counting (DESIGN §4): ``steps`` counts exactly the env steps consumed by training, from the initial parameters
 on, across all stages; evaluation steps are not counted. Per-update records are reduced scalars, so memory is
-flat in the budget.
+flat in the budget. With ``eval_every = E`` the updates run as a scan of ``E`` updates inside a scan of
+evaluations, so the evaluation costs nothing between them (a ``cond`` would not skip it under ``vmap``), and there
+is one record per evaluation.
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from eieo_jax import losses
+from eieo_jax import distributions, losses
 from eieo_jax.curriculum import (END_NONE, Curriculum, StageProgress, StageRule, advance, insert_midpoint)
 from eieo_jax.networks import Network, NetworkConfig, make_network
 from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode
@@ -57,7 +61,9 @@ class PPOConfig:
     total_steps: env-step budget per run; ``n_updates = total_steps // (n_envs·n_steps)``.
     network: the architecture (:class:`~eieo_jax.networks.NetworkConfig`).
     n_stages: length ``K`` of the curriculum table in :class:`Run` (1 = plain training on one task).
-    eval_episodes: deterministic evaluation episodes per update (1 for deterministic envs).
+    eval_episodes: deterministic evaluation episodes per evaluation (1 for deterministic envs).
+    eval_every: updates between evaluations (1 = after every update, the reference). The budget is rounded down
+        to whole evaluation periods; records and the stage rule see one entry per evaluation.
     bootstrap_truncation: bootstrap V(final obs) at time-limit ends (the reference does not).
     bss_k: number of smallest singular values BSS penalises (1).
     with_bss: compute the BSS term at all (False drops the eigendecompositions from a program in which no run uses BSS).
@@ -72,22 +78,24 @@ class PPOConfig:
     network: NetworkConfig = NetworkConfig()
     n_stages: int = 1
     eval_episodes: int = 1
+    eval_every: int = 1
     bootstrap_truncation: bool = False
     bss_k: int = 1
     with_bss: bool = True
     adam_eps: float = 1e-5
 
     def __post_init__(self):
-        for name in ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "bss_k"):
+        for name in ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "eval_every",
+                     "bss_k"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)!r}")
         if self.batch_size % self.n_minibatches:
             raise ValueError(
                 f"PPOConfig: n_envs·n_steps = {self.batch_size} is not divisible by n_minibatches = "
                 f"{self.n_minibatches}")
-        if self.total_steps < self.batch_size:
-            raise ValueError(f"PPOConfig.total_steps = {self.total_steps} is less than one update "
-                             f"(n_envs·n_steps = {self.batch_size})")
+        if self.total_steps < self.batch_size * self.eval_every:
+            raise ValueError(f"PPOConfig.total_steps = {self.total_steps} is less than one evaluation period "
+                             f"(eval_every·n_envs·n_steps = {self.eval_every}·{self.batch_size})")
         if self.bss_k > self.minibatch_size:
             raise ValueError(f"PPOConfig.bss_k = {self.bss_k} exceeds the minibatch size {self.minibatch_size}")
 
@@ -101,7 +109,13 @@ class PPOConfig:
 
     @property
     def n_updates(self) -> int:
-        return self.total_steps // self.batch_size
+        """Updates in the budget, rounded down to whole evaluation periods."""
+        return self.n_evals * self.eval_every
+
+    @property
+    def n_evals(self) -> int:
+        """Evaluations after the initial one (records: ``n_evals + 1``)."""
+        return self.total_steps // self.batch_size // self.eval_every
 
 
 @struct.dataclass
@@ -239,7 +253,7 @@ class UpdateRecord:
 
 @struct.dataclass
 class TrainOutput:
-    """history: ``UpdateRecord`` with a leading ``[n_updates + 1]`` axis; final: the last ``TrainState``."""
+    """history: ``UpdateRecord`` with a leading ``[n_evals + 1]`` axis; final: the last ``TrainState``."""
 
     history: UpdateRecord
     final: TrainState
@@ -247,7 +261,7 @@ class TrainOutput:
 
 @struct.dataclass
 class Transition:
-    """Rollout storage, ``[T, n_envs, ...]``."""
+    """Rollout storage, ``[T, n_envs, ...]`` (``action``: f[..., A] for a Gaussian, i32 for a categorical)."""
 
     obs: jax.Array
     action: jax.Array
@@ -273,6 +287,10 @@ class Trainer:
     env: Environment
     config: PPOConfig
     network: Network
+
+    @property
+    def distribution(self) -> distributions.Distribution:
+        return self.network.distribution
 
     # -- public API --
     def init(self, key: jax.Array, run: Run) -> tuple[TrainState, UpdateRecord]:
@@ -304,8 +322,18 @@ class Trainer:
         return self._evaluate_and_advance(state, run, eval_key, no_losses, may_advance=False)
 
     def updates(self, state: TrainState, run: Run, n: int) -> tuple[TrainState, UpdateRecord]:
-        """``n`` (static) PPO updates; records stacked ``[n]``."""
-        return jax.lax.scan(lambda s, _: self.update(s, run), state, None, length=n)
+        """``n`` (static, a multiple of ``eval_every``) PPO updates; one record per evaluation, ``[n // E]``."""
+        e = self.config.eval_every
+        if n % e:
+            raise ValueError(f"updates: n = {n} is not a multiple of eval_every = {e}")
+        return jax.lax.scan(lambda s, _: self.period(s, run), state, None, length=n // e)
+
+    def period(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
+        """``eval_every`` training updates, then one evaluation and the stage rule (loss terms: their mean)."""
+        state, (terms, eval_keys) = jax.lax.scan(lambda s, _: self._train_step(s, run), state, None,
+                                                 length=self.config.eval_every)
+        return self._evaluate_and_advance(state, run, eval_keys[-1], jax.tree.map(jnp.mean, terms),
+                                          may_advance=True)
 
     def train(self, key: jax.Array, run: Run) -> TrainOutput:
         state, first = self.init(key, run)
@@ -314,13 +342,20 @@ class Trainer:
         return TrainOutput(history=history, final=state)
 
     def update(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
-        """One PPO update: collect, advantages, optimise, evaluate, maybe advance the stage."""
+        """One PPO update, then an evaluation and the stage rule (``eval_every = 1``'s period)."""
+        state, (terms, eval_key) = self._train_step(state, run)
+        return self._evaluate_and_advance(state, run, eval_key, terms, may_advance=True)
+
+    def _train_step(self, state: TrainState, run: Run) -> tuple[TrainState, tuple[losses.LossTerms, jax.Array]]:
+        """Collect, advantages, optimise. Returns the state, the loss terms and the key of the evaluation that
+        follows (when it does)."""
         cfg, hp = self.config, run.hp
         key, rollout_key, sgd_key, eval_key = jax.random.split(state.key, 4)
         stage_params = state.curriculum.row(state.stage)
 
         # ---- collect ----
         env_state, traj = self._collect(state.params, state.env, stage_params, rollout_key)
+        state = state.replace(params=self.network.observe(state.params, traj.obs))
 
         # ---- advantages ----
         last_value = self.network.apply(state.params, env_state.obs).value  # [n_envs]
@@ -347,7 +382,7 @@ class Trainer:
             steps=state.steps + cfg.batch_size,
             failed=failed,
         )
-        return self._evaluate_and_advance(state, run, eval_key, terms, may_advance=True)
+        return state, (terms, eval_key)
 
     # -- pieces --
     def _optimizer(self, hp: Hyperparams) -> optax.GradientTransformation:
@@ -367,15 +402,14 @@ class Trainer:
     def _collect(self, params, env_state: State, env_params, key) -> tuple[State, Transition]:
         env = AutoReset(self.env)
         step = jax.vmap(env.step, in_axes=(0, 0, None))
-        low, high = self.env.action_low, self.env.action_high
+        dist = self.distribution
 
         def body(env_state, step_key):
             net_key, noise_key = jax.random.split(step_key)
             out = self.network.apply(params, env_state.obs, net_key, train=True)
-            noise = jax.random.normal(noise_key, out.mean.shape, out.mean.dtype)
-            action = out.mean + jnp.exp(out.log_std) * noise  # stored unclipped
-            log_prob = losses.gaussian_log_prob(out.mean, out.log_std, action)
-            nxt = step(env_state, jnp.clip(action, low, high).astype(env_state.obs.dtype), env_params)
+            action = dist.sample(noise_key, out.pi, out.log_std)  # a Gaussian's is stored unclipped
+            log_prob = dist.log_prob(out.pi, out.log_std, action)
+            nxt = step(env_state, self._to_env(dist.to_env(action), env_state.obs.dtype), env_params)
             return nxt, Transition(obs=env_state.obs, action=action, log_prob=log_prob, value=out.value,
                                    reward=nxt.reward.astype(jnp.float32), done=nxt.done,
                                    truncated=nxt.truncated.astype(jnp.float32), final_obs=nxt.final_obs)
@@ -385,9 +419,10 @@ class Trainer:
     def _loss(self, params, batch: losses.PPOBatch, run: Run, key) -> tuple[jax.Array, losses.LossTerms]:
         hp = run.hp
         out = self.network.apply(params, batch.obs, key, train=True)
+        dist = self.distribution
         policy, value, approx_kl, clip_frac = losses.ppo_terms(
-            out.mean, out.log_std, out.value, batch, hp.clip_eps, hp.vf_clip)
-        entropy = losses.gaussian_entropy(out.log_std)
+            dist.log_prob(out.pi, out.log_std, batch.action), out.value, batch, hp.clip_eps, hp.vf_clip)
+        entropy = jnp.mean(dist.entropy(out.pi, out.log_std))
         l2sp = losses.l2sp_penalty(params, run.anchor_params, hp.l2sp_alpha, hp.l2sp_beta)
         bss = (losses.bss_penalty(out.features, hp.bss_eta, self.config.bss_k)
                if self.config.with_bss else jnp.zeros((), jnp.float32))
@@ -426,14 +461,18 @@ class Trainer:
         return params, opt_state, jax.tree.map(jnp.mean, terms), bad
 
     def deterministic_policy(self, params):
-        """``policy(obs, key) -> clip(mean)``: the reference's deterministic ``predict`` (evaluation mode)."""
-        low, high = self.env.action_low, self.env.action_high
+        """``policy(obs, key) -> mode``: the reference's deterministic ``predict`` (evaluation mode): the clipped
+        mean of a Gaussian, the argmax of a categorical."""
 
         def policy(obs, key):
-            mean = self.network.apply(params, obs, key, train=False).mean
-            return jnp.clip(mean, low, high).astype(obs.dtype)
+            pi = self.network.apply(params, obs, key, train=False).pi
+            return self._to_env(self.distribution.mode(pi), obs.dtype)
 
         return policy
+
+    def _to_env(self, action: jax.Array, obs_dtype) -> jax.Array:
+        """Continuous actions in the env's float dtype; discrete ones stay integers."""
+        return action.astype(obs_dtype) if isinstance(self.distribution, distributions.Gaussian) else action
 
     def evaluate(self, params, env_params, key) -> EpisodeSummary:
         """Deterministic evaluation (``clip(mean)``), ``eval_episodes`` vmapped episodes, reduced to means
@@ -542,4 +581,5 @@ def make_train(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
     """Bind a static env and config; see :class:`Trainer` for ``train(key, run)``."""
     if not isinstance(env, Environment):
         raise TypeError(f"make_train expects an envs.core.Environment, got {type(env).__name__}")
-    return Trainer(env=env, config=config, network=make_network(config.network, env.action_size))
+    dist = distributions.for_space(env.action_space)
+    return Trainer(env=env, config=config, network=make_network(config.network, dist))

@@ -23,11 +23,21 @@ Barriers are data. An env describes its barrier set ``S_b`` as ``n_cells`` cells
 curriculum), plus whatever continuous scale the env grows. The relaxed task is ``alpha = 0`` or an all-false
 mask, never a zero-size geometry.
 
+Barriers live in a *feature space* the env defines: :meth:`Environment.feature` maps a state to ``f[F]`` (the
+car's (x, y, heading), the lander's (x, y), a 3-D end-effector position, a joint angle …), a :class:`Trajectory`
+records features, and a barrier is a region of that space. :meth:`Environment.barrier` reads the shared
+:class:`BarrierParams` view (α, mask, scale) of any ``EnvParams``; an env that describes its cells per feature
+(:meth:`Environment.barrier_hits`) gets the collision oracle for free from the base class.
+
+Action spaces are declared on the env (:attr:`Environment.action_space`, :mod:`envs.spaces`); the trainer picks
+the policy distribution from it (Gaussian for ``Box``, categorical for ``Discrete``).
+
 Oracles (needed by Algorithm 2 and by the evaluation metrics), both pure and jittable:
 
 * :meth:`Environment.trajectory_collides` — does a trajectory visit the cells of a given sub-mask?
 * :meth:`Environment.homotopy_class` — which side of each barrier did a trajectory pass
-  (:data:`NOT_REACHED`, :data:`LEFT`, :data:`RIGHT` or :data:`THROUGH` per barrier)?
+  (:data:`NOT_REACHED`, :data:`LEFT`, :data:`RIGHT` or :data:`THROUGH` per barrier; what "left" means is the
+  env's, named in :attr:`Environment.class_names`)?
 """
 
 from __future__ import annotations
@@ -39,6 +49,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+from envs.spaces import Box, Discrete
 
 # Homotopy-class codes, one per barrier (int32).
 NOT_REACHED = 0  # the trajectory never crossed the barrier's line
@@ -96,15 +108,36 @@ class State:
 
 
 @struct.dataclass
+class BarrierParams:
+    """The barrier part every ``EnvParams`` shares (a view: :meth:`Environment.barrier`).
+
+    alpha: f[]           barrier weight α (penalty applied is α·M); 0 = the relaxed task.
+    mask: bool[N_CELLS]  active barrier cells (the barrier-set curriculum); all False = the relaxed task.
+    scale: f[...]        the continuous size the env grows (Nav1 size, Nav2 widths, the lander's half-width
+                         factor); its shape is the env's.
+    """
+
+    alpha: jax.Array
+    mask: jax.Array
+    scale: jax.Array
+
+
+@struct.dataclass
 class Trajectory:
     """A fixed-length trajectory for the oracles.
 
-    pose: f[T, 3]   (x, y, heading) of the agent after each step.
-    valid: bool[T]  False for padding after the episode ended.
+    feature: f[T, F]  the env's barrier feature after each step (:meth:`Environment.feature`; the navigation
+                      envs' is (x, y, heading), the lander's (x, y)); ``feature[:, :2]`` is what plots draw.
+    valid: bool[T]    False for padding after the episode ended.
     """
 
-    pose: jax.Array
+    feature: jax.Array
     valid: jax.Array
+
+    @property
+    def pose(self) -> jax.Array:
+        """Alias of ``feature`` (the navigation envs' (x, y, heading))."""
+        return self.feature
 
 
 class Environment(abc.ABC):
@@ -112,7 +145,7 @@ class Environment(abc.ABC):
 
     #: dimension of the observation vector
     obs_size: int
-    #: dimension of the (continuous) action vector
+    #: dimension of the continuous action vector (``Box`` envs; see :attr:`action_space`)
     action_size: int
     #: episode time limit (steps)
     max_steps: int
@@ -120,9 +153,18 @@ class Environment(abc.ABC):
     n_cells: int
     #: number of separate barriers (length of ``StepMetrics.homotopy_class``)
     n_barriers: int
-    #: action bounds, broadcast to ``[action_size]``; the policy's actions are clipped to them
+    #: action bounds, broadcast to ``[action_size]``; the policy's actions are clipped to them (``Box`` envs)
     action_low: float
     action_high: float
+    #: homotopy-class code -> name (what "left" means in this env)
+    class_names: dict = CLASS_NAMES
+    #: dimension of :meth:`feature`
+    feature_size: int = 3
+
+    @property
+    def action_space(self) -> Box | Discrete:
+        """The action space (static). Default: ``Box(action_low, action_high, action_size)``."""
+        return Box(self.action_low, self.action_high, self.action_size)
 
     # ---- identity: static configuration has value semantics ----------------------------------------------
     #: names of the attributes that define this env's static configuration
@@ -188,21 +230,41 @@ class Environment(abc.ABC):
 
     def check_action(self, action: jax.Array) -> None:
         """Raise at trace time if the action has the wrong shape (shapes are static even under jit)."""
-        if jnp.shape(action) != (self.action_size,):
+        shape = self.action_space.shape
+        if jnp.shape(action) != shape:
             raise ValueError(
-                f"{type(self).__name__}.step: action must have shape ({self.action_size},), "
-                f"got {jnp.shape(action)}"
-            )
+                f"{type(self).__name__}.step: action must have shape {shape}, got {jnp.shape(action)}")
 
-    # ---- oracles -----------------------------------------------------------------------------------------
-    @abc.abstractmethod
+    # ---- barriers and oracles ----------------------------------------------------------------------------
+    def barrier(self, params: Any) -> BarrierParams:
+        """The shared barrier view of ``params`` (``barrier_alpha``, ``barrier_mask`` and the env's scale field,
+        ``barrier_scale`` or ``barrier_size``)."""
+        scale = getattr(params, "barrier_scale", None)
+        if scale is None:
+            scale = getattr(params, "barrier_size")
+        return BarrierParams(alpha=params.barrier_alpha, mask=params.barrier_mask, scale=scale)
+
+    def feature(self, state: State) -> jax.Array:
+        """``f[feature_size]``: the point of the barrier feature space this state occupies (recorded in a
+        :class:`Trajectory`). Default: :meth:`pose`."""
+        return self.pose(state)
+
     def pose(self, state: State) -> jax.Array:
-        """``f[3]`` (x, y, heading) of the agent, the point recorded in a :class:`Trajectory`."""
+        """``f[3]`` (x, y, heading) of a planar agent (the navigation envs); others define :meth:`feature`."""
+        raise NotImplementedError(f"{type(self).__name__} defines feature(), not pose()")
 
-    @abc.abstractmethod
+    def barrier_hits(self, feature: jax.Array, params: Any) -> jax.Array:
+        """``bool[n_cells]``: which cells (geometry from ``params``, α and mask ignored) contain ``feature``.
+        Envs whose collision is per feature define this and inherit :meth:`trajectory_collides`."""
+        raise NotImplementedError(f"{type(self).__name__} does not describe its barrier cells per feature")
+
     def trajectory_collides(self, traj: Trajectory, params: Any, mask: jax.Array | None = None) -> jax.Array:
-        """``bool[]``: does any valid pose of ``traj`` collide with a cell of ``mask`` (default
-        ``params.barrier_mask``)? Geometry (sizes) comes from ``params``; α is ignored."""
+        """``bool[]``: does any valid feature of ``traj`` lie in a cell of ``mask`` (default
+        ``params.barrier_mask``)? Geometry (sizes) comes from ``params``; α is ignored. Derived from
+        :meth:`barrier_hits`; envs with a different collision rule (a swept segment) override it."""
+        mask = self.barrier(params).mask if mask is None else mask
+        hits = jax.vmap(lambda f: self.barrier_hits(f, params))(traj.feature)  # [T, N_CELLS]
+        return jnp.any(hits & mask[None, :] & traj.valid[:, None])
 
     def cell_centers(self, params: Any) -> jax.Array:
         """``f[n_cells, D]``: a representative point of each barrier cell in its feature space (for halving)."""
@@ -223,14 +285,33 @@ class AutoReset(Environment):
 
     The returned ``State`` keeps the finished step's ``reward``, ``terminated``, ``truncated``, ``metrics``
     and ``final_obs``; ``obs`` and ``env_state`` are those of the new episode (passed through
-    ``env.carry_over``)."""
+    ``env.carry_over``). Every other attribute is forwarded to the wrapped env.
+
+    Cost: the reset runs under ``lax.cond(done, …)``, so an unbatched step pays it only when the episode ended.
+    Under ``vmap`` XLA evaluates both branches and selects, so envs keep ``reset`` cheap (the MJX envs reset
+    without a physics call: :mod:`envs.mjx_base`)."""
 
     def __init__(self, env: Environment):
         self.env = env
-        for name in ("obs_size", "action_size", "max_steps", "n_cells", "n_barriers", "action_low", "action_high"):
-            setattr(self, name, getattr(env, name))
 
     static_fields = ("env",)
+
+    def __getattr__(self, name):
+        if name == "env":  # not set yet (e.g. during unpickling)
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    @property
+    def action_space(self):
+        return self.env.action_space
+
+    @property
+    def class_names(self):
+        return self.env.class_names
+
+    @property
+    def feature_size(self):
+        return self.env.feature_size
 
     def default_params(self):
         return self.env.default_params()
@@ -244,21 +325,28 @@ class AutoReset(Environment):
     def step(self, state, action, params):
         stepped = self.env.step(state, action, params)
         key, reset_key = jax.random.split(stepped.key)
-        fresh = self.env.reset(reset_key, params)
-        fresh_env_state = self.env.carry_over(stepped.env_state, fresh.env_state)
-        done = stepped.done
-        pick = lambda new, old: jnp.where(done, new, old)  # noqa: E731
-        return stepped.replace(
-            obs=pick(fresh.obs, stepped.obs),
-            env_state=jax.tree.map(pick, fresh_env_state, stepped.env_state),
-            key=key,
-        )
+
+        def restart(_):
+            fresh = self.env.reset(reset_key, params)
+            return fresh.obs, self.env.carry_over(stepped.env_state, fresh.env_state)
+
+        obs, env_state = jax.lax.cond(stepped.done, restart, lambda _: (stepped.obs, stepped.env_state), None)
+        return stepped.replace(obs=obs, env_state=env_state, key=key)
 
     def carry_over(self, previous, fresh):
         return self.env.carry_over(previous, fresh)
 
+    def barrier(self, params):
+        return self.env.barrier(params)
+
+    def feature(self, state):
+        return self.env.feature(state)
+
     def pose(self, state):
         return self.env.pose(state)
+
+    def barrier_hits(self, feature, params):
+        return self.env.barrier_hits(feature, params)
 
     def trajectory_collides(self, traj, params, mask=None):
         return self.env.trajectory_collides(traj, params, mask)
@@ -304,7 +392,7 @@ def run_episode(
     """Run one episode of at most ``env.max_steps`` steps (``env`` must not auto-reset).
 
     Steps after the end are computed but masked out, so the shapes are static. ``record`` (static) also
-    returns the :class:`Trajectory` of poses (``f[max_steps, 3]``)."""
+    returns the :class:`Trajectory` of features (``f[max_steps, F]``)."""
     reset_key, policy_key = jax.random.split(key)
     state = env.reset(reset_key, params)
     zero_i = jnp.zeros((), jnp.int32)
@@ -326,13 +414,13 @@ def run_episode(
             homotopy_class=jnp.where(live, nxt.metrics.homotopy_class, acc.homotopy_class),
             terminated=jnp.where(live, nxt.terminated, acc.terminated),
         )
-        pose = env.pose(nxt)
+        feature = env.feature(nxt)
         state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), nxt, state)
-        return (state, acc, finished | nxt.done), (pose, live)
+        return (state, acc, finished | nxt.done), (feature, live)
 
     keys = jax.random.split(policy_key, env.max_steps)
-    (_, summary, _), (poses, valid) = jax.lax.scan(body, init, keys)
-    traj = Trajectory(pose=poses, valid=valid) if record else None
+    (_, summary, _), (features, valid) = jax.lax.scan(body, init, keys)
+    traj = Trajectory(feature=features, valid=valid) if record else None
     return summary, traj
 
 
@@ -348,7 +436,7 @@ def rollout(
     """Step a batch of auto-resetting envs ``n_steps`` times (``n_steps`` static) under a shared policy.
 
     ``state``: a batched ``State`` (leading axis ``B``); ``params``: shared or batched ``EnvParams``;
-    ``policy(obs f[B, OBS], key) -> action f[B, ACT]``. Returns ``(final_state, per-step states)`` with the
+    ``policy(obs f[B, OBS], key) -> action [B, ...]``. Returns ``(final_state, per-step states)`` with the
     per-step states stacked ``[n_steps, B, ...]``. Wrap ``env`` in :class:`AutoReset` for continuing rollouts."""
     batch = state.obs.shape[0]
     step = jax.vmap(env.step, in_axes=(0, 0, _axes_of(params, batch)))

@@ -1,6 +1,6 @@
-"""Environment throughput: Navigation 1 steps per second for B vmapped envs inside one ``lax.scan``.
+"""Environment throughput: env steps per second for B vmapped envs inside one ``lax.scan``.
 
-    python -m experiments.bench_env [--envs 1 256 4096] [--steps 1000] [--devices N] [--out PATH]
+    python -m experiments.bench_env [--env nav1|nav2|lunar] [--envs 1 256 4096] [--steps 1000] [--devices N]
 
 Each case compiles once (reported apart), then runs ``--repeats`` times; the batch axis is sharded over
 ``--devices`` forced CPU host devices (default: one per core). Actions are uniform random, envs auto-reset.
@@ -15,13 +15,15 @@ from experiments.hostdevices import use_host_devices
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="nav1", help="registered env name (envs.REGISTRY)")
     ap.add_argument("--envs", type=int, nargs="+", default=[1, 256, 4096])
     ap.add_argument("--steps", type=int, default=1000, help="scan length per run")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: cores)")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per case before aborting")
-    ap.add_argument("--out", default="bench_results/bench_env.json")
+    ap.add_argument("--out", default=None, help="JSON path (default bench_results/bench_env[_<env>].json)")
     args = ap.parse_args(argv)
+    args.out = args.out or f"bench_results/bench_env{'' if args.env == 'nav1' else '_' + args.env}.json"
     n_dev = use_host_devices(args.devices)
 
     import jax
@@ -30,12 +32,13 @@ def main(argv=None):
     import envs
     from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
 
-    env = envs.AutoReset(envs.Navigation1())
-    params = env.make_params(barrier_size=3.0)
+    env = envs.AutoReset(envs.make(args.env))
+    params = env.make_params(barrier_size=3.0) if args.env == "nav1" else env.default_params()
     mesh = Mesh(jax.devices(), ("runs",))
+    space = env.action_space
 
     def policy(obs, key):
-        return jax.random.uniform(key, (obs.shape[0], 1), obs.dtype, env.action_low, env.action_high)
+        return jax.vmap(lambda k: space.sample(k, obs.dtype))(jax.random.split(key, obs.shape[0]))
 
     rows = []
     for n_envs in args.envs:

@@ -1,6 +1,8 @@
-"""Training throughput of the jitted, vmapped PPO on Navigation 1 (Random method, size-1 left target).
+"""Training throughput of the jitted, vmapped PPO (Random method): Navigation 1 (size-1 left target) or the
+Lunar Lander (L obstacle task, the Table 3 learner: 2-episode evaluation every 10 updates).
 
-    python -m experiments.bench_ppo [--runs 1 8 32 128] [--steps 256000] [--devices N] [--bss] [--profile]
+    python -m experiments.bench_ppo [--env nav1|lunar] [--runs 1 8 32 128] [--steps 256000] [--devices N]
+                                    [--bss] [--profile]
 
 For each number of vmapped runs: compile time (apart), wall time of the whole budget, env steps/s of training
 (PPO updates and the per-update evaluation included; evaluation steps not counted as throughput), and peak
@@ -19,6 +21,7 @@ from experiments.hostdevices import use_host_devices
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", choices=["nav1", "lunar"], default="nav1")
     ap.add_argument("--runs", type=int, nargs="+", default=[1, 8, 32, 128])
     ap.add_argument("--steps", type=int, default=256_000, help="env-step budget per run")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: cores)")
@@ -28,8 +31,9 @@ def main(argv=None):
     ap.add_argument("--profile", action="store_true", help="also time rollout / optimise / eval of one update")
     ap.add_argument("--profile-runs", type=int, default=32)
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per case before aborting")
-    ap.add_argument("--out", default="bench_results/bench_ppo.json")
+    ap.add_argument("--out", default=None, help="JSON path (default bench_results/bench_ppo[_<env>].json)")
     args = ap.parse_args(argv)
+    args.out = args.out or f"bench_results/bench_ppo{'' if args.env == 'nav1' else '_' + args.env}.json"
     n_dev = use_host_devices(args.devices)
 
     import jax
@@ -39,15 +43,21 @@ def main(argv=None):
     import envs
     from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
 
-    env = envs.Navigation1()
-    target = env.make_params(barrier_size=1.0, homotopy="left")
-    config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages)
+    if args.env == "lunar":
+        from experiments.table3 import TABLE as lunar
+
+        env, threshold, options = envs.make("lunar"), 250.0, lunar.ppo_options
+        target = env.make_params(homotopy="L")
+    else:
+        env, threshold, options = envs.Navigation1(), 60.0, {}
+        target = env.make_params(barrier_size=1.0, homotopy="left")
+    config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages, **options)
     trainer = ej.make_train(env, config)
     mesh = Mesh(jax.devices(), ("runs",))
 
     def batch(n_runs):
         keys = jax.random.split(jax.random.key(0), n_runs)
-        runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, 60.0) for k in keys])
+        runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold) for k in keys])
         spec = P("runs") if n_runs % n_dev == 0 else P()
         return jax.device_put((keys, runs), NamedSharding(mesh, spec)), (n_dev if spec == P("runs") else 1)
 
@@ -78,16 +88,16 @@ def main(argv=None):
         ("runs", "runs", "d"), ("devices", "devices", "d"), ("steps_per_run", "steps/run", ",d"),
         ("compile_s", "compile (s)", ".1f"), ("run_s", "run (s)", ".1f"), ("steps_per_s", "env steps/s", ",.0f"),
         ("temp_mib", "XLA temp (MiB)", ".1f"), ("peak_rss_mib", "peak RSS (MiB)", ".0f"),
-        ("solved", "runs ≥ 60", "d")])
+        ("solved", f"runs ≥ {threshold:g}", "d")])
     payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "rows": rows, "table": table,
                "machine": machine_info(), "argv": vars(args)}
     if args.profile:
         with watchdog(args.timeout, "bench_ppo profile"):
-            payload["profile"] = profile(trainer, target, args.profile_runs, mesh, n_dev)
+            payload["profile"] = profile(trainer, target, args.profile_runs, mesh, n_dev, threshold)
     write_json(args.out, payload)
 
 
-def profile(trainer, target, n_runs, mesh, n_dev, n_iter=50) -> dict:
+def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50) -> dict:
     """Per-update wall time of the rollout, the optimisation and the evaluation, each in its own program
     (state carried through the loop so XLA cannot hoist anything)."""
     import jax
@@ -98,7 +108,7 @@ def profile(trainer, target, n_runs, mesh, n_dev, n_iter=50) -> dict:
     from experiments.benchlib import Timer, print_table
 
     keys = jax.random.split(jax.random.key(0), n_runs)
-    runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, 60.0) for k in keys])
+    runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold) for k in keys])
     keys, runs = jax.device_put((keys, runs), NamedSharding(mesh, P("runs") if n_runs % n_dev == 0 else P()))
     states, _ = jax.jit(jax.vmap(trainer.init))(keys, runs)
     cfg = trainer.config
@@ -130,13 +140,17 @@ def profile(trainer, target, n_runs, mesh, n_dev, n_iter=50) -> dict:
         return jax.lax.scan(body, state.params, jax.random.split(state.key, n_iter))[1]
 
     rows = []
-    for name, fn in [("rollout (128 steps)", collect), ("optimise (4 epochs x 4 minibatches)", optimise),
-                     ("evaluate (1 episode, 150 steps)", evaluate)]:
+    env = trainer.env
+    for name, fn in [(f"rollout ({cfg.n_steps} steps)", collect),
+                     (f"optimise ({cfg.n_epochs} epochs x {cfg.n_minibatches} minibatches)", optimise),
+                     (f"evaluate ({cfg.eval_episodes} episode(s), {env.max_steps} steps; every {cfg.eval_every} "
+                      "update(s))", evaluate)]:
         compiled = jax.jit(jax.vmap(fn)).lower(states, runs).compile()
         jax.block_until_ready(compiled(states, runs))
         with Timer() as t:
             jax.block_until_ready(compiled(states, runs))
         rows.append({"part": name, "ms_per_update": t.seconds / n_iter * 1e3})
+    rows[-1]["ms_per_update"] /= cfg.eval_every  # per update: one evaluation every eval_every updates
     total = sum(r["ms_per_update"] for r in rows)
     for r in rows:
         r["share"] = r["ms_per_update"] / total

@@ -171,6 +171,47 @@ def nav2_trajectories(records: list[dict], columns: list, path: Path, methods: l
     return path
 
 
+def lander_trajectories(records: list[dict], columns: list, path: Path, methods: list[str]) -> Path:
+    """Lunar Lander, one panel per pair in the barrier's screen coordinates (x_n, y_s): the obstacle, the walls and
+    the pad; the source, relaxed and final trajectories of the first Ours variant present (first seed), other
+    seeds' finals thin."""
+    from experiments.tables import is_ours
+
+    ours = [m for m in methods if is_ours(m)] or list(methods)
+    fig, axes = plt.subplots(1, max(1, len(columns)), figsize=(3.6 * max(1, len(columns)), 3.6), squeeze=False)
+    for ax, col in zip(axes[0], columns):
+        tag = "-".join(col)
+        ax.add_patch(patches.Rectangle((-0.05, 1 / 6), 0.1, 1 / 6, color="0.3"))
+        for x0 in (-1.2, 0.9):
+            ax.add_patch(patches.Rectangle((x0, -0.6), 0.3, 1.7, color="0.8"))
+        ax.plot([-0.2, 0.2], [-0.5, -0.5], color="tab:green", lw=3)  # the pad (y_s of the ground)
+        m = next((m for m in ours if any(r["method"] == m and r["column"] == tag for r in records)), None)
+        ax.set_title(f"{col[0]}→{col[1]}" + (f"  {LABELS.get(m, m)}" if m else ""), fontsize=9)
+        ax.set_xlim(-1.0, 1.0)
+        ax.set_ylim(-0.6, 1.05)
+        ax.set_xlabel("x_n")
+        ax.set_ylabel("y_s")
+        runs = sorted([r for r in records if r["method"] == m and r["column"] == tag and "trajectories" in r],
+                      key=lambda r: r["seed"])
+        if not runs:
+            continue
+        for name, (label, color, ls) in TRAJ_STYLE.items():
+            if name.startswith("stage_") and name != "stage_0_end":
+                continue
+            xy = np.asarray(runs[0]["trajectories"].get(name, []))
+            if xy.size and (name != "stage_0_end" or runs[0].get("final_stage", 0) > 0):
+                ax.plot(xy[:, 0], xy[:, 1], color=color, ls=ls, lw=1.4, label=label)
+        for r in runs[1:]:
+            xy = np.asarray(r["trajectories"]["final"])
+            if xy.size:
+                ax.plot(xy[:, 0], xy[:, 1], color="tab:red", lw=0.4, alpha=0.5)
+        ax.legend(fontsize=6, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def stage_timelines(records: list[dict], methods: list[str], columns: list, path: Path, column_title=str,
                     ylim=None) -> Path | None:
     """One panel per Ours variant × column: for every run, its curriculum stage (top, step plot) and its stage

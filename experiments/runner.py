@@ -114,9 +114,11 @@ def run_group(
     sharding = NamedSharding(mesh, P("runs"))
     keys, runs = jax.device_put((keys, runs), sharding)
 
-    chunk = _chunk_size(cfg.n_updates, chunk_updates)
-    n_chunks = cfg.n_updates // chunk
-    init, updates = _programs(trainer, chunk)
+    # chunks are whole evaluation periods: ``chunk`` records (evaluations) of ``eval_every`` updates each
+    every = cfg.eval_every
+    chunk = _chunk_size(cfg.n_evals, max(1, chunk_updates // every))
+    n_chunks = cfg.n_evals // chunk
+    init, updates = _programs(trainer, chunk * every)
 
     ckpt = Path(ckpt_dir) / f"{group.name}-{group.digest}.npz" if ckpt_dir else None
     t0 = time.perf_counter()
@@ -131,15 +133,15 @@ def run_group(
         state = jax.device_put(state, sharding)
         done_chunks = int(done_chunks)
         history = [jax.tree.map(lambda x: np.asarray(x)[:, : done_chunks * chunk + 1], full_history)]
-        log(f"[{group.name}] resumed from {ckpt.name} at update {done_chunks * chunk}/{cfg.n_updates}")
+        log(f"[{group.name}] resumed from {ckpt.name} at update {done_chunks * chunk * every}/{cfg.n_updates}")
 
     log(f"[{group.name}] {n_runs} runs (padded to {padded} over {n_dev} device(s)), {cfg.n_updates} updates of "
-        f"{cfg.batch_size} steps, chunks of {chunk}")
+        f"{cfg.batch_size} steps, chunks of {chunk * every}, evaluation every {every}")
     t_start = time.perf_counter()
     for c in range(done_chunks, n_chunks):
         state, recs = updates(state, runs)
         history.append(jax.tree.map(np.asarray, recs))
-        done = (c + 1) * chunk
+        done = (c + 1) * chunk * every
         if ckpt is not None and c + 1 < n_chunks:
             save_pytree(ckpt, (state, _stack_history(history, n_chunks * chunk + 1), jnp.asarray(c + 1)))
         if crash_after_chunks and crash_after_chunks.get("left") is not None:
@@ -175,7 +177,7 @@ def _trajectory_program(trainer: Trainer):
     def traj(params, env_params):
         _, t = run_episode(trainer.env, trainer.deterministic_policy(params), jax.random.key(0), env_params,
                            record=True)
-        return jnp.where(t.valid[:, None], t.pose[:, :2], jnp.nan)
+        return jnp.where(t.valid[:, None], t.feature[:, :2], jnp.nan)
 
     return jax.jit(jax.vmap(traj))
 

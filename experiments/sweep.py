@@ -32,7 +32,10 @@ from typing import Any
 from experiments.hostdevices import use_host_devices
 
 TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Left",
-          "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)"}
+          "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)",
+          "lunar": "Table 3 — Lunar Lander (MJX), L → R and R → L",
+          "regularisers": "Appendix — deeper net, dropout, entropy bonus beside the baselines: Lunar Lander (both "
+                          "directions) and Navigation 1 size 7"}
 CURRICULA = ("auto-reward", "auto-barrier")
 PROTOCOLS = ("online", "threshold", "reference")
 DEFAULT_ARGS = ["nav1", "--sizes", "1", "7", "--seeds", "3", "--out", "results/default"]
@@ -49,7 +52,8 @@ def parse_args(argv):
     ap.add_argument("--methods", nargs="+", default=None, help="methods to run (default: the table's)")
     ap.add_argument("--sizes", nargs="+", default=None, help="nav1: barrier sizes (default: 1 3 5 7)")
     ap.add_argument("--pairs", nargs="+", default=None,
-                    help="nav2: SOURCE-TARGET class pairs, e.g. LL-LR (default: all twelve; 'table2' = the LL row)")
+                    help="nav2 / lunar: SOURCE-TARGET class pairs, e.g. LL-LR or L-R (nav2 default: all twelve; "
+                         "'table2' = the LL row)")
     ap.add_argument("--curriculum", nargs="+", choices=CURRICULA, default=[],
                     help="add the automatic Ours curricula (methods ours-auto-reward / ours-auto-barrier)")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per method and column (nav1 5, nav2 10; quick 2)")
@@ -146,9 +150,11 @@ def _unwritable(path: Path) -> str | None:
 
 
 def table_def(name: str):
-    from experiments import table1, table2
+    from experiments import table1, table2, table3
 
-    return {"nav1": table1.TABLE, "nav2": table2.TABLE}[name]
+    if name == "regularisers":
+        raise ValueError("regularisers is a composite of the lunar and nav1 tables (experiments.regularisers)")
+    return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE}[name]
 
 
 def _columns(tdef, given) -> list:
@@ -162,6 +168,10 @@ def _columns(tdef, given) -> list:
 
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv) or DEFAULT_ARGS
+    if argv[0] == "regularisers":  # a composite of two tables
+        from experiments import regularisers
+
+        return regularisers.main(argv[1:])
     args = parse_args(argv)
     use_host_devices(args.devices)
     return run_table(args, table_def(args.table))
@@ -216,7 +226,7 @@ class Settings:
 
 def resolve(args, tdef) -> Settings:
     quick = args.quick
-    budget = args.budget or (512 if quick else tdef.budget)
+    budget = args.budget or (tdef.quick_budget if quick else tdef.budget)
     methods = list(args.methods or tdef.methods)
     methods += [f"ours-{c}" for c in args.curriculum if f"ours-{c}" not in methods]
     rule = {k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
@@ -298,7 +308,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     from experiments.runner import Group, RunSpec, run_group
 
     env = tdef.make_env()
-    base = ej.PPOConfig(total_steps=s.budget, with_bss=False)
+    base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **tdef.ppo_options)
     archs = {}
     for m in s.methods:
         method = ej.get_method(m)
@@ -595,8 +605,8 @@ def _curriculum(plan, target, stage_thr):
     from eieo_jax import curriculum
 
     if plan.kind == "scale":
-        if plan.field == "barrier_size":
-            return curriculum.barrier_scale(target, plan.values, stage_thr)
+        if getattr(target, plan.field).ndim == 0:
+            return curriculum.barrier_scale(target, plan.values, stage_thr, field=plan.field)
         return curriculum.barrier_widths(target, plan.values, stage_thr, field=plan.field)
     if plan.kind == "reward":
         return curriculum.reward_weight(target, plan.values, stage_thr)

@@ -71,6 +71,9 @@ class TableDef:
     #: the reference protocol (``--protocol reference``, SPEC §1.3): fixed env steps of the relaxed stage and of
     #: every later stage, and the counting rule's margin (first checkpoint with return > stage max − margin or
     #: ≥ the stage's threshold)
+    #: PPOConfig fields the table's learner sets (e.g. the lander's 2-episode evaluation every 10 updates)
+    ppo_options: dict = {}
+    quick_budget: int = 512  # --quick's budget (at least one evaluation period)
     curve_ylim: tuple = (20.0, 70.0)  # learning curves' return axis
     stage_ylim: tuple = (-100.0, 70.0)  # stage timelines' return axis
     curves_per_row: int = 6

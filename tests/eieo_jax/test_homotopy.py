@@ -17,7 +17,7 @@ def _path(x_of_y):
     ys = np.linspace(5.0, 49.0, 89)
     xs = x_of_y(ys)
     pose = np.stack([xs, ys, np.full_like(xs, np.pi / 2)], -1)
-    return Trajectory(pose=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(xs), bool))
+    return Trajectory(feature=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(xs), bool))
 
 
 def _swerve(x_mid, width=6.0):
@@ -81,7 +81,7 @@ def test_navigation2_each_barrier():
 
     def traj(xs):
         pose = np.stack([xs, ys, np.full_like(ys, np.pi / 2)], -1)
-        return Trajectory(pose=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(ys), bool))
+        return Trajectory(feature=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(ys), bool))
 
     source, relaxed = traj(left_of_both), traj(np.full_like(ys, 25.0))
     centers = np.asarray(env.cell_centers(params))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from eieo_jax import losses
+from eieo_jax.distributions import Gaussian
 
 
 def test_gae_hand_computed():
@@ -22,25 +23,17 @@ def test_gae_hand_computed():
     np.testing.assert_allclose(ret, adv + values, rtol=1e-6)
 
 
-def test_gaussian_log_prob_and_entropy():
-    mean, log_std = jnp.array([[0.0, 1.0]]), jnp.array([0.0, math.log(2.0)])
-    a = jnp.array([[1.0, 1.0]])
-    expected = (-0.5 - 0.5 * math.log(2 * math.pi)) + (-math.log(2.0) - 0.5 * math.log(2 * math.pi))
-    assert float(losses.gaussian_log_prob(mean, log_std, a)[0]) == pytest.approx(expected, rel=1e-6)
-    assert float(losses.gaussian_entropy(jnp.zeros(1))) == pytest.approx(1.4189385, rel=1e-6)
-
-
 def test_ppo_terms_hand_computed():
     mean, log_std = jnp.zeros((2, 1)), jnp.zeros(1)
     action = jnp.array([[0.3], [-0.7]])
-    new_lp = losses.gaussian_log_prob(mean, log_std, action)
+    new_lp = Gaussian(1, -1.0, 1.0).log_prob(mean, log_std, action)
     batch = losses.PPOBatch(
         obs=jnp.zeros((2, 7)), action=action,
         log_prob=new_lp - jnp.log(jnp.array([1.5, 0.5])),  # ratios 1.5 and 0.5
         value=jnp.array([0.5, 0.5]), advantage=jnp.array([3.0, 1.0]),  # normalised to [1, -1]
         ret=jnp.array([2.0, 0.0]))
     policy, value, approx_kl, clip_frac = losses.ppo_terms(
-        mean, log_std, jnp.array([1.0, 0.0]), batch, clip_eps=0.2, vf_clip=0.2)
+        new_lp, jnp.array([1.0, 0.0]), batch, clip_eps=0.2, vf_clip=0.2)
     # sample 0: A=1, ρ=1.5 -> max(-1.5, -1.2) = -1.2; sample 1: A=-1, ρ=0.5 -> max(0.5, 0.8) = 0.8
     assert float(policy) == pytest.approx(-0.2, abs=1e-6)
     # clipped values 0.7, 0.3: max((1-2)², (0.7-2)²) = 1.69, max(0, 0.09) = 0.09 -> 0.5 * mean = 0.445

@@ -193,7 +193,7 @@ def test_reference_dropout_quirk_on_input_and_at_eval():
 def test_bad_configuration_errors():
     with pytest.raises(ValueError, match="not divisible by n_minibatches = 5"):
         ej.PPOConfig(n_minibatches=5)
-    with pytest.raises(ValueError, match="less than one update"):
+    with pytest.raises(ValueError, match="less than one evaluation period"):
         ej.PPOConfig(total_steps=10)
     with pytest.raises(ValueError, match="kind must be"):
         ej.NetworkConfig(kind="transformer")

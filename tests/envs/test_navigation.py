@@ -170,7 +170,7 @@ def test_same_key_same_trajectory():
 
 def _line(xs, ys, heading=np.pi / 2):
     pose = np.stack([xs, ys, np.full_like(xs, heading)], -1)
-    return Trajectory(pose=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(xs), bool))
+    return Trajectory(feature=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(xs), bool))
 
 
 def _detour(x_mid):

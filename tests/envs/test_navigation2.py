@@ -68,7 +68,7 @@ def test_one_program_for_every_class_width_and_alpha():
 def _path(xs_of_y):
     ys = np.linspace(5.0, 99.0, 189)
     pose = np.stack([xs_of_y(ys), ys, np.full_like(ys, np.pi / 2)], -1)
-    return Trajectory(pose=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(ys), bool))
+    return Trajectory(feature=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(ys), bool))
 
 
 def test_oracles_four_classes():

@@ -13,7 +13,7 @@ YS = np.linspace(5.0, 99.0, 189)
 
 def _traj(xs):
     pose = np.stack([xs, YS, np.full_like(YS, np.pi / 2)], -1)
-    return Trajectory(pose=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(YS), bool))
+    return Trajectory(feature=jnp.asarray(pose, jnp.float32), valid=jnp.ones(len(YS), bool))
 
 
 def _bump(y0, dx):

@@ -1,0 +1,136 @@
+"""Table 3 of the paper: Lunar Lander, one obstacle between the start and the pad, classes L and R (PAPER.md
+Table 3, SPEC §4), on the MJX lander of :mod:`envs.lunar`.
+
+Columns are ordered pairs ``("L", "R")`` (source L, target R; ``L-R`` on the command line) and ``("R", "L")``.
+Sources are trained from scratch on their class with the obstacle and the walls, and checked by the class oracle
+(which side of the obstacle the lander passed). Ours relaxes the obstacle and the walls (the reference's
+``HomotopyLunarLander{L,R}`` envs), then re-introduces the obstacle by size (half-width 0.2, 0.4, 0.6, 1.0 × 0.05,
+"Ours: barrier") or by reward weight (α 0.1, 0.4, 0.7, 1.0 × 100, "Ours: reward"), each stage with the walls.
+Success: the 2-episode deterministic mean return ≥ 250 (the paper's rule) and, by default, the target class.
+
+The learner is the reference's PPO2 with a categorical policy (SPEC §1.1: 1 env × 128 steps, 4 minibatches, 4
+epochs, lr 1e-3, entropy 0.01). The reference evaluated after every update; here every 10 updates (1 280 steps,
+0.4 % of the budget), since a 2-episode evaluation of up to 1 000 steps each would cost 15 times the training.
+"""
+
+from __future__ import annotations
+
+import envs
+from envs.core import LEFT, RIGHT
+from experiments.tabledef import StagePlan, TableDef
+
+NAME = "lunar"
+TITLE = "Table 3 — Lunar Lander, one obstacle, classes L / R (steps ×1000 to reach 250)"
+CLASSES = ("L", "R")
+PAIRS = (("L", "R"), ("R", "L"))
+METHODS = ("ours", "ours-reward", "pnn", "l2sp", "bss", "finetune", "random")
+ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-auto-reward")
+SEEDS = 10
+BUDGET = 300_000
+THRESHOLD = 250.0
+SIZES = (0.2, 0.4, 0.6, 1.0)  # the obstacle's half-width as a fraction of 0.05 (SPEC §4.3 / the paper)
+REWARD_WEIGHTS = (0.1, 0.4, 0.7, 1.0)
+AUTO_REWARD_ROWS = 6
+EVAL_EVERY = 10
+
+#: the paper's Table 3 (thousands of steps; None = "> 300")
+PAPER = {
+    "ours": {("L", "R"): (80.46, 46.58), ("R", "L"): (80.23, 39.76)},
+    "ours-reward": {("L", "R"): (75.13, 34.25), ("R", "L"): (38.43, 6.46)},
+    "pnn": {("L", "R"): (117.35, 3.35), ("R", "L"): (128.59, 44.56)},
+    "l2sp": {("L", "R"): (124.54, 69.99), ("R", "L"): (94.59, 51.23)},
+    "bss": {("L", "R"): None, ("R", "L"): None},
+    "finetune": {("L", "R"): None, ("R", "L"): None},
+    "random": {("L", "R"): (232.32, 48.21), ("R", "L"): (162.92, 49.54)},
+}
+PAPER_LETTERS = {("ours-reward", ("L", "R")): "pbf", ("ours-reward", ("R", "L")): "plbf"}
+_CODE = {"L": LEFT, "R": RIGHT}
+
+
+class Table3(TableDef):
+    """Table 3 for the sweep (columns: (source, target) class pairs)."""
+
+    name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
+    columns, seeds, budget, margin, calibrate = PAIRS, SEEDS, BUDGET, 0.0, False
+    paper, paper_letters = PAPER, PAPER_LETTERS
+    paper_thresholds_note = "250 for every task (the paper's rule; 2-episode deterministic mean)"
+    column_flag, column_sets = "pairs", {"all": PAIRS, "table3": PAIRS}
+    source_budget_factor, source_candidates = 1, 4
+    #: the reference's fixed steps: 300 k relaxed, 100 k per stage; its intended rule: ≥ 300 or within 100 of max
+    reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0
+    curve_ylim, stage_ylim, curves_per_row = (-400.0, 350.0), (-600.0, 350.0), 4
+    ppo_options = {"eval_episodes": 2, "eval_every": EVAL_EVERY}
+    quick_budget = 128 * EVAL_EVERY * 2
+
+    def make_env(self, cells: int = 1, reference: bool = False):
+        return envs.make("lunar")
+
+    def trajectory_figure(self, records, methods, columns, path):
+        from experiments import plots
+
+        return plots.lander_trajectories(records, columns, path, methods)
+
+    def parse_column(self, text):
+        parts = [p for p in text.replace("→", "-").replace(">", "-").split("-") if p]
+        if len(parts) != 2 or any(p not in CLASSES for p in parts) or parts[0] == parts[1]:
+            raise ValueError(f"a Lunar Lander pair is SOURCE-TARGET with two different classes of {CLASSES}, "
+                             f"e.g. L-R; got {text!r}")
+        return tuple(parts)
+
+    def column_label(self, column):
+        return f"{column[0]}→{column[1]}"
+
+    def source_key(self, column):
+        return column[0]
+
+    def source_task(self, env, key):
+        return env.make_params(homotopy=key)
+
+    def source_class_name(self, key):
+        return key
+
+    def class_name(self, codes):
+        return envs.LunarLander.class_names[int(codes[0])]
+
+    def target_task(self, env, column):
+        return env.make_params(homotopy=column[1])
+
+    def class_codes(self, column):
+        return [_CODE[column[1]]], [_CODE[column[0]]]
+
+    def success_task(self, column):
+        return column[1]
+
+    def threshold_tasks(self, columns, methods):
+        targets = sorted({c[1] for c in columns})
+        return targets + [f"relaxed-{t}" for t in targets]
+
+    def task_of(self, env, name):
+        import jax.numpy as jnp
+
+        relaxed = name.startswith("relaxed-")
+        params = env.make_params(homotopy=name.removeprefix("relaxed-"))
+        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if relaxed else params
+
+    def paper_threshold(self, name):
+        return THRESHOLD
+
+    def plan(self, column, method, budget, rows):
+        tgt = column[1]
+        kind = method.removeprefix("ours-") if method != "ours" else "size"
+        if kind == "size":
+            return StagePlan("scale", SIZES, "barrier_scale", (f"relaxed-{tgt}",) + (tgt,) * len(SIZES),
+                             len(SIZES) + 1)
+        if kind == "reward":
+            return StagePlan("reward", REWARD_WEIGHTS, threshold_names=(f"relaxed-{tgt}",) + (tgt,) * len(SIZES),
+                             rows=len(REWARD_WEIGHTS) + 1)
+        if kind == "auto-reward":
+            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
+                             stage_budget=budget // AUTO_REWARD_ROWS)
+        raise ValueError(f"Table 3 has no curriculum {method!r}")
+
+    def describe_column(self, column):
+        return {"pair": f"{column[0]}-{column[1]}", "source_class": column[0], "target_class_name": column[1]}
+
+
+TABLE = Table3()
