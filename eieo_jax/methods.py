@@ -109,9 +109,9 @@ def make_run(
     (default :meth:`~eieo_jax.curriculum.StageRule.online` with ``|target_threshold|`` as the return scale when it
     is finite)."""
     method = get_method(method) if isinstance(method, str) else method
-    if method.network != trainer.network.config:
+    if method.network != trainer.config.network:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
-                         f"{trainer.network.config}; build a trainer per architecture")
+                         f"{trainer.config.network}; build a trainer per architecture")
     params = initial_params(trainer, key, method, source_params)
     if method.curriculum and curriculum is None:
         raise ValueError(f"method {method.name!r} needs a curriculum (see eieo_jax.curriculum)")

@@ -68,6 +68,8 @@ class PPOConfig:
     bss_k: number of smallest singular values BSS penalises (1).
     with_bss: compute the BSS term at all (False drops the eigendecompositions from a program in which no run uses BSS).
     adam_eps: Adam epsilon (1e-5).
+    normalize_obs: running observation normaliser (:mod:`eieo_jax.networks`; off in the reference's PPO2 runs).
+        A trainer-level option, not a method's architecture: every method of a program shares it.
     """
 
     n_envs: int = 1
@@ -83,6 +85,7 @@ class PPOConfig:
     bss_k: int = 1
     with_bss: bool = True
     adam_eps: float = 1e-5
+    normalize_obs: bool = False
 
     def __post_init__(self):
         for name in ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "eval_every",
@@ -582,4 +585,5 @@ def make_train(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
     if not isinstance(env, Environment):
         raise TypeError(f"make_train expects an envs.core.Environment, got {type(env).__name__}")
     dist = distributions.for_space(env.action_space)
-    return Trainer(env=env, config=config, network=make_network(config.network, dist))
+    net = dataclasses.replace(config.network, normalize_obs=config.network.normalize_obs or config.normalize_obs)
+    return Trainer(env=env, config=config, network=make_network(net, dist))

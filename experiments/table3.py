@@ -9,8 +9,10 @@ Sources are trained from scratch on their class with the obstacle and the walls,
 Success: the 2-episode deterministic mean return ≥ 250 (the paper's rule) and, by default, the target class.
 
 The learner is the reference's PPO2 with a categorical policy (SPEC §1.1: 1 env × 128 steps, 4 minibatches, 4
-epochs, lr 1e-3, entropy 0.01). The reference evaluated after every update; here every 10 updates (1 280 steps,
-0.4 % of the budget), since a 2-episode evaluation of up to 1 000 steps each would cost 15 times the training.
+epochs, lr 1e-3, entropy 0.01). The reference evaluated after every update; here every 20 updates (2 560 steps,
+0.85 % of the budget), since a 2-episode evaluation of up to 1 000 steps each costs 15 times an update's
+training steps (at every 10 updates it was still half of the wall time: ``experiments.bench_ppo --env lunar
+--profile``).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ THRESHOLD = 250.0
 SIZES = (0.2, 0.4, 0.6, 1.0)  # the obstacle's half-width as a fraction of 0.05 (SPEC §4.3 / the paper)
 REWARD_WEIGHTS = (0.1, 0.4, 0.7, 1.0)
 AUTO_REWARD_ROWS = 6
-EVAL_EVERY = 10
+EVAL_EVERY = 20
 
 #: the paper's Table 3 (thousands of steps; None = "> 300")
 PAPER = {

@@ -56,7 +56,7 @@ def test_lander_deterministic_policy_is_the_argmax(lander_out):
 
 NAV = envs.Navigation1()
 NORM_CFG = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=32 * 6, eval_every=3,
-                        network=ej.NetworkConfig(normalize_obs=True))
+                        normalize_obs=True)
 
 
 @pytest.fixture(scope="module")

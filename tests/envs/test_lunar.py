@@ -21,8 +21,9 @@ REST_Z = HELIPAD_Y - _FOOT[1] + FOOT_RADIUS  # hull height with the feet on the 
 def state_at(x, z, angle=0.0, vx=0.0, vz=0.0, w=0.0, key=0):
     """A reset state moved to a hand-built pose (``still`` and ``shaping`` recomputed)."""
     s = ENV.reset(jax.random.key(key), PARAMS)
-    qpos = jnp.asarray([x, z, angle], jnp.float32)
-    qvel = jnp.asarray([vx, vz, w], jnp.float32)
+    nq = ENV.mj_model.nq  # x, z, angle and the two leg hinges
+    qpos = jnp.zeros(nq).at[:3].set(jnp.asarray([x, z, angle]))
+    qvel = jnp.zeros(nq).at[:3].set(jnp.asarray([vx, vz, w]))
     legs = jnp.zeros(2)
     obs = ENV.observe(qpos, qvel, legs)
     es = s.env_state.replace(physics=PhysicsState(qpos=qpos, qvel=qvel), shaping=ENV.shaping(obs))
@@ -59,12 +60,16 @@ def test_engines_push_the_right_way():
     assert 0.15 < vz(main) - vz(nop) < 0.6
     # orientation engines: opposite lateral pushes and opposite turns; "right" (3) pushes +x, turns clockwise
     assert vx(right) > 0 > vx(left) and w(right) < 0 < w(left)
-    # fuel costs: main 0.3, side 0.03 (the shaping difference is the same up to the engine's effect)
-    assert float(main.reward) < float(nop.reward)
+    # reward = shaping difference − 0.3 (main) − 0.03 (side) − the L homotopy term 5·max(x_n, 0)
+    phi0 = float(ENV.shaping(s.obs))
+    for stepped, fuel in ((nop, 0.0), (main, 0.3), (left, 0.03), (right, 0.03)):
+        x_n = float(stepped.obs[0])
+        expected = float(ENV.shaping(stepped.obs)) - phi0 - fuel - 5 * max(x_n, 0.0)
+        assert float(stepped.reward) == pytest.approx(expected, abs=1e-4)
 
 
 def test_crash_and_out_of_bounds_terminate_with_minus_100():
-    crash = STEP(state_at(10.0, HELIPAD_Y + 0.4, vz=-3.0), jnp.int32(0), PARAMS)  # hull reaches the ground
+    crash = STEP(state_at(10.0, HELIPAD_Y + 0.2, vz=-3.0), jnp.int32(0), PARAMS)  # hull below its legs' reach
     assert bool(crash.terminated)
     # −100 plus the L homotopy term (x_n = 0) and no barrier (outside the band)
     assert float(crash.reward) == pytest.approx(-100.0, abs=1e-4)
@@ -75,7 +80,7 @@ def test_crash_and_out_of_bounds_terminate_with_minus_100():
 
 def test_rest_on_the_pad_ends_with_the_bonus():
     s = state_at(9.0, REST_Z)
-    for _ in range(60):
+    for _ in range(150):
         s = STEP(s, jnp.int32(0), PARAMS)
         if bool(s.done):
             break
@@ -83,7 +88,7 @@ def test_rest_on_the_pad_ends_with_the_bonus():
     # +100 (at rest) + 100 (on the pad), x_n = −0.1 < 0 costs nothing in the L class
     assert float(s.reward) == pytest.approx(200.0, abs=1e-3)
     off_pad = state_at(13.0, REST_Z)
-    for _ in range(60):
+    for _ in range(150):
         off_pad = STEP(off_pad, jnp.int32(0), PARAMS)
         if bool(off_pad.done):
             break
