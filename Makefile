@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sweep test test-slow bench install clean
+.PHONY: sweep test test-slow bench gpu-check install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,12 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m experiments.bench_env
 	$(PY) -m experiments.bench_ppo
+	$(PY) -m experiments.bench_env --env lunar
+	$(PY) -m experiments.bench_ppo --env lunar --runs 64 --steps 25600
+
+## on a lent accelerator: MJX env and PPO throughput, projected table times (prints a table, writes JSON)
+gpu-check: $(STAMP)
+	$(PY) -m experiments.gpu_check
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -140,6 +140,18 @@ class Trajectory:
         return self.feature
 
 
+def signed_target(value, names: dict, what: str = "homotopy target"):
+    """A ±1 class target given by name (``names``: name -> ±1) or number; raises ``ValueError`` naming the
+    valid choices. Traced values pass unchecked."""
+    if isinstance(value, str):
+        if value not in names:
+            raise ValueError(f"{what} must be one of {sorted(names)}, got {value!r}")
+        return names[value]
+    if not isinstance(value, jax.core.Tracer) and not np.all(np.isin(np.asarray(value), (1.0, -1.0))):
+        raise ValueError(f"{what} must be one of {sorted(names)} (±1), got {value!r}")
+    return value
+
+
 class Environment(abc.ABC):
     """Static environment configuration plus pure ``reset``/``step``; see the module docstring."""
 

@@ -51,7 +51,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.core import LEFT, NOT_REACHED, RIGHT, THROUGH, State, StepMetrics, Trajectory, float_dtype
+from envs.core import (LEFT, NOT_REACHED, RIGHT, THROUGH, State, StepMetrics, Trajectory, float_dtype,
+                       signed_target)
 from envs.mjx_base import MJXEnv, PhysicsState, zeros_xfrc
 from envs.spaces import Discrete
 
@@ -208,12 +209,7 @@ class LunarLander(MJXEnv):
 
     def _convert_param(self, name, value):
         if name == "homotopy":
-            if isinstance(value, str):
-                if value not in HOMOTOPY_TARGETS:
-                    raise ValueError(f"homotopy target must be 'L' or 'R', got {value!r}")
-                value = HOMOTOPY_TARGETS[value]
-            elif not isinstance(value, jax.core.Tracer) and not np.all(np.isin(np.asarray(value), (1.0, -1.0))):
-                raise ValueError(f"homotopy target must be 'L' (+1) or 'R' (-1), got {value!r}")
+            value = signed_target(value, HOMOTOPY_TARGETS)
         if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
             raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
         return super()._convert_param(name, value)

@@ -45,6 +45,7 @@ from envs.core import (
     StepMetrics,
     Trajectory,
     float_dtype,
+    signed_target,
 )
 
 HOMOTOPY_TARGETS = {"left": 1.0, "right": -1.0}
@@ -148,12 +149,7 @@ class Navigation1(Environment):
 
     def _convert_param(self, name, value):
         if name == "homotopy":
-            if isinstance(value, str):
-                if value not in HOMOTOPY_TARGETS:
-                    raise ValueError(f"homotopy target must be 'left' or 'right', got {value!r}")
-                value = HOMOTOPY_TARGETS[value]
-            elif not isinstance(value, jax.core.Tracer) and not np.all(np.isin(np.asarray(value), (1.0, -1.0))):
-                raise ValueError(f"homotopy target must be 'left' (+1) or 'right' (-1), got {value!r}")
+            value = signed_target(value, HOMOTOPY_TARGETS)
         if name == "barrier_size" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
             raise ValueError(
                 f"barrier_size must be > 0, got {value!r}; the relaxed task is barrier_mask all False "

@@ -154,16 +154,7 @@ def nav2_trajectories(records: list[dict], columns: list, path: Path, methods: l
                       key=lambda r: r["seed"])
         if not runs:
             continue
-        for name, (label, color, ls) in TRAJ_STYLE.items():
-            if name.startswith("stage_") and name != "stage_0_end":
-                continue
-            xy = np.asarray(runs[0]["trajectories"].get(name, []))
-            if xy.size and (name != "stage_0_end" or runs[0].get("final_stage", 0) > 0):
-                ax.plot(xy[:, 0], xy[:, 1], color=color, ls=ls, lw=1.4, label=label)
-        for r in runs[1:]:
-            xy = np.asarray(r["trajectories"]["final"])
-            if xy.size:
-                ax.plot(xy[:, 0], xy[:, 1], color="tab:red", lw=0.4, alpha=0.5)
+        _source_relaxed_final(ax, runs)
     axes[0][1].legend(fontsize=6, loc="lower left") if len(columns) else None
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -195,21 +186,26 @@ def lander_trajectories(records: list[dict], columns: list, path: Path, methods:
                       key=lambda r: r["seed"])
         if not runs:
             continue
-        for name, (label, color, ls) in TRAJ_STYLE.items():
-            if name.startswith("stage_") and name != "stage_0_end":
-                continue
-            xy = np.asarray(runs[0]["trajectories"].get(name, []))
-            if xy.size and (name != "stage_0_end" or runs[0].get("final_stage", 0) > 0):
-                ax.plot(xy[:, 0], xy[:, 1], color=color, ls=ls, lw=1.4, label=label)
-        for r in runs[1:]:
-            xy = np.asarray(r["trajectories"]["final"])
-            if xy.size:
-                ax.plot(xy[:, 0], xy[:, 1], color="tab:red", lw=0.4, alpha=0.5)
+        _source_relaxed_final(ax, runs)
         ax.legend(fontsize=6, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _source_relaxed_final(ax, runs: list[dict]) -> None:
+    """The first run's source, relaxed and final trajectories, and the other runs' finals thin."""
+    for name, (label, color, ls) in TRAJ_STYLE.items():
+        if name.startswith("stage_") and name != "stage_0_end":
+            continue
+        xy = np.asarray(runs[0]["trajectories"].get(name, []))
+        if xy.size and (name != "stage_0_end" or runs[0].get("final_stage", 0) > 0):
+            ax.plot(xy[:, 0], xy[:, 1], color=color, ls=ls, lw=1.4, label=label)
+    for r in runs[1:]:
+        xy = np.asarray(r["trajectories"]["final"])
+        if xy.size:
+            ax.plot(xy[:, 0], xy[:, 1], color="tab:red", lw=0.4, alpha=0.5)
 
 
 def stage_timelines(records: list[dict], methods: list[str], columns: list, path: Path, column_title=str,

@@ -3,7 +3,8 @@ bonus 0.05 beside Ours, PNN, L²-SP, BSS, Fine-tune and Random, on Lunar Lander 
 size 7, 5 seeds: ``python -m experiments.sweep regularisers``.
 
 It is two ordinary sweeps (``lunar`` and ``nav1 --sizes 7``, each with the nine methods, into
-``<out>/lunar`` and ``<out>/nav1``; reruns skip finished runs) and one merged table (``<out>/table.md``) with the
+``<out>/lunar`` and ``<out>/nav1``; reruns skip finished runs, and the lunar part reuses the identical runs of a
+finished Table 3 sweep, ``--reuse-lunar results/lunar``) and one merged table (``<out>/table.md``) with the
 columns L→R, R→L and size 7. The paper gives no numbers for it in the summary we have, so there is no paper column.
 """
 
@@ -27,6 +28,8 @@ def parse_args(argv):
     ap.add_argument("--quick", action="store_true", help="tiny budgets for smoke tests (not a result)")
     ap.add_argument("--parts", nargs="+", choices=[p for p, _ in PARTS], default=[p for p, _ in PARTS])
     ap.add_argument("--max-batch", type=int, default=None)
+    ap.add_argument("--reuse-lunar", default="results/lunar",
+                    help="a Table 3 result directory whose identical runs (seeds < --seeds) are reused")
     args, rest = ap.parse_known_args(argv)
     if args.seeds < 1:
         ap.error(f"--seeds must be >= 1, got {args.seeds}")
@@ -44,7 +47,8 @@ def main(argv) -> dict:
             continue
         part = [table, *cols, "--methods", *args.methods, "--seeds", str(args.seeds), "--out", str(out / table),
                 *(["--quick"] if args.quick else []),
-                *(["--max-batch", str(args.max_batch)] if args.max_batch else []), *rest]
+                *(["--max-batch", str(args.max_batch)] if args.max_batch else []),
+                *(["--reuse", args.reuse_lunar] if table == "lunar" and args.reuse_lunar else []), *rest]
         summaries[table] = sweep.main(part)
     md = merged_markdown(summaries, args.methods)
     out.mkdir(parents=True, exist_ok=True)

@@ -93,6 +93,9 @@ def parse_args(argv):
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
     ap.add_argument("--max-batch", type=int, default=64,
                     help="runs per vmapped batch (larger groups run as several batches of one compiled program)")
+    ap.add_argument("--reuse", nargs="+", default=[],
+                    help="result directories whose records of identical runs (same run id: table, column, method, "
+                         "seed, budget, config, source, stage settings) are copied instead of rerun")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--crash-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -284,6 +287,7 @@ def run_table(args, tdef) -> dict:
     from experiments.store import ResultStore
 
     store = ResultStore(s.out / "results.jsonl")
+    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log)
     run_grid(s, tdef, plan, store, log, crash, prep.base)
     summary = report(s, tdef, prep, plan, store, vars(args))
     summary["wall_time_s"] = time.perf_counter() - t_start
@@ -495,6 +499,24 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                                   max_stages=plan.rows if plan else None, rule=rule)
                 specs.append(RunSpec(rid, meta, key, run))
     return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted)
+
+
+def reuse_records(store, dirs: list, wanted: list, log) -> int:
+    """Copy into ``store`` the records of ``dirs``' stores whose run ids this sweep wants and has not recorded
+    (a run id pins every input of the run, so the record is the one this sweep would compute)."""
+    from experiments.store import ResultStore
+
+    have, want = store.finished(), set(wanted)
+    copied = []
+    for d in dirs:
+        for r in ResultStore(d / "results.jsonl").load():
+            if r["run_id"] in want and r["run_id"] not in have:
+                copied.append({**r, "reused_from": str(d)})
+                have.add(r["run_id"])
+    if copied:
+        store.append(copied)
+        log(f"reused {len(copied)} finished run(s) from {[str(d) for d in dirs]}")
+    return len(copied)
 
 
 def jax_tree_dict(tree) -> dict:

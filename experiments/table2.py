@@ -11,7 +11,7 @@ from __future__ import annotations
 import itertools
 
 import envs
-from experiments.tabledef import StagePlan, TableDef
+from experiments.tabledef import PairTable, StagePlan
 
 NAME = "nav2"
 TITLE = "Table 2 — Navigation 2, four homotopy classes, source → target (steps ×1000 to reach 3000)"
@@ -67,7 +67,7 @@ def codes(cls: str) -> list[int]:
     return [_CODE[c] for c in cls]
 
 
-class Table2(TableDef):
+class Table2(PairTable):
     """Table 2 and its appendix for the sweep (columns: (source, target) class pairs)."""
 
     name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
@@ -75,7 +75,8 @@ class Table2(TableDef):
     paper, paper_letters = PAPER, PAPER_LETTERS
     paper_thresholds_note = "3000 for every task (the paper's rule)"
     auto_barrier_cells = AUTO_BARRIER_CELLS
-    column_flag, column_sets = "pairs", {"all": PAIRS, "table2": TABLE2_PAIRS}
+    column_sets = {"all": PAIRS, "table2": TABLE2_PAIRS}
+    classes, env_label, example = CLASSES, "Navigation 2", "LL-LR"
     source_budget_factor, source_candidates = 4, 6
     reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0  # SPEC §1.3, §3.5
 
@@ -104,39 +105,11 @@ class Table2(TableDef):
             wall_penalty=jnp.where(rows, 0.0, st.wall_penalty).astype(st.wall_penalty.dtype),
             goal_bonus=jnp.where(rows, st.goal_bonus * bonus, st.goal_bonus).astype(st.goal_bonus.dtype)))
 
-    def parse_column(self, text):
-        if text == "all":
-            raise ValueError("'all' is expanded by the sweep")
-        parts = text.replace("→", "-").replace(">", "-").split("-")
-        parts = [p for p in parts if p]
-        if len(parts) != 2 or any(p not in CLASSES for p in parts) or parts[0] == parts[1]:
-            raise ValueError(f"a Navigation 2 pair is SOURCE-TARGET with two different classes of {CLASSES}, "
-                             f"e.g. LL-LR; got {text!r}")
-        return tuple(parts)
-
-    def column_label(self, column):
-        return f"{column[0]}→{column[1]}"
-
-    def source_key(self, column):
-        return column[0]
-
-    def source_task(self, env, key):
-        return env.make_params(homotopy=key)
-
-    def source_class_name(self, key):
-        return key
-
     def class_name(self, c):
         return "".join(_LETTER[int(x)] for x in c)
 
-    def target_task(self, env, column):
-        return env.make_params(homotopy=column[1])
-
     def class_codes(self, column):
         return codes(column[1]), codes(column[0])
-
-    def success_task(self, column):
-        return column[1]
 
     def threshold_tasks(self, columns, methods):
         return sorted({c[1] for c in columns})
@@ -164,8 +137,6 @@ class Table2(TableDef):
             return StagePlan("auto-barrier", threshold_names=(tgt,) * (n + 1), rows=n + 1, n_stages=n)
         raise ValueError(f"Table 2 has no curriculum {method!r}")
 
-    def describe_column(self, column):
-        return {"pair": f"{column[0]}-{column[1]}", "source_class": column[0], "target_class_name": column[1]}
 
 
 TABLE = Table2()

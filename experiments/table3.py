@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import envs
 from envs.core import LEFT, RIGHT
-from experiments.tabledef import StagePlan, TableDef
+from experiments.tabledef import PairTable, StagePlan
 
 NAME = "lunar"
 TITLE = "Table 3 — Lunar Lander, one obstacle, classes L / R (steps ×1000 to reach 250)"
@@ -49,14 +49,15 @@ PAPER_LETTERS = {("ours-reward", ("L", "R")): "pbf", ("ours-reward", ("R", "L"))
 _CODE = {"L": LEFT, "R": RIGHT}
 
 
-class Table3(TableDef):
+class Table3(PairTable):
     """Table 3 for the sweep (columns: (source, target) class pairs)."""
 
     name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
     columns, seeds, budget, margin, calibrate = PAIRS, SEEDS, BUDGET, 0.0, False
     paper, paper_letters = PAPER, PAPER_LETTERS
     paper_thresholds_note = "250 for every task (the paper's rule; 2-episode deterministic mean)"
-    column_flag, column_sets = "pairs", {"all": PAIRS, "table3": PAIRS}
+    column_sets = {"all": PAIRS, "table3": PAIRS}
+    classes, env_label, example = CLASSES, "Lunar Lander", "L-R"
     source_budget_factor, source_candidates = 1, 4
     #: the reference's fixed steps: 300 k relaxed, 100 k per stage; its intended rule: ≥ 300 or within 100 of max
     reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0
@@ -72,36 +73,11 @@ class Table3(TableDef):
 
         return plots.lander_trajectories(records, columns, path, methods)
 
-    def parse_column(self, text):
-        parts = [p for p in text.replace("→", "-").replace(">", "-").split("-") if p]
-        if len(parts) != 2 or any(p not in CLASSES for p in parts) or parts[0] == parts[1]:
-            raise ValueError(f"a Lunar Lander pair is SOURCE-TARGET with two different classes of {CLASSES}, "
-                             f"e.g. L-R; got {text!r}")
-        return tuple(parts)
-
-    def column_label(self, column):
-        return f"{column[0]}→{column[1]}"
-
-    def source_key(self, column):
-        return column[0]
-
-    def source_task(self, env, key):
-        return env.make_params(homotopy=key)
-
-    def source_class_name(self, key):
-        return key
-
     def class_name(self, codes):
         return envs.LunarLander.class_names[int(codes[0])]
 
-    def target_task(self, env, column):
-        return env.make_params(homotopy=column[1])
-
     def class_codes(self, column):
         return [_CODE[column[1]]], [_CODE[column[0]]]
-
-    def success_task(self, column):
-        return column[1]
 
     def threshold_tasks(self, columns, methods):
         targets = sorted({c[1] for c in columns})
@@ -131,8 +107,6 @@ class Table3(TableDef):
                              stage_budget=budget // AUTO_REWARD_ROWS)
         raise ValueError(f"Table 3 has no curriculum {method!r}")
 
-    def describe_column(self, column):
-        return {"pair": f"{column[0]}-{column[1]}", "source_class": column[0], "target_class_name": column[1]}
 
 
 TABLE = Table3()

@@ -150,3 +150,44 @@ class TableDef:
     def describe_column(self, column) -> dict:
         """JSON-able metadata of a column for the records."""
         raise NotImplementedError
+
+
+class PairTable(TableDef):
+    """A table whose columns are ordered (source class, target class) pairs, sources trained on their class and
+    targets set by the env's ``homotopy`` parameter (Table 2, Table 3). Subclasses set ``classes`` and
+    ``env_label`` (for error messages) and ``example``."""
+
+    classes: tuple = ()
+    env_label: str = ""
+    example: str = ""
+    column_flag = "pairs"
+
+    def parse_column(self, text):
+        if text == "all":
+            raise ValueError("'all' is expanded by the sweep")
+        parts = [p for p in text.replace("→", "-").replace(">", "-").split("-") if p]
+        if len(parts) != 2 or any(p not in self.classes for p in parts) or parts[0] == parts[1]:
+            raise ValueError(f"a {self.env_label} pair is SOURCE-TARGET with two different classes of "
+                             f"{self.classes}, e.g. {self.example}; got {text!r}")
+        return tuple(parts)
+
+    def column_label(self, column):
+        return f"{column[0]}→{column[1]}"
+
+    def source_key(self, column):
+        return column[0]
+
+    def source_task(self, env, key):
+        return env.make_params(homotopy=key)
+
+    def source_class_name(self, key):
+        return key
+
+    def target_task(self, env, column):
+        return env.make_params(homotopy=column[1])
+
+    def success_task(self, column):
+        return column[1]
+
+    def describe_column(self, column):
+        return {"pair": f"{column[0]}-{column[1]}", "source_class": column[0], "target_class_name": column[1]}

@@ -124,7 +124,7 @@ def test_barrier_geometry_and_scale():
     assert np.asarray(hits(jnp.asarray([0.02, 0.2]), small)).tolist() == [False, False]
     with pytest.raises(ValueError, match="barrier_scale must be > 0"):
         ENV.make_params(barrier_scale=0.0)
-    with pytest.raises(ValueError, match="'L' or 'R'"):
+    with pytest.raises(ValueError, match="homotopy target must be one of"):
         ENV.make_params(homotopy="up")
 
 
