@@ -403,8 +403,11 @@ def run_episode(
 ) -> tuple[EpisodeSummary, Trajectory | None]:
     """Run one episode of at most ``env.max_steps`` steps (``env`` must not auto-reset).
 
-    Steps after the end are computed but masked out, so the shapes are static. ``record`` (static) also
-    returns the :class:`Trajectory` of features (``f[max_steps, F]``)."""
+    ``record`` (static) also returns the :class:`Trajectory` of features (``f[max_steps, F]``): a ``lax.scan``
+    over every step, those after the end computed but masked out so the shapes are static. Without ``record`` the
+    episode is a ``lax.while_loop`` that stops when it ends (under ``vmap``: when every episode of the batch has
+    ended) — the same result, at the cost of the longest episode instead of ``max_steps`` (a lander evaluation
+    that crashes or lands after 100–400 of its 1000 steps)."""
     reset_key, policy_key = jax.random.split(key)
     state = env.reset(reset_key, params)
     zero_i = jnp.zeros((), jnp.int32)
@@ -431,9 +434,19 @@ def run_episode(
         return (state, acc, finished | nxt.done), (feature, live)
 
     keys = jax.random.split(policy_key, env.max_steps)
+    if not record:
+        def cond(loop):
+            t, (_, _, finished) = loop
+            return (t < env.max_steps) & ~finished
+
+        def step(loop):
+            t, carry = loop
+            return t + 1, body(carry, keys[t])[0]
+
+        _, (_, summary, _) = jax.lax.while_loop(cond, step, (zero_i, init))
+        return summary, None
     (_, summary, _), (features, valid) = jax.lax.scan(body, init, keys)
-    traj = Trajectory(feature=features, valid=valid) if record else None
-    return summary, traj
+    return summary, Trajectory(feature=features, valid=valid)
 
 
 def batch_reset(env: Environment, keys: jax.Array, params: Any) -> State:

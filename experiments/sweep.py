@@ -186,13 +186,18 @@ def _key(text: str):
     return jax.random.key(zlib.crc32(text.encode()))
 
 
-def _group_of(method, base, n_stages, budget=None):
-    """(group name, PPOConfig) of a method: one compiled program per architecture / loss set / env / budget."""
+def _group_of(method, base, n_stages, budget=None, merge=False):
+    """(group name, PPOConfig) of a method: one compiled program per architecture / loss set / env / budget
+    (``merge``: every reference-MLP method in one program, ``TableDef.merge_groups``)."""
     import eieo_jax as ej
 
     if budget is not None and budget != base.total_steps:
-        name, cfg = _group_of(method, base, n_stages)
+        name, cfg = _group_of(method, base, n_stages, merge=merge)
         return f"{name}-{budget // 1000}k", ej.PPOConfig(**{**cfg.__dict__, "total_steps": budget})
+    if merge and method.network == ej.NetworkConfig():
+        # one program for every reference-MLP method (BSS term and K curriculum rows compiled in): on the lander
+        # an update costs about the same for 12 or 60 vmapped runs, so fewer, larger programs are faster
+        return "mlp-all", ej.PPOConfig(**{**base.__dict__, "with_bss": True, "n_stages": n_stages})
     if method.hp.get("bss_eta", 0.0):  # only a program that needs the BSS eigendecompositions pays for them
         return "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
     if method.network != ej.NetworkConfig():
@@ -468,7 +473,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
             if plan:
                 count_thr = [prep.threshold[n] - tdef.margin for n in plan.threshold_names]
                 stage_thr, caps, rule, budget = stage_protocol(s, tdef, plan, count_thr, success)
-            gname, cfg = _group_of(method, prep.base, n_stages, budget)
+            gname, cfg = _group_of(method, prep.base, n_stages, budget, merge=tdef.merge_groups)
             if gname not in groups:
                 groups[gname] = (ej.make_train(env, cfg), [])
             trainer, specs = groups[gname]

@@ -64,6 +64,7 @@ class Table3(PairTable):
     curve_ylim, stage_ylim, curves_per_row = (-400.0, 350.0), (-600.0, 350.0), 4
     ppo_options = {"eval_episodes": 2, "eval_every": EVAL_EVERY}
     quick_budget = 128 * EVAL_EVERY * 2
+    merge_groups = True  # the lander's per-update cost is nearly flat in the batch (12 vs 40 runs)
 
     def make_env(self, cells: int = 1, reference: bool = False):
         return envs.make("lunar")

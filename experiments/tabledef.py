@@ -74,6 +74,8 @@ class TableDef:
     #: PPOConfig fields the table's learner sets (e.g. the lander's 2-episode evaluation every 10 updates)
     ppo_options: dict = {}
     quick_budget: int = 512  # --quick's budget (at least one evaluation period)
+    #: run every reference-MLP method in one program (worth it where an update's cost barely grows with the batch)
+    merge_groups: bool = False
     curve_ylim: tuple = (20.0, 70.0)  # learning curves' return axis
     stage_ylim: tuple = (-100.0, 70.0)  # stage timelines' return axis
     curves_per_row: int = 6
