@@ -39,6 +39,9 @@ def analysis(records: list[dict], margin: float) -> str:
             out.append(f"{np.mean(full) / 1000:.1f} ± {np.std(full, ddof=1) / 1000 if len(full) > 1 else 0:.1f} "
                        f"({len(ok)}/{len(rs)})")
         rc = [tables.reference_count(r, margin) for r in rs]
+        if any(x["counted"] is None or x["spent"] is None for x in rc):
+            lines.append(f"| {tables.LABELS.get(m, m)} | {c} | " + " | ".join(out) + " | – |")
+            continue
         cnt, spent = np.asarray([x["counted"] for x in rc]) / 1000, np.asarray([x["spent"] for x in rc]) / 1000
         out.append(f"{cnt.mean():.1f} ± {cnt.std(ddof=1) if len(cnt) > 1 else 0:.1f} / {spent.mean():.1f} "
                    f"({sum(x['final_ok'] for x in rc)}/{len(rc)} reached the threshold)")
@@ -61,7 +64,7 @@ def main(src: str, name: str, command: str, margin: float) -> None:
     (HERE / f"{name}_analysis.md").write_text(
         head + "Three readings of the same records (steps ×1000; failures count as the budget):\n\n"
         + analysis(records, margin))
-    for fig in ("stages.png", "learning_curves.png"):
+    for fig in ("stages.png", "learning_curves.png", "trajectories.png"):
         if (src_dir / fig).exists():
             shutil.copy(src_dir / fig, HERE / f"{name}_{fig}")
 
