@@ -63,7 +63,11 @@ def main(argv=None):
         target = env.env.make_params(homotopy="L")
         run_keys = jax.random.split(jax.random.key(1), args.runs)
         runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, 250.0) for k in run_keys])
-        train = jax.jit(lambda k, r: jax.vmap(trainer.train)(k, r).final.steps)
+        def train_fn(k, r):  # return what depends on the training (steps alone would be constant-folded)
+            out = jax.vmap(trainer.train)(k, r)
+            return out.history.target.ret, out.final.best_return
+
+        train = jax.jit(train_fn)
         with watchdog(args.timeout, f"gpu_check ppo {name}"):
             with Timer() as tpc:
                 ctrain = train.lower(run_keys, runs).compile()
