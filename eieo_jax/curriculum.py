@@ -120,6 +120,11 @@ class StageRule:
         (on Navigation 1 left and right differ only in the first ~30 steps' annealed homotopy term, so the relaxed
         return plateaus long before the class changes; on Navigation 2 the first evaluation above 3000 can still
         be inside the upper barrier). The cap still applies.
+    relax_left: bool[] — with ``relax_class``, the relaxed gate asks only that the evaluation has *left the source
+        class* (any other class, "through the removed barrier" included) instead of being in the target class. On
+        Lunar Lander the relaxed optimum flies straight through the removed obstacle (class THROUGH) and nothing in
+        the relaxed reward prefers the target side, so a target-class gate held every relaxed stage to its cap
+        (12/12 runs of ``sweep lunar --seeds 3`` at e8abfee).
     watch_target: bool[] — a stage has plateaued only when the *target* evaluation (made after every update
         anyway) has also gone ``W`` evaluations without a gain above ``δ``: a stage goes on while it still
         improves the policy on the task that counts.
@@ -136,11 +141,13 @@ class StageRule:
     relax_class: jax.Array
     watch_target: jax.Array
     scale: jax.Array
+    relax_left: jax.Array
 
     @classmethod
     def make(cls, plateau_window: int = 0, plateau_delta: float = 0.0, rollback_window: int = 0,
              rollback_drop: float = 0.0, from_best: bool = True, stage_class: bool = False,
-             relax_class: bool = False, watch_target: bool = False, scale: float = 1.0) -> "StageRule":
+             relax_class: bool = False, watch_target: bool = False, scale: float = 1.0,
+             relax_left: bool = False) -> "StageRule":
         for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window)):
             if int(v) < 0:
                 raise ValueError(f"StageRule.{name} must be >= 0 (0 = off), got {v}")
@@ -152,7 +159,7 @@ class StageRule:
                    rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
                    from_best=jnp.asarray(from_best, bool), stage_class=jnp.asarray(stage_class, bool),
                    relax_class=jnp.asarray(relax_class, bool), watch_target=jnp.asarray(watch_target, bool),
-                   scale=f(scale))
+                   scale=f(scale), relax_left=jnp.asarray(relax_left, bool))
 
     @classmethod
     def online(cls, scale: float = 1.0, **overrides) -> "StageRule":
@@ -243,7 +250,8 @@ def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold
     threshold: f32[] and cap: i32[] the row's; may_end: bool[] the stage may end (False for the target stage, the
     evaluation before training and a failed run); class_ok: bool[] the evaluation has left the source class
     (only consulted when ``rule.stage_class``); relaxed: bool[] this is the relaxed stage; in_target: bool[] the
-    evaluation is in the target class (only consulted when ``rule.relax_class`` and ``relaxed``); target_ret:
+    evaluation is in the target class (only consulted when ``rule.relax_class`` and ``relaxed``, and then replaced
+    by ``class_ok`` when ``rule.relax_left``); target_ret:
     f32[] the target evaluation's return (only consulted when ``rule.watch_target``).
     """
     ret = jnp.where(jnp.isfinite(ret), ret, -jnp.inf).astype(jnp.float32)
@@ -263,6 +271,7 @@ def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold
         target_gain_ref=jnp.where(t_gain, target_ret, progress.target_gain_ref), target_since_gain=t_since)
 
     gated = rule.relax_class & relaxed  # the relaxed stage's threshold is a gate for its plateau, not an end
+    in_target = jnp.where(rule.relax_left, class_ok, in_target)
     class_ok = (class_ok | ~rule.stage_class) & (in_target | ~gated)
     by_threshold = (ret >= threshold) & class_ok & ~gated
     target_flat = (t_since >= rule.plateau_window) | ~rule.watch_target

@@ -69,7 +69,7 @@ def parse_args(argv):
                          "threshold (every stage at its threshold only, earlier versions), reference (the paper's "
                          "code: fixed steps per stage, counted afterwards; its table shows counted and spent steps)")
     ap.add_argument("--plateau-window", type=int, default=None,
-                    help="online: evaluations without a gain that end a stage (default 20; 0 = off)")
+                    help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,
                     help="online: a gain is above this fraction of |target threshold| (default 0.01)")
     ap.add_argument("--stage-cap", type=float, default=0.25,
@@ -237,9 +237,10 @@ def resolve(args, tdef) -> Settings:
     budget = args.budget or (tdef.quick_budget if quick else tdef.budget)
     methods = list(args.methods or tdef.methods)
     methods += [f"ours-{c}" for c in args.curriculum if f"ours-{c}" not in methods]
-    rule = {k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
-                              ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
-            if v is not None}
+    rule = {**tdef.stage_rule,
+            **{k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
+                                 ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
+               if v is not None}}
     if args.relax_by_return or args.return_only:
         rule["relax_class"] = False
     if args.watch_target:

@@ -74,6 +74,9 @@ class TableDef:
     #: PPOConfig fields the table's learner sets (e.g. the lander's 2-episode evaluation every 10 updates)
     ppo_options: dict = {}
     quick_budget: int = 512  # --quick's budget (at least one evaluation period)
+    #: the table's defaults for the online stage rule (:meth:`eieo_jax.curriculum.StageRule.online` overrides;
+    #: the command-line flags override these)
+    stage_rule: dict = {}
     #: run every reference-MLP method in one program (worth it where an update's cost barely grows with the batch)
     merge_groups: bool = False
     curve_ylim: tuple = (20.0, 70.0)  # learning curves' return axis

@@ -166,6 +166,10 @@ def test_class_test_on_stages_is_an_option():
     assert _play([5.0, 5.0, 5.0], relax, threshold=4.0, relaxed=True)[0] == [END_NONE, END_PLATEAU, END_PLATEAU]
     assert _play([5.0, 5.0], relax, threshold=6.0, relaxed=True, cap=128)[0] == [END_NONE, END_CAP]
     assert _play([5.0], relax, threshold=4.0, relaxed=False, may_end=True)[0] == [END_THRESHOLD]
+    # relax_left: the gate asks only that the relaxed evaluation left the source class (THROUGH counts)
+    left = StageRule.make(relax_class=True, relax_left=True, plateau_window=1)
+    assert _play([5.0, 5.0], left, in_target=False, class_ok=True, relaxed=True)[0] == [END_NONE, END_PLATEAU]
+    assert _play([5.0, 5.0], left, in_target=True, class_ok=False, relaxed=True)[0] == [END_NONE, END_NONE]
 
 
 def test_rollback_after_n_evaluations_below_best_minus_drop():
