@@ -111,3 +111,26 @@ def test_sources_save_and_restore_the_statistics(tmp_path):
     loaded = sources.load_source(tmp_path / "src", net.init(jax.random.key(1), 7))
     np.testing.assert_allclose(loaded.params[OBS_NORM]["mean"], params[OBS_NORM]["mean"])
     assert float(loaded.params[OBS_NORM]["count"]) == 2.0
+
+
+@pytest.mark.slow  # ~1.5-2.5 min of MJX Ant compile on 2 cores; the env's own jit smoke is in tests/envs
+def test_ant_trains_a_gaussian_policy_with_the_band_curriculum():
+    """PPO on the MJX Ant (continuous Box(8), observation normaliser): Random and Ours with the band curriculum
+    (barrier_scale 0.01 → 1, traced) in one vmapped program."""
+    ant = envs.make("ant", max_steps=10)
+    cfg = ej.PPOConfig(n_envs=2, n_steps=8, n_minibatches=2, n_epochs=1, total_steps=2 * 8 * 2, n_stages=3,
+                       normalize_obs=True)
+    trainer = ej.make_train(ant, cfg)
+    target = ant.make_params(homotopy="Up")
+    keys = jax.random.split(jax.random.key(0), 2)
+    source = trainer.network.init(keys[0], ant.obs_size)
+    cur = curricula.barrier_scale(target, [0.01, 1.0], [1200.0] * 3, field="barrier_scale")
+    runs = ej.stack_runs([ej.make_run(trainer, keys[0], "random", target, 1200.0),
+                          ej.make_run(trainer, keys[1], "ours", target, 1200.0, source_params=source,
+                                      curriculum=cur)])
+    out = jax.jit(jax.vmap(trainer.train))(keys, runs)
+    assert trainer.distribution == Gaussian(8, low=-1.0, high=1.0)
+    assert out.final.params["log_std"].shape == (2, 8)
+    assert np.all(np.isfinite(out.history.target.ret)) and not np.any(out.final.failed)
+    assert np.all(out.final.params[OBS_NORM]["count"] > 0)  # the normaliser saw the rollouts
+    np.testing.assert_array_equal(out.history.steps, np.tile([0, 16, 32], (2, 1)))
