@@ -97,6 +97,7 @@ def make_run(
     stage_budget: int = 0,
     max_stages: int | None = None,
     rule: StageRule | None = None,
+    base_hp: dict | None = None,
     **hp_overrides: float,
 ) -> Run:
     """Build the traced :class:`Run` of one method. Curriculum methods need ``curriculum`` (at most
@@ -107,7 +108,8 @@ def make_run(
     needs free rows: ``trainer.config.n_stages`` larger than the curriculum). ``max_stages``: rows the table may
     grow to (default: the program's ``n_stages``). ``rule``: the :class:`~eieo_jax.curriculum.StageRule`
     (default :meth:`~eieo_jax.curriculum.StageRule.online` with ``|target_threshold|`` as the return scale when it
-    is finite)."""
+    is finite). ``base_hp``: a table's hyperparameters (e.g. the Ant's learning rate), below the method's own
+    (the entropy method's ``ent_coef`` wins) and ``hp_overrides``."""
     method = get_method(method) if isinstance(method, str) else method
     if method.network != trainer.config.network:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
@@ -118,7 +120,7 @@ def make_run(
     if not method.curriculum and curriculum is not None:
         raise ValueError(f"method {method.name!r} trains on the target only; do not pass a curriculum")
     curriculum = curricula.pad(curriculum or curricula.single(target), trainer.config.n_stages)
-    hp = Hyperparams.make(**{**method.hp, **hp_overrides})
+    hp = Hyperparams.make(**{**(base_hp or {}), **method.hp, **hp_overrides})
     if rule is None:
         scale = abs(float(target_threshold)) if abs(float(target_threshold)) < float("inf") else 1.0
         rule = StageRule.online(scale=max(scale, 1e-6))

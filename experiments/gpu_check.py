@@ -3,15 +3,16 @@ wall time of its paper table on this device.
 
     python -m experiments.gpu_check [--envs 4096] [--runs 64] [--quick]      (or: make gpu-check)
 
-On a CPU it runs too (with ``--quick``: small batches), so the script itself is tested in CI. Prints a table and
+On a CPU it runs too (with ``--quick``: small batches; ``tests/experiments/test_gpu_check.py``, marked slow). Prints a table and
 writes JSON (``bench_results/gpu_check.json``). Every case runs under a watchdog."""
 
 from __future__ import annotations
 
 import argparse
 
-#: MJX env name -> (the table it feeds, runs in that table, env steps per run) for the projection
-TABLES = {"lunar": ("Table 3 (lunar)", 2 * 7 * 10 + 2 * 4, 300_000)}
+#: MJX env name -> (table module, its label, runs in the full table, env steps per run, target homotopy, threshold)
+TABLES = {"lunar": ("table3", "Table 3 (lunar)", 2 * 7 * 10 + 2 * 4, 300_000, "L", 250.0),
+          "ant": ("table5", "Table 5 Ant (paper budget)", 7 * 10 + 2, 10_000_000, "Up", 1200.0)}
 
 
 def main(argv=None):
@@ -31,11 +32,13 @@ def main(argv=None):
 
     import eieo_jax as ej
     import envs
+    import importlib
+
     from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
-    from experiments.table3 import TABLE as lunar_table
 
     rows = []
-    for name, (table, n_runs, per_run) in TABLES.items():
+    for name, (module, table, n_runs, per_run, homotopy, threshold) in TABLES.items():
+        tdef = importlib.import_module(f"experiments.{module}").TABLE
         env = envs.AutoReset(envs.make(name))
         params = env.default_params()
         space = env.action_space
@@ -58,11 +61,14 @@ def main(argv=None):
                 jax.block_until_ready(compiled(keys))
         env_rate = args.envs * args.steps / tr.seconds
 
-        cfg = ej.PPOConfig(total_steps=args.ppo_steps, with_bss=False, **lunar_table.ppo_options)
+        opts = {"eval_every": 1, "n_envs": 1, "n_steps": 128, **tdef.ppo_options}
+        period = opts["eval_every"] * opts["n_envs"] * opts["n_steps"]  # at least one evaluation period
+        cfg = ej.PPOConfig(total_steps=max(args.ppo_steps, period), with_bss=False, **tdef.ppo_options)
         trainer = ej.make_train(env.env, cfg)
-        target = env.env.make_params(homotopy="L")
+        target = env.env.make_params(homotopy=homotopy)
         run_keys = jax.random.split(jax.random.key(1), args.runs)
-        runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, 250.0) for k in run_keys])
+        runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold, base_hp=tdef.hp)
+                              for k in run_keys])
         def train_fn(k, r):  # return what depends on the training (steps alone would be constant-folded)
             out = jax.vmap(trainer.train)(k, r)
             return out.history.target.ret, out.final.best_return

@@ -34,6 +34,7 @@ from experiments.hostdevices import use_host_devices
 TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Left",
           "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)",
           "lunar": "Table 3 — Lunar Lander (MJX), L → R and R → L",
+          "ant": "Table 5, Ant column — MuJoCo Ant (MJX), hip-angle band, Down → Up (CPU-sized budget)",
           "regularisers": "Appendix — deeper net, dropout, entropy bonus beside the baselines: Lunar Lander (both "
                           "directions) and Navigation 1 size 7"}
 CURRICULA = ("auto-reward", "auto-barrier")
@@ -72,6 +73,9 @@ def parse_args(argv):
                     help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,
                     help="online: a gain is above this fraction of |target threshold| (default 0.01)")
+    ap.add_argument("--hp", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="hyperparameters of every run (eieo_jax.ppo.Hyperparams names, e.g. gamma=0.995 "
+                         "gae_lambda=0.97), over the table's; a method's own (entropy's ent_coef) still win")
     ap.add_argument("--stage-cap", type=float, default=0.25,
                     help="online: a stage's step cap as a fraction of the budget (default 0.25; 0 = none)")
     ap.add_argument("--rollback-window", type=int, default=None,
@@ -103,6 +107,7 @@ def parse_args(argv):
     if unknown:
         ap.error(f"unknown method(s) {unknown}; known: {sorted(METHODS)}")
     tdef = table_def(args.table)
+    tdef.hp = {**type(tdef).hp, **_parse_hp(ap, args.hp)}
     bad = sorted(set(args.methods or []) - set(tdef.all_methods))
     if bad:
         ap.error(f"table {args.table} has no method(s) {bad}; it has {list(tdef.all_methods)}")
@@ -153,11 +158,11 @@ def _unwritable(path: Path) -> str | None:
 
 
 def table_def(name: str):
-    from experiments import table1, table2, table3
+    from experiments import table1, table2, table3, table5
 
     if name == "regularisers":
         raise ValueError("regularisers is a composite of the lunar and nav1 tables (experiments.regularisers)")
-    return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE}[name]
+    return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE, "ant": table5.TABLE}[name]
 
 
 def _columns(tdef, given) -> list:
@@ -184,6 +189,31 @@ def _key(text: str):
     import jax
 
     return jax.random.key(zlib.crc32(text.encode()))
+
+
+def _parse_hp(ap, items: list) -> dict:
+    """``["gamma=0.995", …]`` -> ``{"gamma": 0.995}``, checked against :class:`~eieo_jax.ppo.Hyperparams`."""
+    from eieo_jax.ppo import Hyperparams
+
+    hp = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            hp[name] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            ap.error(f"--hp takes NAME=NUMBER, got {item!r}")
+    try:
+        Hyperparams.make(**hp)
+    except ValueError as e:
+        ap.error(f"--hp: {e}")
+    return hp
+
+
+def _hp_text(tdef) -> list:
+    """The table's hyperparameters for digests (nothing when it has none, so older ids and caches stay valid)."""
+    return [repr(sorted(tdef.hp.items()))] if tdef.hp else []
 
 
 def _group_of(method, base, n_stages, budget=None, merge=False):
@@ -331,7 +361,8 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     for arch_key, net in archs.items():
         trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
         for skey in src_keys:
-            d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), s.n_src)
+            d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), s.n_src,
+                               *_hp_text(tdef))
             like = trainer.network.init(jax.random.key(0), env.obs_size)
             found = sources.load_source(s.cache / "sources" / d, like)
             if found is not None:
@@ -344,11 +375,11 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
                 key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{_arch_tag(net)}/c{c}")
                 src_specs.setdefault(arch_key, []).append(RunSpec(
                     f"source/{d}/c{c}", {"kind": "source", "key": skey, "seed": c, "digest": d}, key,
-                    ej.make_run(trainer, key, scratch, tdef.source_task(env, skey))))
+                    ej.make_run(trainer, key, scratch, tdef.source_task(env, skey), base_hp=tdef.hp)))
 
     cal_trainer = ej.make_train(env, src_base)
     thr_tasks = tdef.threshold_tasks(s.columns, s.methods)
-    thr_digest = sources.digest(repr(env), repr(cal_trainer.config), "thresholds", tdef.name, s.n_cal)
+    thr_digest = sources.digest(repr(env), repr(cal_trainer.config), "thresholds", tdef.name, s.n_cal, *_hp_text(tdef))
     thr_path = s.cache / "thresholds" / f"{thr_digest}.json"
     calibrated = (sources.load_thresholds(thr_path) or {}) if s.calibrate else {}
     cal_specs = []
@@ -360,7 +391,8 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
                 key = _key(f"calibration/{tdef.name}/{name}/c{c}")
                 cal_specs.append(RunSpec(f"calibration/{thr_digest}/{name}/c{c}",
                                          {"kind": "calibration", "task": name, "seed": c}, key,
-                                         ej.make_run(cal_trainer, key, "random", tdef.task_of(env, name))))
+                                         ej.make_run(cal_trainer, key, "random", tdef.task_of(env, name),
+                                                     base_hp=tdef.hp)))
     mlp_key = repr(ej.NetworkConfig())
     for arch_key in list(archs) + ([] if mlp_key in archs else [mlp_key]):
         net = archs.get(arch_key, ej.NetworkConfig())
@@ -479,7 +511,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 groups[gname] = (ej.make_train(env, cfg), [])
             trainer, specs = groups[gname]
             setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule_name,
-                                     plan, s.protocol, caps, jax_tree_text(rule))
+                                     plan, s.protocol, caps, jax_tree_text(rule), *_hp_text(tdef))
             for seed in range(s.seeds):
                 rid = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
@@ -502,7 +534,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                                   source_params=src.params if src else None, curriculum=cur,
                                   target_class=tgt_code, source_class=src_code,
                                   stage_budget=plan.stage_budget if plan else 0,
-                                  max_stages=plan.rows if plan else None, rule=rule)
+                                  max_stages=plan.rows if plan else None, rule=rule, base_hp=tdef.hp)
                 specs.append(RunSpec(rid, meta, key, run))
     return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted)
 

@@ -74,6 +74,8 @@ class TableDef:
     #: PPOConfig fields the table's learner sets (e.g. the lander's 2-episode evaluation every 10 updates)
     ppo_options: dict = {}
     quick_budget: int = 512  # --quick's budget (at least one evaluation period)
+    #: hyperparameters of every run of the table (:class:`~eieo_jax.ppo.Hyperparams`; a method's own win)
+    hp: dict = {}
     #: the table's defaults for the online stage rule (:meth:`eieo_jax.curriculum.StageRule.online` overrides;
     #: the command-line flags override these)
     stage_rule: dict = {}

@@ -1,0 +1,119 @@
+"""Table 5 of the paper, left column: MuJoCo Ant, the barrier a band of the hip_1 angle, Down → Up (PAPER.md
+Table 5, SPEC §6), on the MJX Ant of :mod:`envs.ant`.
+
+The one column is the pair ``("Down", "Up")``. The source is trained from scratch on Down with the band and checked
+by the class oracle (the side of zero the hip spends most steps on). Ours relaxes the band (the reference's
+``HomotopyRelaxUpAnt``), then re-introduces it by its half-width (0.01, 0.1, 1 × 0.2 rad: the paper's text gives
+the widths 0.002, 0.02, 0.2, the same numbers; "Ours: band") or by its weight (α 0.001, 0.01, 0.1, 1 × 1000, "Ours:
+reward"). Every stage but the last ends at a deterministic evaluation above 1000, the last at 1200 (the code's
+implied success level; the paper quotes none). A stage may also end at a plateau or its cap (the online protocol).
+
+**The learner is PPO, not the reference's TRPO** (SPEC §6.2: 50 000-step batches, max KL 0.01, L-BFGS value fit).
+Settings follow the field's PPO-on-Ant practice (Brax's and SB3's Ant configurations) scaled to a CPU: 32 envs ×
+64 steps per update (2 048), 8 minibatches of 256, 4 epochs, Adam 3e-4, clip 0.2, no entropy bonus, running
+observation normalisation, bootstrapping at the 1000-step time limit, the reference's 64×64 tanh towers; γ 0.99 and
+GAE λ 0.95 by default, the reference's γ 0.995 / λ 0.97 with ``--hp gamma=0.995 gae_lambda=0.97``. The
+reference evaluated 100 stochastic episodes every 5 iterations (250 k steps); here 2 deterministic episodes every
+10 updates (20 480 steps).
+
+Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
+The CPU defaults (``SEEDS``, ``BUDGET``) are sized from ``experiments.bench_ppo --env ant`` to finish in about an
+hour on a 2-core CPU; see the README. Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
+5 000 while the batch was 50 000 steps (SPEC §6.3), so its step counts may be 10× low.
+"""
+
+from __future__ import annotations
+
+import envs
+from envs.core import LEFT, RIGHT
+from experiments.tabledef import PairTable, StagePlan
+
+NAME = "ant"
+TITLE = "Table 5 (Ant) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 1200)"
+CLASSES = ("Down", "Up")
+PAIRS = (("Down", "Up"),)
+METHODS = ("ours", "ours-reward", "pnn", "l2sp", "bss", "finetune", "random")
+ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-auto-reward")
+SEEDS = 3
+BUDGET = 1_000_000
+THRESHOLD = 1200.0  # the last stage and success
+STAGE_THRESHOLD = 1000.0  # every earlier stage, the relaxed one included (the reference's main_homotopy*.py)
+BAND_RATIOS = (0.01, 0.1, 1.0)
+REWARD_WEIGHTS = (0.001, 0.01, 0.1, 1.0)
+AUTO_REWARD_ROWS = 6
+EVAL_EVERY = 10
+
+#: the paper's Table 5, Ant column (thousands of steps; None = "> 10000"); it has one "Ours" row
+PAPER = {
+    "ours": {("Down", "Up"): (1420.0, 268.8)},
+    "pnn": {("Down", "Up"): None},
+    "l2sp": {("Down", "Up"): None},
+    "bss": {("Down", "Up"): None},
+    "finetune": {("Down", "Up"): (2058.5, 535.2)},
+    "random": {("Down", "Up"): (2290.4, 585.8)},
+}
+PAPER_LETTERS = {("ours", ("Down", "Up")): "plbf"}
+_CODE = {"Down": LEFT, "Up": RIGHT}
+
+
+class Table5Ant(PairTable):
+    """Table 5's Ant column for the sweep."""
+
+    name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
+    columns, seeds, budget, margin, calibrate = PAIRS, SEEDS, BUDGET, 0.0, False
+    paper, paper_letters = PAPER, PAPER_LETTERS
+    paper_thresholds_note = "1200 on the target and the last stage, 1000 on earlier stages (the code's rule)"
+    column_sets = {"all": PAIRS}
+    classes, env_label, example = CLASSES, "Ant", "Down-Up"
+    source_budget_factor, source_candidates = 1, 2
+    curve_ylim, stage_ylim, curves_per_row = (-3000.0, 3000.0), (-3000.0, 3000.0), 4
+    ppo_options = {"n_envs": 32, "n_steps": 64, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
+                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True}
+    hp = {"learning_rate": 3e-4, "ent_coef": 0.0, "gamma": 0.99, "gae_lambda": 0.95}
+    quick_budget = 32 * 64 * EVAL_EVERY * 2
+    merge_groups = True  # one compile per architecture: each MJX Ant program takes minutes to compile here
+    stage_rule = {"relax_left": True, "plateau_window": 5}
+
+    def make_env(self, cells: int = 1, reference: bool = False):
+        return envs.make("ant")
+
+    def reference_steps(self, n_stages: int) -> list[int]:
+        raise ValueError("the Ant reference ran every stage until its threshold (no fixed steps per stage); "
+                         "use --protocol online or threshold")
+
+    def class_name(self, codes):
+        return envs.Ant.class_names[int(codes[0])]
+
+    def class_codes(self, column):
+        return [_CODE[column[1]]], [_CODE[column[0]]]
+
+    def threshold_tasks(self, columns, methods):
+        targets = sorted({c[1] for c in columns})
+        return targets + [f"{p}-{t}" for t in targets for p in ("relaxed", "stage")]
+
+    def task_of(self, env, name):
+        import jax.numpy as jnp
+
+        kind, _, cls = name.rpartition("-")
+        params = env.make_params(homotopy=cls)
+        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if kind == "relaxed" else params
+
+    def paper_threshold(self, name):
+        return THRESHOLD if name in CLASSES else STAGE_THRESHOLD
+
+    def plan(self, column, method, budget, rows):
+        tgt = column[1]
+        kind = method.removeprefix("ours-") if method != "ours" else "band"
+        if kind == "band":
+            names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(BAND_RATIOS) - 1) + (tgt,)
+            return StagePlan("scale", BAND_RATIOS, "barrier_scale", names, len(BAND_RATIOS) + 1)
+        if kind == "reward":
+            names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(REWARD_WEIGHTS) - 1) + (tgt,)
+            return StagePlan("reward", REWARD_WEIGHTS, threshold_names=names, rows=len(REWARD_WEIGHTS) + 1)
+        if kind == "auto-reward":
+            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
+                             stage_budget=budget // AUTO_REWARD_ROWS)
+        raise ValueError(f"the Ant table has no curriculum {method!r}")
+
+
+TABLE = Table5Ant()

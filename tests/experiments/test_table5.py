@@ -1,0 +1,58 @@
+"""Table 5's Ant column as the sweep sees it: the pair, the stage thresholds (1000, the last 1200), both curricula,
+the table's learner hyperparameters and ``--hp``. Host-side only (the Ant's jitted paths are tested in tests/envs)."""
+
+import numpy as np
+import pytest
+
+import eieo_jax as ej
+from envs.core import LEFT, RIGHT
+from experiments import sweep, table5
+from experiments.table5 import TABLE
+
+
+def test_pair_classes_and_stage_thresholds():
+    assert sweep.parse_args(["ant"]).columns == [("Down", "Up")]
+    assert TABLE.class_codes(("Down", "Up")) == ([RIGHT], [LEFT])
+    assert TABLE.threshold_tasks(TABLE.columns, TABLE.methods) == ["Up", "relaxed-Up", "stage-Up"]
+    assert TABLE.paper_threshold("Up") == 1200.0 and TABLE.paper_threshold("relaxed-Up") == 1000.0
+    band = TABLE.plan(("Down", "Up"), "ours", TABLE.budget, 0)
+    assert band.threshold_names == ("relaxed-Up", "stage-Up", "stage-Up", "Up")
+    with pytest.raises(ValueError, match="no fixed steps"):
+        TABLE.reference_steps(4)
+
+
+def test_the_curricula_relax_then_grow_the_band_or_its_weight():
+    env = TABLE.make_env()
+    target = TABLE.target_task(env, ("Down", "Up"))
+    assert float(target.homotopy) == 1.0 and bool(np.all(target.barrier_mask))
+    assert not np.any(TABLE.task_of(env, "relaxed-Up").barrier_mask)
+    assert np.all(TABLE.task_of(env, "stage-Up").barrier_mask)
+    band = TABLE.plan(("Down", "Up"), "ours", TABLE.budget, 0)
+    cur = sweep._curriculum(band, target, [1000.0] * 3 + [1200.0])
+    np.testing.assert_allclose(cur.stages.barrier_scale[1:], table5.BAND_RATIOS)
+    assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
+    reward = TABLE.plan(("Down", "Up"), "ours-reward", TABLE.budget, 0)
+    cur = sweep._curriculum(reward, target, [1000.0] * 4 + [1200.0])
+    np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table5.REWARD_WEIGHTS)
+
+
+def test_table_hyperparameters_sit_below_the_methods_and_hp_overrides_them():
+    s = sweep.resolve(sweep.parse_args(["ant"]), TABLE)
+    assert s.budget == table5.BUDGET and s.seeds == table5.SEEDS
+    assert TABLE.hp["learning_rate"] == 3e-4
+    sweep.parse_args(["ant", "--hp", "gamma=0.995", "gae_lambda=0.97"])
+    assert TABLE.hp["gamma"] == 0.995 and TABLE.hp["learning_rate"] == 3e-4
+    sweep.parse_args(["ant"])  # the next parse starts again from the table's own
+    assert TABLE.hp["gamma"] == 0.99
+    env = TABLE.make_env()
+    trainer = ej.make_train(env, ej.PPOConfig(n_envs=2, n_steps=8, n_minibatches=2, total_steps=16))
+    import jax
+
+    target = TABLE.target_task(env, ("Down", "Up"))
+    source = trainer.network.init(jax.random.key(1), env.obs_size)
+    run = ej.make_run(trainer, jax.random.key(0), "entropy", target, source_params=source,
+                      base_hp={"ent_coef": 0.0, "gamma": 0.9})
+    assert float(run.hp.ent_coef) == pytest.approx(0.05) and float(run.hp.gamma) == pytest.approx(0.9)
+    for bad in (["ant", "--hp", "gamma"], ["ant", "--hp", "nope=1"], ["ant", "--pairs", "Up-Down", "--sizes", "1"]):
+        with pytest.raises(SystemExit):
+            sweep.parse_args(bad)
