@@ -1,7 +1,7 @@
 """Training throughput of the jitted, vmapped PPO (Random method): Navigation 1 (size-1 left target) or the
 Lunar Lander (L obstacle task, the Table 3 learner: 2-episode evaluation every 10 updates).
 
-    python -m experiments.bench_ppo [--env nav1|lunar] [--runs 1 8 32 128] [--steps 256000] [--devices N]
+    python -m experiments.bench_ppo [--env nav1|lunar|ant] [--runs 1 8 32 128] [--steps 256000] [--devices N]
                                     [--bss] [--profile]
 
 For each number of vmapped runs: compile time (apart), wall time of the whole budget, env steps/s of training
@@ -21,7 +21,7 @@ from experiments.hostdevices import use_host_devices
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", choices=["nav1", "lunar"], default="nav1")
+    ap.add_argument("--env", choices=["nav1", "lunar", "ant"], default="nav1")
     ap.add_argument("--runs", type=int, nargs="+", default=[1, 8, 32, 128])
     ap.add_argument("--steps", type=int, default=256_000, help="env-step budget per run")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: cores)")
@@ -43,11 +43,17 @@ def main(argv=None):
     import envs
     from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
 
+    hp = {}
     if args.env == "lunar":
         from experiments.table3 import TABLE as lunar
 
         env, threshold, options = envs.make("lunar"), 250.0, lunar.ppo_options
         target = env.make_params(homotopy="L")
+    elif args.env == "ant":
+        from experiments.table5 import TABLE as ant
+
+        env, threshold, options, hp = envs.make("ant"), 1200.0, ant.ppo_options, ant.hp
+        target = env.make_params(homotopy="Up")
     else:
         env, threshold, options = envs.Navigation1(), 60.0, {}
         target = env.make_params(barrier_size=1.0, homotopy="left")
@@ -57,7 +63,7 @@ def main(argv=None):
 
     def batch(n_runs):
         keys = jax.random.split(jax.random.key(0), n_runs)
-        runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold) for k in keys])
+        runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold, base_hp=hp) for k in keys])
         spec = P("runs") if n_runs % n_dev == 0 else P()
         return jax.device_put((keys, runs), NamedSharding(mesh, spec)), (n_dev if spec == P("runs") else 1)
 
