@@ -33,7 +33,7 @@ from eieo_jax import curriculum, homotopy
 from envs.core import Trajectory, run_episode
 from experiments import tables
 from experiments.runner import Group, RunSpec, run_group, split_batches
-from experiments.store import load_pytree, save_pytree
+from experiments.store import Checkpoint
 
 
 @dataclasses.dataclass
@@ -97,14 +97,14 @@ def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, m
     like_params = jax.tree.map(lambda x: np.zeros((len(specs),) + x.shape, x.dtype), pending[0].source.params)
     if ckpt.with_suffix(".json").exists():
         records_a = json.loads(ckpt.with_suffix(".json").read_text())
-        relaxed = load_pytree(ckpt.with_suffix(".npz"), like_params)
+        _, relaxed = Checkpoint(f"{ckpt}-params").restore(like_params)
         log(f"[auto-barrier] phase A loaded from {ckpt.name}")
     else:
         res = run_group(Group("auto-barrier-relax", relax_tr, specs), ckpt_dir=out / "checkpoints",
                         chunk_updates=chunk, log=log, crash_after_chunks=crash)
         records_a = res.records
         relaxed = jax.tree.map(lambda x: np.asarray(x[:, 0]), res.final.stage_end_params)
-        save_pytree(ckpt.with_suffix(".npz"), relaxed)
+        Checkpoint(f"{ckpt}-params").save(0, relaxed)
         ckpt.with_suffix(".json").write_text(json.dumps(records_a))
 
     # ---- Algorithm 2 on the host ----

@@ -59,6 +59,10 @@ def learning_curves(records: list[dict], methods: list[str], sizes: list, thresh
         axes[2 * row][0].set_ylabel("best target return so far")
         axes[2 * row + 1][0].set_ylabel("fraction of runs succeeded")
     axes[0][-1].legend(fontsize=7, loc="lower right")
+    cut = sum(bool(r.get("stopped_early")) for r in records if r["method"] in methods)
+    if cut:  # --stop-at-success: say where curves end
+        fig.suptitle(f"{cut} runs stopped at their first success (--stop-at-success): their best-so-far is held "
+                     "flat after the stop", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

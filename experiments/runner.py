@@ -25,7 +25,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from eieo_jax.curriculum import END_NAMES
 from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
 from envs.core import run_episode
-from experiments.store import load_pytree, save_pytree
+from experiments.store import Checkpoint, from_raw, to_raw
 
 
 class Interrupted(RuntimeError):
@@ -120,20 +120,19 @@ def run_group(
     n_chunks = cfg.n_evals // chunk
     init, updates = _programs(trainer, chunk * every)
 
-    ckpt = Path(ckpt_dir) / f"{group.name}-{group.digest}.npz" if ckpt_dir else None
+    ckpt = Checkpoint(Path(ckpt_dir) / f"{group.name}-{group.digest}") if ckpt_dir else None
     t0 = time.perf_counter()
     state, first = init(keys, runs)
     history: list[UpdateRecord] = [jax.tree.map(lambda x: np.asarray(x)[:, None], first)]
     done_chunks = 0
     if ckpt is not None and ckpt.exists():
         length = n_chunks * chunk + 1
-        like = (state, jax.tree.map(lambda x: np.zeros((x.shape[0], length) + x.shape[2:], x.dtype), history[0]),
-                np.asarray(0, np.int32))
-        state, full_history, done_chunks = load_pytree(ckpt, like)
+        like = (state, jax.tree.map(lambda x: np.zeros((x.shape[0], length) + x.shape[2:], x.dtype), history[0]))
+        done_chunks, (state, full_history) = ckpt.restore(like)
         state = jax.device_put(state, sharding)
-        done_chunks = int(done_chunks)
         history = [jax.tree.map(lambda x: np.asarray(x)[:, : done_chunks * chunk + 1], full_history)]
-        log(f"[{group.name}] resumed from {ckpt.name} at update {done_chunks * chunk * every}/{cfg.n_updates}")
+        log(f"[{group.name}] resumed from {ckpt.directory.name} at update {done_chunks * chunk * every}/"
+            f"{cfg.n_updates}")
 
     log(f"[{group.name}] {n_runs} runs (padded to {padded} over {n_dev} device(s)), {cfg.n_updates} updates of "
         f"{cfg.batch_size} steps, chunks of {chunk * every}, evaluation every {every}")
@@ -143,7 +142,7 @@ def run_group(
         history.append(jax.tree.map(np.asarray, recs))
         done = (c + 1) * chunk * every
         if ckpt is not None and c + 1 < n_chunks:
-            save_pytree(ckpt, (state, _stack_history(history, n_chunks * chunk + 1), jnp.asarray(c + 1)))
+            ckpt.save(c + 1, (state, _stack_history(history, n_chunks * chunk + 1)))
         if crash_after_chunks and crash_after_chunks.get("left") is not None:
             crash_after_chunks["left"] -= 1
             if crash_after_chunks["left"] < 0:
@@ -161,8 +160,8 @@ def run_group(
     final = jax.tree.map(lambda x: x[:n_runs], state)
     trajectories = _trajectories(trainer, runs, state, n_runs) if record_trajectories else None
     records = [_record(group, i, hist, final, wall / n_runs, trajectories) for i in range(n_runs)]
-    if ckpt is not None and ckpt.exists():
-        ckpt.unlink()
+    if ckpt is not None:
+        ckpt.delete()
     return GroupResult(final=final, records=records)
 
 
@@ -251,3 +250,174 @@ def _classes(codes) -> list:
 def _finite(x) -> float | None:
     x = float(x)
     return x if np.isfinite(x) else None
+
+
+def run_pool(
+    group: Group,
+    slots: int | None = None,
+    ckpt_dir: str | Path | None = None,
+    chunk_updates: int = 100,
+    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+    record_trajectories: bool = True,
+    crash_after_chunks: dict | None = None,
+    on_record: Callable[[dict], None] | None = None,
+) -> GroupResult:
+    """Train every run of ``group`` in a pool of ``slots`` vmapped slots (default: all runs, padded to the device
+    count) with **early stop**: between chunks a run that has succeeded (``solved_at`` set) or failed leaves, as
+    does one that has spent its budget, and the next queued run takes its slot, so no compute is spent on a run
+    after its first success. Each run's maths is the same as in :func:`run_group` (runs never interact under
+    ``vmap``, and a run computes the same chunks whenever it starts). Records say where a run stopped
+    (``stopped_early``, ``steps_spent``) and their history ends there. ``on_record`` receives each record as
+    soon as its run has left (the sweep appends it to its store at once). The pool (slot states, which run sits
+    where, the histories) is checkpointed after every chunk through orbax; a killed pool resumes where it was.
+
+    A refill resets and evaluates the whole slot batch once (``trainer.init``) and keeps the new slots' part: one
+    evaluation's cost, at most once per chunk."""
+    trainer, cfg = group.trainer, group.trainer.config
+    n_runs = len(group.specs)
+    n_dev = jax.device_count()
+    size = -(-min(max(1, slots or n_runs), n_runs) // n_dev) * n_dev
+    all_keys = jnp.stack([s.key for s in group.specs])
+    all_runs = jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *[s.run for s in group.specs])
+    mesh = Mesh(np.asarray(jax.devices()), ("runs",))
+    sharding = NamedSharding(mesh, P("runs"))
+    every = cfg.eval_every
+    chunk = _chunk_size(cfg.n_evals, max(1, chunk_updates // every))
+    n_chunks = cfg.n_evals // chunk
+    length = n_chunks * chunk + 1
+    init, updates = _programs(trainer, chunk * every)
+
+    # slot batch: keys and runs on the host (raw: key data), refilled in place
+    slot_keys = to_raw(_pad(all_keys[:min(size, n_runs)], size))
+    slot_runs = jax.tree.map(lambda x: np.array(_pad(x[:min(size, n_runs)], size)), all_runs)
+    on_device = lambda keys, runs: jax.device_put((from_raw(keys, all_keys[:size]), runs), sharding)  # noqa: E731
+    t0 = time.perf_counter()
+    state, first = init(*on_device(slot_keys, slot_runs))
+    host = to_raw(state)
+    book = {  # everything the pool needs to resume, all fixed shapes
+        "slot_run": np.where(np.arange(size) < n_runs, np.arange(size), -1).astype(np.int32),
+        "slot_chunks": np.zeros(size, np.int32),
+        "next_run": np.asarray(min(size, n_runs), np.int32),
+        "hist": jax.tree.map(lambda x: np.zeros((n_runs, length) + np.shape(x)[1:], np.asarray(x).dtype), first),
+        "hist_len": np.zeros(n_runs, np.int32),
+        "finals": jax.tree.map(lambda x: np.zeros((n_runs,) + x.shape[1:], x.dtype), host),
+        "finished": np.zeros(n_runs, bool),
+        "emitted": np.zeros(n_runs, bool),
+    }
+    for s, r in enumerate(book["slot_run"]):
+        if r >= 0:
+            _write_history(book, r, jax.tree.map(lambda x: np.asarray(x)[s:s + 1], first))
+    ckpt = Checkpoint(Path(ckpt_dir) / f"{group.name}-{group.digest}-pool{size}") if ckpt_dir else None
+    if ckpt is not None and ckpt.exists():
+        _, (host, book) = ckpt.restore((host, book))
+        host = to_raw(host)
+        for s, r in enumerate(book["slot_run"]):  # the slots' runs as they were
+            if r >= 0:
+                slot_keys[s], slot_runs = to_raw(all_keys[r]), _set_slot(slot_runs, s, all_runs, r)
+        log(f"[{group.name}] resumed pool from {ckpt.directory.name}: {int(book['finished'].sum())} of {n_runs} "
+            f"runs done")
+    state = jax.device_put(from_raw(host, state), sharding)
+    log(f"[{group.name}] pool of {size} slots for {n_runs} runs (early stop at success), {cfg.n_updates} updates "
+        f"of {cfg.batch_size} steps per run at most, chunks of {chunk * every}, evaluation every {every}")
+
+    t_start, chunks_run, records = time.perf_counter(), 0, {}
+    while np.any(book["slot_run"] >= 0):
+        keys_dev, runs_dev = on_device(slot_keys, slot_runs)
+        state, recs = updates(state, runs_dev)
+        recs = jax.tree.map(np.asarray, recs)
+        chunks_run += 1
+        active = np.nonzero(book["slot_run"] >= 0)[0]
+        for s in active:
+            _write_history(book, int(book["slot_run"][s]), jax.tree.map(lambda x: x[s], recs))
+        book["slot_chunks"][active] += 1
+        solved = np.asarray(state.solved_at) >= 0
+        failed = np.asarray(state.failed)
+        leave = [s for s in active if solved[s] or failed[s] or book["slot_chunks"][s] >= n_chunks]
+        if leave:
+            host = to_raw(state)
+            fill = []
+            for s in leave:
+                r = int(book["slot_run"][s])
+                book["finals"] = jax.tree.map(lambda f, h: _set_row(f, r, h[s]), book["finals"], host)
+                book["finished"][r] = True
+                nxt = int(book["next_run"])
+                if nxt < n_runs:
+                    book["slot_run"][s], book["slot_chunks"][s], book["next_run"] = nxt, 0, np.int32(nxt + 1)
+                    slot_keys[s], slot_runs = to_raw(all_keys[nxt]), _set_slot(slot_runs, s, all_runs, nxt)
+                    fill.append(s)
+                else:
+                    book["slot_run"][s] = -1
+            if fill:
+                fresh, first = init(*on_device(slot_keys, slot_runs))
+                fresh, mask = to_raw(fresh), np.isin(np.arange(size), fill)
+                host = jax.tree.map(lambda h, f: np.where(mask.reshape((-1,) + (1,) * (h.ndim - 1)), f, h), host,
+                                    fresh)
+                for s in fill:
+                    _write_history(book, int(book["slot_run"][s]), jax.tree.map(lambda x: np.asarray(x)[s:s + 1],
+                                                                                first))
+            state = jax.device_put(from_raw(host, state), sharding)
+        for r in np.nonzero(book["finished"] & ~book["emitted"])[0]:  # each record once, as its run leaves
+            # wall time: the run's share of the chunks it sat in a slot for
+            held = (int(book["hist_len"][r]) - 1) / chunk * (time.perf_counter() - t_start) / chunks_run / size
+            records[int(r)] = _pool_record(group, int(r), book, held, state, all_runs, record_trajectories)
+            if on_record is not None:
+                on_record(records[int(r)])
+            book["emitted"][r] = True
+        if ckpt is not None and np.any(book["slot_run"] >= 0):
+            ckpt.save(chunks_run, (state, book))
+        if crash_after_chunks and crash_after_chunks.get("left") is not None:
+            crash_after_chunks["left"] -= 1
+            if crash_after_chunks["left"] < 0:
+                raise Interrupted(f"[{group.name}] interrupted after pool chunk {chunks_run} (test hook)")
+        done = int(book["finished"].sum())
+        queued = n_runs - int(book["next_run"])
+        left = int(np.sum(n_chunks - book["slot_chunks"][book["slot_run"] >= 0])) + queued * n_chunks
+        rate = chunks_run / (time.perf_counter() - t_start)
+        log(f"[{group.name}] pool chunk {chunks_run}  done {done}/{n_runs}  active {int(np.sum(book['slot_run'] >= 0))}"
+            f"  queued {queued}  elapsed {time.perf_counter() - t0:.0f}s  "
+            f"ETA ≤ {left / max(1, size) / rate:.0f}s")
+    final = jax.tree.map(jnp.asarray, from_raw(book["finals"], state))
+    # runs that left before a resume were recorded (and handed to ``on_record``) by the earlier process
+    out = [records.get(i) or _pool_record(group, i, book, 0.0, state, all_runs, False) for i in range(n_runs)]
+    if ckpt is not None:
+        ckpt.delete()
+    return GroupResult(final=final, records=out)
+
+
+def _set_row(buf: np.ndarray, r: int, value) -> np.ndarray:
+    buf[r] = value
+    return buf
+
+
+def _set_slot(slot_runs, s: int, all_runs, r: int):
+    return jax.tree.map(lambda slot, src: _set_row(slot, s, src[r]), slot_runs, all_runs)
+
+
+def _write_history(book: dict, r: int, recs) -> None:
+    """Append ``recs`` (records ``[n, ...]``) to run ``r``'s history."""
+    n = jax.tree.leaves(recs)[0].shape[0]
+    start = int(book["hist_len"][r])
+
+    def put(buf, x):
+        buf[r, start:start + n] = x
+        return buf
+
+    book["hist"] = jax.tree.map(put, book["hist"], recs)
+    book["hist_len"][r] = start + n
+
+
+def _pool_record(group: Group, i: int, book: dict, wall: float, like_state, all_runs, trajectories: bool) -> dict:
+    """Run ``i``'s record from the pool's books (its history cut where it stopped); ``trajectories``: roll out
+    its policies now (a one-run program, compiled once)."""
+    cfg = group.trainer.config
+    n = int(book["hist_len"][i])
+    final = jax.tree.map(jnp.asarray, from_raw(jax.tree.map(lambda x: x[i:i + 1], book["finals"]), like_state))
+    hist = jax.tree.map(lambda x: x[i:i + 1, :n], book["hist"])
+    one = Group(group.name, group.trainer, [group.specs[i]])
+    traj = None
+    if trajectories:
+        traj = _trajectories(group.trainer, jax.tree.map(lambda x: jnp.asarray(x[i:i + 1]), all_runs), final, 1)
+    record = _record(one, 0, hist, final, wall, traj)
+    record["stopped_early"] = n < cfg.n_evals + 1
+    record["steps_spent"] = int(np.asarray(hist.steps)[0, -1])
+    return record

@@ -3,9 +3,9 @@
 * :class:`ResultStore` — ``results.jsonl``: one JSON record per finished run, appended, flushed and fsync'ed,
   so a killed sweep loses at most the line being written (a torn last line is ignored on load). A rerun skips
   the run ids already present.
-* :func:`save_pytree` / :func:`load_pytree` — a group's training state between chunks (``.npz`` written to a
-  temporary file and renamed atomically), so a killed sweep resumes a group at its last chunk with the same
-  batch and therefore the same results as an uninterrupted run.
+* :class:`Checkpoint` — a group's (or a pool's) training state between chunks, through orbax (each save a new
+  step, written and renamed atomically before the old one is dropped), so a killed sweep resumes a group at its
+  last chunk with the same batch and therefore the same results as an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -67,33 +67,67 @@ def _is_key(x) -> bool:
     return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
-def save_pytree(path: str | Path, tree: Any) -> None:
-    """Save a pytree of arrays (PRNG keys included) to ``path`` (``.npz``) atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    leaves = jax.tree.leaves(tree)
-    arrays = {f"leaf_{i}": np.asarray(jax.random.key_data(x) if _is_key(x) else x) for i, x in enumerate(leaves)}
-    tmp = path.with_suffix(".tmp.npz")
-    with tmp.open("wb") as fh:
-        np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+def to_raw(tree: Any) -> Any:
+    """``tree`` on the host as (writable) NumPy arrays, PRNG keys as their ``uint32`` key data."""
+    return jax.tree.map(lambda x: np.array(jax.random.key_data(x) if _is_key(x) else x), tree)
 
 
-def load_pytree(path: str | Path, like: Any) -> Any:
-    """Load what :func:`save_pytree` wrote, into the structure of ``like`` (arrays or ``ShapeDtypeStruct``)."""
-    data = np.load(Path(path))
-    leaves, treedef = jax.tree.flatten(like)
-    if len(data.files) != len(leaves):
-        raise ValueError(f"{path}: {len(data.files)} arrays, expected {len(leaves)}")
-    out = []
-    for i, ref in enumerate(leaves):
-        arr = data[f"leaf_{i}"]
-        if jnp.issubdtype(ref.dtype, jax.dtypes.prng_key):
-            out.append(jax.random.wrap_key_data(jnp.asarray(arr)))
-        else:
-            if tuple(arr.shape) != tuple(ref.shape):
-                raise ValueError(f"{path}: leaf {i} has shape {arr.shape}, expected {ref.shape}")
-            out.append(jnp.asarray(arr, ref.dtype))
-    return jax.tree.unflatten(treedef, out)
+def from_raw(raw: Any, like: Any) -> Any:
+    """Inverse of :func:`to_raw`: key data wrapped back into keys where ``like`` holds keys (NumPy otherwise)."""
+    return jax.tree.map(lambda r, ref: jax.random.wrap_key_data(jnp.asarray(r)) if _is_key(ref) else np.asarray(r),
+                        raw, like)
+
+
+class Checkpoint:
+    """Crash-safe checkpoints of one pytree in ``directory`` through orbax's ``CheckpointManager``.
+
+    Each :meth:`save` writes a new step (orbax writes a temporary directory and renames it when complete) and
+    only then drops the older step (``max_to_keep=1``), so a process killed at any point leaves the last
+    complete checkpoint readable; :meth:`restore` reads the latest complete step. Leaves are saved as NumPy
+    arrays (PRNG keys as key data) and restored into the structure, shapes and dtypes of ``like``."""
+
+    def __init__(self, directory: str | Path):
+        self.directory = Path(directory).absolute()
+        self._mngr = None
+
+    def _manager(self):
+        import orbax.checkpoint as ocp
+
+        if self._mngr is None:
+            self._mngr = ocp.CheckpointManager(self.directory, options=ocp.CheckpointManagerOptions(
+                max_to_keep=1, create=True, enable_async_checkpointing=False))
+        return self._mngr
+
+    def exists(self) -> bool:
+        return self.directory.exists() and self._manager().latest_step() is not None
+
+    def save(self, step: int, tree: Any) -> None:
+        import orbax.checkpoint as ocp
+
+        mngr = self._manager()
+        mngr.save(int(step), args=ocp.args.StandardSave(to_raw(tree)), force=True)
+        mngr.wait_until_finished()
+
+    def restore(self, like: Any) -> tuple[int, Any]:
+        """``(step, tree)`` of the latest checkpoint; raises ``ValueError`` if its shapes differ from ``like``'s."""
+        import orbax.checkpoint as ocp
+
+        mngr = self._manager()
+        step = mngr.latest_step()
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), to_raw(like))
+        try:
+            raw = mngr.restore(step, args=ocp.args.StandardRestore(abstract))
+        except ValueError as e:
+            raise ValueError(f"{self.directory}: the checkpoint does not match the expected structure: {e}") from e
+        for got, ref in zip(jax.tree.leaves(raw), jax.tree.leaves(abstract)):
+            if tuple(np.shape(got)) != tuple(ref.shape):
+                raise ValueError(f"{self.directory}: a leaf has shape {np.shape(got)}, expected {ref.shape}")
+        return step, from_raw(raw, like)
+
+    def delete(self) -> None:
+        import shutil
+
+        self._mngr = None
+        shutil.rmtree(self.directory, ignore_errors=True)

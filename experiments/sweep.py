@@ -97,6 +97,10 @@ def parse_args(argv):
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
     ap.add_argument("--max-batch", type=int, default=64,
                     help="runs per vmapped batch (larger groups run as several batches of one compiled program)")
+    ap.add_argument("--stop-at-success", action="store_true",
+                    help="early stop: a run leaves its vmapped batch at its first success (or failure) and a queued "
+                         "run of the same program takes the slot (experiments.runner.run_pool); steps-to-threshold "
+                         "are unchanged, learning curves end where runs stopped")
     ap.add_argument("--reuse", nargs="+", default=[],
                     help="result directories whose records of identical runs (same run id: table, column, method, "
                          "seed, budget, config, source, stage settings) are copied instead of rerun")
@@ -258,6 +262,7 @@ class Settings:
     rule: dict
     stage_cap: float
     max_batch: int
+    stop_at_success: bool
     quick: bool
     plots: bool
 
@@ -286,7 +291,8 @@ def resolve(args, tdef) -> Settings:
         out=Path(args.out or f"results/{tdef.name}{'-' + args.protocol if args.protocol != 'online' else ''}"
                  f"{'-quick' if quick else ''}"),
         cache=Path(args.cache_dir), protocol=args.protocol, return_only=args.return_only, rule=rule,
-        stage_cap=args.stage_cap, max_batch=args.max_batch, quick=quick, plots=not args.no_plots)
+        stage_cap=args.stage_cap, max_batch=args.max_batch, stop_at_success=args.stop_at_success, quick=quick,
+        plots=not args.no_plots)
 
 
 @dataclasses.dataclass
@@ -572,7 +578,7 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
     import jax
 
     from experiments import autobarrier
-    from experiments.runner import Group, run_group, split_batches
+    from experiments.runner import Group, run_group, run_pool, split_batches
 
     finished = store.finished()
     skipped = len(set(plan.wanted) & finished)
@@ -580,6 +586,13 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
         log(f"resuming: {skipped} of {len(plan.wanted)} runs already recorded in {store.path}")
     n_dev = jax.device_count()
     for gname, (trainer, specs) in plan.groups.items():
+        if s.stop_at_success:  # one pool per program: each record is stored as its run leaves
+            pending = [sp for sp in specs if sp.run_id not in finished]
+            if pending:
+                run_pool(Group(gname, trainer, pending), slots=s.max_batch, ckpt_dir=s.out / "checkpoints",
+                         chunk_updates=s.chunk, log=log, crash_after_chunks=crash,
+                         on_record=lambda r: store.append([r]))
+            continue
         # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
         # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
         batches, size = split_batches(specs, s.max_batch, n_dev)

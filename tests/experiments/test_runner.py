@@ -8,7 +8,7 @@ import pytest
 import eieo_jax as ej
 import envs
 from experiments.runner import Group, RunSpec, _chunk_size, run_group
-from experiments.store import ResultStore, load_pytree, save_pytree
+from experiments.store import Checkpoint, ResultStore
 
 ENV = envs.Navigation1()
 TINY = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=96, with_bss=False)
@@ -44,11 +44,17 @@ def test_store_survives_a_torn_last_line(tmp_path):
     assert store.finished() == {"a", "b"}
 
 
-def test_pytree_roundtrip_with_keys(tmp_path):
+def test_orbax_checkpoint_roundtrip_with_keys_keeps_only_the_latest_step(tmp_path):
     tree = {"k": jax.random.split(jax.random.key(3), 4), "x": jax.numpy.arange(5.0)}
-    save_pytree(tmp_path / "t.npz", tree)
-    back = load_pytree(tmp_path / "t.npz", tree)
+    ckpt = Checkpoint(tmp_path / "c")
+    assert not ckpt.exists()
+    ckpt.save(1, tree)
+    ckpt.save(2, {"k": tree["k"], "x": tree["x"] + 1})
+    step, back = Checkpoint(tmp_path / "c").restore(tree)  # a fresh process sees the same
+    assert step == 2 and [p.name for p in (tmp_path / "c").iterdir() if p.name.isdigit()] == ["2"]
     assert bool((jax.random.key_data(back["k"]) == jax.random.key_data(tree["k"])).all())
-    assert bool((back["x"] == tree["x"]).all())
-    with pytest.raises(ValueError, match="shape"):
-        load_pytree(tmp_path / "t.npz", {"k": tree["k"], "x": jax.numpy.arange(4.0)})
+    assert bool((back["x"] == tree["x"] + 1).all())
+    with pytest.raises(ValueError):
+        ckpt.restore({"k": tree["k"], "x": jax.numpy.arange(4.0)})
+    ckpt.delete()
+    assert not (tmp_path / "c").exists()

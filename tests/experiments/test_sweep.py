@@ -63,7 +63,7 @@ def test_resume_after_a_crash_gives_the_same_records(tmp_path, cache):
         _quick(tmp_path / "crashed", cache, methods, sizes=("7",), extra=["--crash-after-chunks", "4"])
     partial = _records(tmp_path / "crashed")
     assert {r["method"] for r in partial} == {"ours", "finetune"}
-    assert list((tmp_path / "crashed" / "checkpoints").glob("pnn-*.npz"))  # mid-group checkpoint kept
+    assert [p for p in (tmp_path / "crashed" / "checkpoints").glob("pnn-*") if p.is_dir()]  # mid-group checkpoint kept
     _quick(tmp_path / "crashed", cache, methods, sizes=("7",))
     assert _records(tmp_path / "crashed") == _records(tmp_path / "whole")
     assert "resumed from" in (tmp_path / "crashed" / "sweep.log").read_text()
@@ -107,3 +107,22 @@ def test_split_batches_share_one_padded_size():
     batches, size = runner.split_batches(list(range(5)), 64, 2)
     assert size == 6 and [len(b) for b in batches] == [5]
     assert runner.split_batches([], 64, 2) == ([], 0)
+
+
+def test_stop_at_success_pools_give_the_same_steps_to_threshold(tmp_path, cache):
+    plain = _records_by_id(_quick_dir(tmp_path / "plain", cache, []))
+    pooled = _records_by_id(_quick_dir(tmp_path / "pool", cache, ["--stop-at-success", "--max-batch", "2"]))
+    assert plain.keys() == pooled.keys()
+    for rid, r in pooled.items():
+        assert r["solved_at"] == plain[rid]["solved_at"] and "stopped_early" in r
+        n = len(r["history"]["steps"])
+        assert r["history"]["steps"] == plain[rid]["history"]["steps"][:n]
+
+
+def _quick_dir(out, cache, extra):
+    _quick(out, cache, ["finetune", "random"], sizes=("1",), extra=["--seeds", "3", "--no-plots", *extra])
+    return out
+
+
+def _records_by_id(out):
+    return {r["run_id"]: r for r in _records(out)}

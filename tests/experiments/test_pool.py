@@ -1,0 +1,66 @@
+"""The run pool with early stop: a run leaves at its first success and a queued run takes its slot; every run's
+results equal the plain group runner's up to where it stopped; a killed pool resumes with the same records."""
+
+import jax
+import numpy as np
+import pytest
+
+import eieo_jax as ej
+import envs
+from experiments.runner import Group, Interrupted, RunSpec, run_group, run_pool
+
+ENV = envs.Navigation1()
+CFG = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=32 * 8, with_bss=False)
+
+
+@pytest.fixture(scope="module")
+def group():
+    trainer = ej.make_train(ENV, CFG)
+    target = ENV.make_params(barrier_size=1.0)
+    # thresholds: -inf is met at the first evaluation after training starts, +inf never: some runs leave early
+    thresholds = [-np.inf, np.inf, -np.inf, np.inf, np.inf]
+    specs = [RunSpec(f"r{i}", {"seed": i}, jax.random.key(i),
+                     ej.make_run(trainer, jax.random.key(i), "random", target, t)) for i, t in enumerate(thresholds)]
+    return Group("pool", trainer, specs)
+
+
+@pytest.fixture(scope="module")
+def plain(group):
+    return run_group(group, chunk_updates=2, log=lambda s: None, record_trajectories=False)
+
+
+def test_runs_leave_at_success_and_match_the_plain_runner(group, plain):
+    seen = []
+    pooled = run_pool(group, slots=2, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+                      on_record=seen.append)
+    assert sorted(r["run_id"] for r in seen) == [s.run_id for s in group.specs]  # each handed over once
+    for a, b in zip(plain.records, pooled.records):
+        assert a["run_id"] == b["run_id"] and a["solved_at"] == b["solved_at"]
+        n = len(b["history"]["steps"])
+        assert b["history"]["steps"] == a["history"]["steps"][:n]
+        np.testing.assert_allclose(b["history"]["target_return"], a["history"]["target_return"][:n], rtol=1e-5)
+        assert b["stopped_early"] == (a["solved_at"] is not None)
+        assert b["steps_spent"] == b["history"]["steps"][-1]
+    early = [r for r in pooled.records if r["stopped_early"]]
+    assert len(early) == 2 and all(len(r["history"]["steps"]) == 3 for r in early)  # one chunk of 2 updates
+    full = [r for r in pooled.records if not r["stopped_early"]]
+    assert all(r["steps_spent"] == CFG.n_updates * CFG.batch_size for r in full)
+
+
+def test_a_killed_pool_resumes_with_the_same_records(group, tmp_path):
+    seen = []
+    with pytest.raises(Interrupted):
+        run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+                 crash_after_chunks={"left": 2}, on_record=seen.append)
+    assert [p for p in tmp_path.iterdir() if p.is_dir()]  # the pool's orbax checkpoint
+    logs = []
+    again = run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=logs.append,
+                     record_trajectories=False, on_record=seen.append)
+    assert any("resumed pool" in line for line in logs)
+    assert sorted(r["run_id"] for r in seen) == [s.run_id for s in group.specs]  # nothing twice, nothing lost
+    whole = run_pool(group, slots=2, chunk_updates=2, log=lambda s: None, record_trajectories=False)
+    by_id = {r["run_id"]: r for r in seen}
+    for r in whole.records:
+        assert by_id[r["run_id"]]["history"] == r["history"] and by_id[r["run_id"]]["solved_at"] == r["solved_at"]
+    assert not [p for p in tmp_path.iterdir() if p.is_dir()]  # deleted when the pool finished
+    del again
