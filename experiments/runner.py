@@ -321,8 +321,8 @@ def run_pool(
         f"of {cfg.batch_size} steps per run at most, chunks of {chunk * every}, evaluation every {every}")
 
     t_start, chunks_run, records = time.perf_counter(), 0, {}
+    _, runs_dev = on_device(slot_keys, slot_runs)
     while np.any(book["slot_run"] >= 0):
-        keys_dev, runs_dev = on_device(slot_keys, slot_runs)
         state, recs = updates(state, runs_dev)
         recs = jax.tree.map(np.asarray, recs)
         chunks_run += 1
@@ -348,7 +348,8 @@ def run_pool(
                 else:
                     book["slot_run"][s] = -1
             if fill:
-                fresh, first = init(*on_device(slot_keys, slot_runs))
+                keys_dev, runs_dev = on_device(slot_keys, slot_runs)
+                fresh, first = init(keys_dev, runs_dev)
                 fresh, mask = to_raw(fresh), np.isin(np.arange(size), fill)
                 host = jax.tree.map(lambda h, f: np.where(mask.reshape((-1,) + (1,) * (h.ndim - 1)), f, h), host,
                                     fresh)

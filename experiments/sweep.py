@@ -196,7 +196,8 @@ def _key(text: str):
 
 
 def _parse_hp(ap, items: list) -> dict:
-    """``["gamma=0.995", …]`` -> ``{"gamma": 0.995}``, checked against :class:`~eieo_jax.ppo.Hyperparams`."""
+    """``["gamma=0.995", …]`` -> ``{"gamma": 0.995}``, checked against :class:`~eieo_jax.ppo.Hyperparams`'s
+    fields (by name only: building arrays here would initialise JAX before ``--devices`` is applied)."""
     from eieo_jax.ppo import Hyperparams
 
     hp = {}
@@ -208,10 +209,10 @@ def _parse_hp(ap, items: list) -> dict:
             sep = ""
         if not sep:
             ap.error(f"--hp takes NAME=NUMBER, got {item!r}")
-    try:
-        Hyperparams.make(**hp)
-    except ValueError as e:
-        ap.error(f"--hp: {e}")
+    unknown = sorted(set(hp) - set(Hyperparams.__dataclass_fields__))
+    if unknown:
+        ap.error(f"--hp: unknown hyperparameter(s) {unknown}; valid names are "
+                 f"{sorted(Hyperparams.__dataclass_fields__)}")
     return hp
 
 

@@ -56,3 +56,15 @@ def test_table_hyperparameters_sit_below_the_methods_and_hp_overrides_them():
     for bad in (["ant", "--hp", "gamma"], ["ant", "--hp", "nope=1"], ["ant", "--pairs", "Up-Down", "--sizes", "1"]):
         with pytest.raises(SystemExit):
             sweep.parse_args(bad)
+
+
+def test_parsing_the_command_line_does_not_initialise_jax():
+    """``--devices`` is applied after parsing; nothing in parse_args may create arrays (a bare subprocess)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("from experiments import sweep; sweep.parse_args(['ant', '--hp', 'gamma=0.995']); "
+            "sweep.parse_args(['lunar']); import jax; "
+            "assert not jax._src.xla_bridge.backends_are_initialized(), 'parse_args initialised JAX'")
+    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=True)
