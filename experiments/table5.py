@@ -17,8 +17,8 @@ reference evaluated 100 stochastic episodes every 5 iterations (250 k steps); he
 10 updates (20 480 steps).
 
 Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
-The CPU defaults (``SEEDS``, ``BUDGET``) are sized from ``experiments.bench_ppo --env ant`` to finish in about an
-hour on a 2-core CPU; see the README. Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
+The CPU defaults (``SEEDS`` 3, ``BUDGET`` 1 M) are provisional: they have not yet been timed end to end here
+(``experiments.bench_ppo --env ant`` measures the learner's throughput; the README records what was measured). Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
 5 000 while the batch was 50 000 steps (SPEC §6.3), so its step counts may be 10× low.
 """
 

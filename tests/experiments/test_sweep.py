@@ -111,7 +111,8 @@ def test_split_batches_share_one_padded_size():
 
 def test_stop_at_success_pools_give_the_same_steps_to_threshold(tmp_path, cache):
     plain = _records_by_id(_quick_dir(tmp_path / "plain", cache, []))
-    pooled = _records_by_id(_quick_dir(tmp_path / "pool", cache, ["--stop-at-success", "--max-batch", "2"]))
+    # as many slots as runs: the plain batch's compiled program is reused (the queue itself is tested in test_pool)
+    pooled = _records_by_id(_quick_dir(tmp_path / "pool", cache, ["--stop-at-success", "--max-batch", "6"]))
     assert plain.keys() == pooled.keys()
     for rid, r in pooled.items():
         assert r["solved_at"] == plain[rid]["solved_at"] and "stopped_early" in r
