@@ -27,3 +27,26 @@ def use_host_devices(n: int | None = None) -> int:
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(FLAG)]
     os.environ["XLA_FLAGS"] = " ".join(flags + [f"{FLAG}={n}"])
     return n
+
+
+def init_distributed(spec: str | None) -> tuple[int, int]:
+    """Join a multi-process run (``jax.distributed``) before any JAX computation. ``spec``:
+    ``"HOST:PORT,N,I"`` (coordinator address, number of processes, this process's index; process 0 listens on
+    PORT) or ``"auto"`` (SLURM / Open MPI: JAX reads the cluster from the environment); None: one process.
+    Returns ``(process index, process count)``."""
+    if not spec:
+        return 0, 1
+    import jax
+
+    if spec == "auto":
+        jax.distributed.initialize()
+    else:
+        try:
+            address, n, i = spec.split(",")
+            n, i = int(n), int(i)
+        except ValueError:
+            raise ValueError(f"--distributed takes HOST:PORT,N,I (e.g. localhost:12355,2,0) or auto; got {spec!r}")
+        if not 0 <= i < n:
+            raise ValueError(f"--distributed: process index {i} must be in [0, {n})")
+        jax.distributed.initialize(coordinator_address=address, num_processes=n, process_id=i)
+    return jax.process_index(), jax.process_count()

@@ -5,6 +5,12 @@ run. :func:`run_group` pads the run axis to a multiple of the device count, shar
 (DESIGN §6), runs ``trainer.updates`` in chunks so the host can print progress (runs, updates, ETA) and save the
 whole group's state after every chunk, and turns the result into one JSON record per run. A killed sweep
 restarts the group from its last chunk with the same batch, so the records equal an uninterrupted run's.
+
+**Several processes** (``jax.distributed``, :func:`experiments.hostdevices.init_distributed`): the mesh spans every
+process's devices, every process runs the same program on its shard of the run axis (the runs never
+communicate), inputs are placed with ``jax.make_array_from_callback`` and outputs gathered to every host with
+``process_allgather``; the caller lets process 0 write the records. Chunk checkpoints are off there (each process
+would need to write its shard; a killed multi-process sweep restarts its unfinished batches).
 """
 
 from __future__ import annotations
@@ -81,6 +87,44 @@ def _chunk_size(n_updates: int, target: int) -> int:
     return max(d for d in range(1, target + 1) if n_updates % d == 0)
 
 
+def multi_process() -> bool:
+    """True when the run axis spans several processes (``jax.distributed``)."""
+    return jax.process_count() > 1
+
+
+def _is_key(x) -> bool:
+    return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def put(tree: Any, sharding: NamedSharding) -> Any:
+    """Host data (the same full arrays in every process) onto ``sharding``, also when it spans processes."""
+    if not multi_process():
+        return jax.device_put(tree, sharding)
+
+    def one(x):
+        if _is_key(x):
+            return jax.random.wrap_key_data(one(jax.random.key_data(x)))
+        host = np.asarray(x)
+        return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
+
+    return jax.tree.map(one, tree)
+
+
+def fetch(tree: Any) -> Any:
+    """A program's outputs readable on this host: unchanged in one process; gathered from every process (as NumPy,
+    keys re-wrapped) when the run axis spans several."""
+    if not multi_process():
+        return tree
+    from jax.experimental import multihost_utils
+
+    def one(x):
+        if _is_key(x):
+            return jax.random.wrap_key_data(jnp.asarray(one(jax.random.key_data(x))))
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+
+    return jax.tree.map(one, tree)
+
+
 def _pad(tree: Any, n: int) -> Any:
     """Pad the leading axis to ``n`` by repeating the last element."""
     return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], n - x.shape[0], axis=0)]), tree)
@@ -112,7 +156,9 @@ def run_group(
     keys, runs = _pad(keys, padded), _pad(runs, padded)
     mesh = Mesh(np.asarray(jax.devices()), ("runs",))
     sharding = NamedSharding(mesh, P("runs"))
-    keys, runs = jax.device_put((keys, runs), sharding)
+    keys, runs = put((keys, runs), sharding)
+    if multi_process():
+        ckpt_dir = None  # see the module docstring
 
     # chunks are whole evaluation periods: ``chunk`` records (evaluations) of ``eval_every`` updates each
     every = cfg.eval_every
@@ -123,7 +169,7 @@ def run_group(
     ckpt = Checkpoint(Path(ckpt_dir) / f"{group.name}-{group.digest}") if ckpt_dir else None
     t0 = time.perf_counter()
     state, first = init(keys, runs)
-    history: list[UpdateRecord] = [jax.tree.map(lambda x: np.asarray(x)[:, None], first)]
+    history: list[UpdateRecord] = [jax.tree.map(lambda x: np.asarray(x)[:, None], fetch(first))]
     done_chunks = 0
     if ckpt is not None and ckpt.exists():
         length = n_chunks * chunk + 1
@@ -139,7 +185,7 @@ def run_group(
     t_start = time.perf_counter()
     for c in range(done_chunks, n_chunks):
         state, recs = updates(state, runs)
-        history.append(jax.tree.map(np.asarray, recs))
+        history.append(jax.tree.map(np.asarray, fetch(recs)))
         done = (c + 1) * chunk * every
         if ckpt is not None and c + 1 < n_chunks:
             ckpt.save(c + 1, (state, _stack_history(history, n_chunks * chunk + 1)))
@@ -150,14 +196,14 @@ def run_group(
         elapsed = time.perf_counter() - t_start
         rate = (c + 1 - done_chunks) / elapsed
         eta = (n_chunks - c - 1) / rate if rate > 0 else float("nan")
-        solved = int(np.sum(np.asarray(state.solved_at)[:n_runs] >= 0))
-        failed = int(np.sum(np.asarray(state.failed)[:n_runs]))
+        solved = int(np.sum(np.asarray(fetch(state.solved_at))[:n_runs] >= 0))
+        failed = int(np.sum(np.asarray(fetch(state.failed))[:n_runs]))
         log(f"[{group.name}] update {done}/{cfg.n_updates}  runs {n_runs}  solved {solved}  failed {failed}  "
             f"elapsed {time.perf_counter() - t0:.0f}s  ETA {eta:.0f}s")
     wall = time.perf_counter() - t0
 
     hist = jax.tree.map(lambda x: x[:n_runs], _stack_history(history, n_chunks * chunk + 1))
-    final = jax.tree.map(lambda x: x[:n_runs], state)
+    final = jax.tree.map(lambda x: x[:n_runs], fetch(state))
     trajectories = _trajectories(trainer, runs, state, n_runs) if record_trajectories else None
     records = [_record(group, i, hist, final, wall / n_runs, trajectories) for i in range(n_runs)]
     if ckpt is not None:
@@ -195,7 +241,7 @@ def _trajectories(trainer: Trainer, runs: Run, state: TrainState, n_runs: int) -
     out = {"initial": batched(runs.init_params, runs.target), "final": batched(state.params, runs.target)}
     for k in range(trainer.config.n_stages - 1):
         out[f"stage_{k}_end"] = batched(jax.tree.map(lambda x: x[:, k], state.stage_end_params), runs.target)
-    return {name: np.asarray(v)[:n_runs] for name, v in out.items()}
+    return {name: np.asarray(fetch(v))[:n_runs] for name, v in out.items()}
 
 
 def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: float, trajectories) -> dict:
@@ -273,6 +319,9 @@ def run_pool(
 
     A refill resets and evaluates the whole slot batch once (``trainer.init``) and keeps the new slots' part: one
     evaluation's cost, at most once per chunk."""
+    if multi_process():
+        raise ValueError("run pools (--stop-at-success) need one process: their slots are refilled on one host; "
+                         "drop --stop-at-success or --distributed")
     trainer, cfg = group.trainer, group.trainer.config
     n_runs = len(group.specs)
     n_dev = jax.device_count()

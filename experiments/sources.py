@@ -60,9 +60,10 @@ def save_source(directory: Path, params: Any, meta: dict) -> None:
     directory = Path(directory).absolute()
     directory.mkdir(parents=True, exist_ok=True)
     ckpt = ocp.StandardCheckpointer()
-    ckpt.save(directory / "params", jax.tree.map(np.asarray, params), force=True)
+    ckpt.save(directory / "params", jax.tree.map(np.asarray, params), force=True)  # every process joins (orbax)
     ckpt.wait_until_finished()
-    (directory / "meta.json").write_text(json.dumps(meta, indent=2))
+    if jax.process_index() == 0:
+        (directory / "meta.json").write_text(json.dumps(meta, indent=2))
 
 
 def load_source(directory: Path, like: Any) -> Source | None:
@@ -80,6 +81,8 @@ def load_thresholds(path: Path) -> dict | None:
 
 
 def save_thresholds(path: Path, payload: dict) -> None:
+    if jax.process_index():  # process 0 writes for a multi-process sweep
+        return
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2))
 

@@ -21,10 +21,12 @@ import numpy as np
 
 
 class ResultStore:
-    """Append-only JSONL store of per-run records keyed by ``record["run_id"]``."""
+    """Append-only JSONL store of per-run records keyed by ``record["run_id"]``. ``read_only``: appends are dropped
+    (the other processes of a multi-process sweep, where process 0 writes)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, read_only: bool = False):
         self.path = Path(path)
+        self.read_only = read_only
         self.path.parent.mkdir(parents=True, exist_ok=True)
 
     def load(self) -> list[dict]:
@@ -46,6 +48,8 @@ class ResultStore:
         return {r["run_id"] for r in self.load()}
 
     def append(self, records: Iterable[dict]) -> None:
+        if self.read_only:
+            return
         with self.path.open("a") as fh:
             for record in records:
                 fh.write(json.dumps(record, default=_jsonable) + "\n")

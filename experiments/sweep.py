@@ -97,6 +97,10 @@ def parse_args(argv):
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
     ap.add_argument("--max-batch", type=int, default=64,
                     help="runs per vmapped batch (larger groups run as several batches of one compiled program)")
+    ap.add_argument("--distributed", default=None, metavar="HOST:PORT,N,I",
+                    help="one sweep over several processes/hosts (jax.distributed): start the same command in every "
+                         "process with its index I of N (process 0 listens on PORT and writes the records), or "
+                         "'auto' under SLURM / Open MPI; --devices is then per process")
     ap.add_argument("--stop-at-success", action="store_true",
                     help="early stop: a run leaves its vmapped batch at its first success (or failure) and a queued "
                          "run of the same program takes the slot (experiments.runner.run_pool); steps-to-threshold "
@@ -186,6 +190,9 @@ def main(argv=None) -> dict:
         return regularisers.main(argv[1:])
     args = parse_args(argv)
     use_host_devices(args.devices)
+    from experiments.hostdevices import init_distributed
+
+    init_distributed(args.distributed)
     return run_table(args, table_def(args.table))
 
 
@@ -315,12 +322,17 @@ def run_table(args, tdef) -> dict:
     s.out.mkdir(parents=True, exist_ok=True)
     logfile = (s.out / "sweep.log").open("a")
 
+    import jax
+
+    rank = jax.process_index()
+
     def log(msg: str) -> None:
+        if rank:  # another process of a multi-process sweep: process 0 keeps the log
+            print(f"[process {rank}] {msg}", file=sys.stderr, flush=True)
+            return
         print(msg, file=sys.stderr, flush=True)
         logfile.write(msg + "\n")
         logfile.flush()
-
-    import jax
 
     crash = {"left": args.crash_after_chunks}
     log(f"== sweep {tdef.name} ({s.protocol} protocol): columns {[tdef.column_label(c) for c in s.columns]}, "
@@ -329,9 +341,11 @@ def run_table(args, tdef) -> dict:
     plan = plan_grid(s, tdef, prep)
     from experiments.store import ResultStore
 
-    store = ResultStore(s.out / "results.jsonl")
+    store = ResultStore(s.out / "results.jsonl", read_only=rank > 0)
     reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log)
     run_grid(s, tdef, plan, store, log, crash, prep.base)
+    if rank:  # process 0 writes the records, the table and the figures
+        return {"process": rank, "n_records": len(store.load())}
     summary = report(s, tdef, prep, plan, store, vars(args))
     summary["wall_time_s"] = time.perf_counter() - t_start
     (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
