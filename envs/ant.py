@@ -45,7 +45,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import LEFT, NOT_REACHED, RIGHT, THROUGH, State, StepMetrics, Trajectory, float_dtype, signed_target
+from envs.core import LEFT, NOT_REACHED, RIGHT, THROUGH, State, StepMetrics, Trajectory, float_dtype
 from envs.mjx_base import MJXEnv, PhysicsState
 
 CLASS_NAMES = {NOT_REACHED: "none", LEFT: "Down", RIGHT: "Up", THROUGH: "through"}
@@ -144,6 +144,7 @@ class Ant(MJXEnv):
     feature_size = 1
     class_names = CLASS_NAMES
     static_fields = ("max_steps", "contact_forces", "contacts", "integrator")
+    homotopy_targets = HOMOTOPY_TARGETS
     CONTACT_FORCES = ("computed", "zeros", "none")
     INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "rk4": mujoco.mjtIntegrator.mjINT_RK4}
 
@@ -170,13 +171,6 @@ class Ant(MJXEnv):
         a = lambda x: jnp.asarray(x, float_dtype())  # noqa: E731
         return AntParams(barrier_alpha=a(1.0), barrier_mask=jnp.ones((1,), bool), barrier_scale=a(1.0),
                          band=a(0.2), band_penalty=a(1000.0), exit_penalty=a(2000.0), homotopy=a(1.0))
-
-    def _convert_param(self, name, value):
-        if name == "homotopy":
-            value = signed_target(value, HOMOTOPY_TARGETS)
-        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
-            raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
-        return super()._convert_param(name, value)
 
     # ---- observation, features, barrier --------------------------------------------------------------------
     def observe(self, qpos: jax.Array, qvel: jax.Array, cfrc: jax.Array | None) -> jax.Array:

@@ -51,8 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.core import (LEFT, NOT_REACHED, RIGHT, THROUGH, State, StepMetrics, Trajectory, float_dtype,
-                       signed_target)
+from envs.core import LEFT, NOT_REACHED, RIGHT, THROUGH, State, StepMetrics, Trajectory, float_dtype
 from envs.mjx_base import MJXEnv, PhysicsState, zeros_xfrc
 from envs.spaces import Discrete
 
@@ -179,6 +178,7 @@ class LunarLander(MJXEnv):
     class_names = CLASS_NAMES
     action_low, action_high = 0.0, 3.0
     static_fields = ("max_steps", "legs")
+    homotopy_targets = HOMOTOPY_TARGETS
     #: legs -> (spring stiffness, solver iterations, line-search iterations)
     LEGS = {"rigid": (0.0, 2, 4), "spring": (400.0, 4, 8)}
 
@@ -206,13 +206,6 @@ class LunarLander(MJXEnv):
             barrier_alpha=a(1.0), barrier_mask=jnp.ones((2,), bool), barrier_scale=a(1.0), half_width=a(0.05),
             band=a([1 / 6, 1 / 3]), obstacle_penalty=a(100.0), wall_penalty=a(1000.0), wall_x=a(0.9),
             homotopy=a(1.0), homotopy_weight=a(5.0), landing_bonus=a(100.0))
-
-    def _convert_param(self, name, value):
-        if name == "homotopy":
-            value = signed_target(value, HOMOTOPY_TARGETS)
-        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
-            raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
-        return super()._convert_param(name, value)
 
     # ---- observations and features ------------------------------------------------------------------------
     @staticmethod
