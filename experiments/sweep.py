@@ -532,7 +532,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 groups[gname] = (ej.make_train(env, cfg), [])
             trainer, specs = groups[gname]
             setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule_name,
-                                     plan, s.protocol, caps, jax_tree_text(rule), *_hp_text(tdef))
+                                     plan, s.protocol, caps, rule_text(rule), *_hp_text(tdef))
             for seed in range(s.seeds):
                 rid = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
@@ -585,6 +585,17 @@ def jax_tree_dict(tree) -> dict:
 
 def jax_tree_text(tree) -> str:
     return json.dumps(jax_tree_dict(tree), sort_keys=True)
+
+
+#: StageRule fields added after records were made, with the value that behaves as before: left out of run ids
+#: at that value, so the earlier records (Tables 1 and 2, the regulariser table's Navigation 1 part) stay reusable
+RULE_FIELDS_SINCE = {"relax_left": False}
+
+
+def rule_text(rule) -> str:
+    """The stage rule as it enters run ids (see :data:`RULE_FIELDS_SINCE`)."""
+    d = jax_tree_dict(rule)
+    return json.dumps({k: v for k, v in d.items() if RULE_FIELDS_SINCE.get(k, object()) != v}, sort_keys=True)
 
 
 def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None:

@@ -71,3 +71,14 @@ def test_reuse_copies_only_wanted_unrecorded_runs(tmp_path):
     n = sweep.reuse_records(mine, [tmp_path / "a"], ["x", "y"], logs.append)
     assert n == 1 and {r["run_id"]: r["v"] for r in mine.load()} == {"y": 20, "x": 1}
     assert mine.load()[-1]["reused_from"] == str(tmp_path / "a") and logs
+
+
+def test_run_ids_leave_out_stage_rule_fields_at_their_older_behaviour():
+    """Records made before ``StageRule.relax_left`` existed keep their ids (and stay reusable); the lander's
+    rule, which sets it, gets its own."""
+    from eieo_jax.curriculum import StageRule
+
+    assert "relax_left" not in sweep.rule_text(StageRule.online(scale=50.0))
+    assert sweep.rule_text(StageRule.online(scale=50.0)) == sweep.jax_tree_text(StageRule.online(scale=50.0)).replace(
+        ', "relax_left": false', "")
+    assert '"relax_left": true' in sweep.rule_text(StageRule.online(scale=250.0, relax_left=True))
