@@ -532,7 +532,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 groups[gname] = (ej.make_train(env, cfg), [])
             trainer, specs = groups[gname]
             setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule_name,
-                                     plan, s.protocol, caps, rule_text(rule), *_hp_text(tdef))
+                                     plan, s.protocol, caps, rule_id_text(rule), *_hp_text(tdef))
             for seed in range(s.seeds):
                 rid = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
@@ -592,7 +592,7 @@ def jax_tree_text(tree) -> str:
 RULE_FIELDS_SINCE = {"relax_left": False}
 
 
-def rule_text(rule) -> str:
+def rule_id_text(rule) -> str:
     """The stage rule as it enters run ids (see :data:`RULE_FIELDS_SINCE`)."""
     d = jax_tree_dict(rule)
     return json.dumps({k: v for k, v in d.items() if RULE_FIELDS_SINCE.get(k, object()) != v}, sort_keys=True)
@@ -659,7 +659,7 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
     md += (f"\n\nSuccess: {rule_text}, counting every env step spent (relaxed and every curriculum stage "
            f"included). Thresholds ({'calibrated' if s.calibrate else 'paper'}): {thr_line}. Budget {s.budget}; "
            f"{s.seeds} seeds; failed or unconverged runs count as the budget. Stage protocol: {s.protocol}"
-           f"{PROTOCOL_NOTES[s.protocol]}.\n")
+           f"{_protocol_note(s)}.\n")
     md += tables.stage_summary_markdown(records, s.methods, cols, column_name=lambda c: label[c])
     if s.protocol == "reference":
         ref = tables.reference_counts(records, tdef.reference_margin)
@@ -675,6 +675,15 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
             "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in prep.missing.items()},
             "cells": {m: {c: table[c][m].summary() for c in cols} for m in s.methods},
             "argv": {k: (str(v) if isinstance(v, Path) else v) for k, v in argv.items() if k != "columns"}}
+
+
+def _protocol_note(s: Settings) -> str:
+    note = PROTOCOL_NOTES[s.protocol]
+    if s.protocol == "online" and s.rule.get("relax_left"):
+        note = note.replace("counts only in the target class", "counts only once it has left the source class")
+    if s.protocol == "online" and s.rule.get("plateau_window") is not None:
+        note = note.replace("at a plateau", f"at a plateau ({s.rule['plateau_window']} evaluations)")
+    return note
 
 
 PROTOCOL_NOTES = {

@@ -78,7 +78,7 @@ def test_run_ids_leave_out_stage_rule_fields_at_their_older_behaviour():
     rule, which sets it, gets its own."""
     from eieo_jax.curriculum import StageRule
 
-    assert "relax_left" not in sweep.rule_text(StageRule.online(scale=50.0))
-    assert sweep.rule_text(StageRule.online(scale=50.0)) == sweep.jax_tree_text(StageRule.online(scale=50.0)).replace(
+    assert "relax_left" not in sweep.rule_id_text(StageRule.online(scale=50.0))
+    assert sweep.rule_id_text(StageRule.online(scale=50.0)) == sweep.jax_tree_text(StageRule.online(scale=50.0)).replace(
         ', "relax_left": false', "")
-    assert '"relax_left": true' in sweep.rule_text(StageRule.online(scale=250.0, relax_left=True))
+    assert '"relax_left": true' in sweep.rule_id_text(StageRule.online(scale=250.0, relax_left=True))
