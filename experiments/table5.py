@@ -17,8 +17,11 @@ reference evaluated 100 stochastic episodes every 5 iterations (250 k steps); he
 10 updates (20 480 steps).
 
 Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
-The CPU defaults (``SEEDS`` 3, ``BUDGET`` 1 M) are provisional: they have not yet been timed end to end here
-(``experiments.bench_ppo --env ant`` measures the learner's throughput; the README records what was measured). Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
+The CPU defaults (``SEEDS`` 3, ``BUDGET`` 500 k) are sized from ``experiments.bench_ppo --env ant --runs 4
+--steps 40960`` (4.6 k training env steps/s here, 2 host devices): 21 runs + 4 source candidates × 500 k ≈ 45 min,
+not yet timed end to end. That benchmark also checked the threshold: 2 of 4 from-scratch runs passed 1200 within
+41 k steps (the hip on the right side and the torso up earn ≈ 2 per step for 1000 steps without walking), so the
+code's implied success level is an easy bar for PPO. Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
 5 000 while the batch was 50 000 steps (SPEC §6.3), so its step counts may be 10× low.
 """
 
@@ -35,7 +38,7 @@ PAIRS = (("Down", "Up"),)
 METHODS = ("ours", "ours-reward", "pnn", "l2sp", "bss", "finetune", "random")
 ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-auto-reward")
 SEEDS = 3
-BUDGET = 1_000_000
+BUDGET = 500_000
 THRESHOLD = 1200.0  # the last stage and success
 STAGE_THRESHOLD = 1000.0  # every earlier stage, the relaxed one included (the reference's main_homotopy*.py)
 BAND_RATIOS = (0.01, 0.1, 1.0)
