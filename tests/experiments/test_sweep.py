@@ -109,6 +109,7 @@ def test_split_batches_share_one_padded_size():
     assert runner.split_batches([], 64, 2) == ([], 0)
 
 
+@pytest.mark.slow  # two more quick sweeps; the pool itself is tested by default in test_pool.py
 def test_stop_at_success_pools_give_the_same_steps_to_threshold(tmp_path, cache):
     plain = _records_by_id(_quick_dir(tmp_path / "plain", cache, []))
     # as many slots as runs: the plain batch's compiled program is reused (the queue itself is tested in test_pool)
