@@ -31,7 +31,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from eieo_jax.curriculum import END_NAMES
 from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
 from envs.core import run_episode
-from experiments.store import Checkpoint, from_raw, to_raw
+from experiments.store import Checkpoint, from_raw, is_key, to_raw
 
 
 class Interrupted(RuntimeError):
@@ -92,17 +92,13 @@ def multi_process() -> bool:
     return jax.process_count() > 1
 
 
-def _is_key(x) -> bool:
-    return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
-
-
 def put(tree: Any, sharding: NamedSharding) -> Any:
     """Host data (the same full arrays in every process) onto ``sharding``, also when it spans processes."""
     if not multi_process():
         return jax.device_put(tree, sharding)
 
     def one(x):
-        if _is_key(x):
+        if is_key(x):
             return jax.random.wrap_key_data(one(jax.random.key_data(x)))
         host = np.asarray(x)
         return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
@@ -118,7 +114,7 @@ def fetch(tree: Any) -> Any:
     from jax.experimental import multihost_utils
 
     def one(x):
-        if _is_key(x):
+        if is_key(x):
             return jax.random.wrap_key_data(jnp.asarray(one(jax.random.key_data(x))))
         return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 

@@ -67,18 +67,19 @@ def _jsonable(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
-def _is_key(x) -> bool:
+def is_key(x) -> bool:
+    """A typed PRNG key array."""
     return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
 def to_raw(tree: Any) -> Any:
     """``tree`` on the host as (writable) NumPy arrays, PRNG keys as their ``uint32`` key data."""
-    return jax.tree.map(lambda x: np.array(jax.random.key_data(x) if _is_key(x) else x), tree)
+    return jax.tree.map(lambda x: np.array(jax.random.key_data(x) if is_key(x) else x), tree)
 
 
 def from_raw(raw: Any, like: Any) -> Any:
     """Inverse of :func:`to_raw`: key data wrapped back into keys where ``like`` holds keys (NumPy otherwise)."""
-    return jax.tree.map(lambda r, ref: jax.random.wrap_key_data(jnp.asarray(r)) if _is_key(ref) else np.asarray(r),
+    return jax.tree.map(lambda r, ref: jax.random.wrap_key_data(jnp.asarray(r)) if is_key(ref) else np.asarray(r),
                         raw, like)
 
 
