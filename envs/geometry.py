@@ -60,3 +60,23 @@ def polygon_hits_boxes(corners: jax.Array, boxes: jax.Array) -> jax.Array:
         starts[None, :, None, :], ends[None, :, None, :], b_starts[:, None, :, :], b_ends[:, None, :, :]
     )  # [N, K, 4]
     return inside | jnp.any(crosses, axis=(1, 2))
+
+
+def segment_distance(p1: jax.Array, q1: jax.Array, p2: jax.Array, q2: jax.Array, eps: float = 1e-12) -> jax.Array:
+    """Shortest distance between the 3-D segments p1q1 and p2q2 (``f[..., 3]`` each, broadcast) -> ``f[...]``.
+
+    The clamped closest-point construction (Ericson, *Real-Time Collision Detection* §5.1.9), with degenerate
+    (point) segments handled; no branching on traced values."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = jnp.sum(d1 * d1, -1), jnp.sum(d2 * d2, -1)
+    b, c, f = jnp.sum(d1 * d2, -1), jnp.sum(d1 * r, -1), jnp.sum(d2 * r, -1)
+    safe_a, safe_e = jnp.maximum(a, eps), jnp.maximum(e, eps)
+    denom = a * e - b * b
+    s = jnp.where(denom > eps * jnp.maximum(a * e, eps), jnp.clip((b * f - c * e) / jnp.maximum(denom, eps), 0, 1),
+                  0.0)
+    t = jnp.where(e > eps, (b * s + f) / safe_e, 0.0)
+    s = jnp.where(t < 0, jnp.clip(-c / safe_a, 0, 1), jnp.where(t > 1, jnp.clip((b - c) / safe_a, 0, 1), s))
+    s = jnp.where(a > eps, s, 0.0)
+    t = jnp.clip(t, 0, 1)
+    gap = p1 + d1 * s[..., None] - (p2 + d2 * t[..., None])
+    return jnp.sqrt(jnp.sum(gap * gap, -1))

@@ -1,7 +1,8 @@
-"""Training throughput of the jitted, vmapped PPO (Random method): Navigation 1 (size-1 left target) or the
-Lunar Lander (L obstacle task, the Table 3 learner: 2-episode evaluation every 10 updates).
+"""Training throughput of the jitted, vmapped PPO (Random method): Navigation 1 (size-1 left target) or a table's
+learner on its target task (``--env lunar|ant|fetch``: the settings of Tables 3, 5 and 4, e.g. the lander's 2-episode
+evaluation every 20 updates).
 
-    python -m experiments.bench_ppo [--env nav1|lunar|ant] [--runs 1 8 32 128] [--steps 256000] [--devices N]
+    python -m experiments.bench_ppo [--env nav1|lunar|ant|fetch] [--runs 1 8 32 128] [--steps 256000] [--devices N]
                                     [--bss] [--profile]
 
 For each number of vmapped runs: compile time (apart), wall time of the whole budget, env steps/s of training
@@ -18,10 +19,13 @@ import resource
 
 from experiments.hostdevices import use_host_devices
 
+#: env -> (table module whose learner settings to use, success threshold, target class)
+TABLE_ENVS = {"lunar": ("table3", 250.0, "L"), "ant": ("table5", 1200.0, "Up"), "fetch": ("table4", 10.0, "R")}
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", choices=["nav1", "lunar", "ant"], default="nav1")
+    ap.add_argument("--env", choices=["nav1", *TABLE_ENVS], default="nav1")
     ap.add_argument("--runs", type=int, nargs="+", default=[1, 8, 32, 128])
     ap.add_argument("--steps", type=int, default=256_000, help="env-step budget per run")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: cores)")
@@ -43,19 +47,16 @@ def main(argv=None):
     import envs
     from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
 
-    hp = {}
-    if args.env == "lunar":
-        from experiments.table3 import TABLE as lunar
+    hp, options = {}, {}
+    if args.env in TABLE_ENVS:  # the table's learner on its target task
+        import importlib
 
-        env, threshold, options = envs.make("lunar"), 250.0, lunar.ppo_options
-        target = env.make_params(homotopy="L")
-    elif args.env == "ant":
-        from experiments.table5 import TABLE as ant
-
-        env, threshold, options, hp = envs.make("ant"), 1200.0, ant.ppo_options, ant.hp
-        target = env.make_params(homotopy="Up")
+        module, threshold, homotopy = TABLE_ENVS[args.env]
+        table = importlib.import_module(f"experiments.{module}").TABLE
+        env, options, hp = envs.make(args.env), table.ppo_options, table.hp
+        target = env.make_params(homotopy=homotopy)
     else:
-        env, threshold, options = envs.Navigation1(), 60.0, {}
+        env, threshold = envs.Navigation1(), 60.0
         target = env.make_params(barrier_size=1.0, homotopy="left")
     config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages, **options)
     trainer = ej.make_train(env, config)

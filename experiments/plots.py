@@ -198,6 +198,41 @@ def lander_trajectories(records: list[dict], columns: list, path: Path, methods:
     return path
 
 
+def fetch_trajectories(records: list[dict], columns: list, path: Path, methods: list[str]) -> Path:
+    """Fetch Reach, one top-down panel (x, y) per pair: the wall's cross-section, the two boxes' front faces and
+    the start; the gripper paths of the source, relaxed and final policies of the first Ours variant present (first
+    seed), other seeds' finals thin."""
+    from envs import fetch
+    from experiments.tables import is_ours
+
+    ours = [m for m in methods if is_ours(m)] or list(methods)
+    fig, axes = plt.subplots(1, max(1, len(columns)), figsize=(3.8 * max(1, len(columns)), 3.8), squeeze=False)
+    for ax, col in zip(axes[0], columns):
+        tag = "-".join(col)
+        ax.add_patch(patches.Circle((fetch.WALL_X, fetch.WALL_Y), fetch.WALL_RADIUS, color="0.3"))
+        for (x0, y0, x1, y1), name in zip(fetch.BOXES, ("R box", "L box")):
+            ax.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.85"))
+            ax.text(x0 + 0.02, (y0 + y1) / 2, name, fontsize=7, va="center")
+        ax.axhline(fetch.WALL_Y, color="0.6", lw=0.5, ls=":")
+        m = next((m for m in ours if any(r["method"] == m and r["column"] == tag for r in records)), None)
+        ax.set_title(f"{col[0]}→{col[1]}" + (f"  {LABELS.get(m, m)}" if m else ""), fontsize=9)
+        ax.set_xlim(1.1, 1.65)
+        ax.set_ylim(0.3, 1.2)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m; L = +y)")
+        runs = sorted([r for r in records if r["method"] == m and r["column"] == tag and "trajectories" in r],
+                      key=lambda r: r["seed"])
+        if not runs:
+            continue
+        _source_relaxed_final(ax, runs)
+        ax.legend(fontsize=6, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _source_relaxed_final(ax, runs: list[dict]) -> None:
     """The first run's source, relaxed and final trajectories, and the other runs' finals thin."""
     for name, (label, color, ls) in TRAJ_STYLE.items():

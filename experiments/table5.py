@@ -18,8 +18,7 @@ reference evaluated 100 stochastic episodes every 5 iterations (250 k steps); he
 
 Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
 The CPU defaults (``SEEDS`` 3, ``BUDGET`` 500 k) are sized from ``experiments.bench_ppo --env ant --runs 4
---steps 40960`` (4.6 k training env steps/s here, 2 host devices): 21 runs + 4 source candidates × 500 k ≈ 45 min,
-not yet timed end to end. That benchmark also checked the threshold: 2 of 4 from-scratch runs passed 1200 within
+--steps 40960`` (4.6 k training env steps/s here, 2 host devices): 21 runs × 500 k + 4 source candidates × 1 M. That benchmark also checked the threshold: 2 of 4 from-scratch runs passed 1200 within
 41 k steps (the hip on the right side and the torso up earn ≈ 2 per step for 1000 steps without walking), so the
 code's implied success level is an easy bar for PPO. Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
 5 000 while the batch was 50 000 steps (SPEC §6.3), so its step counts may be 10× low.
@@ -68,7 +67,9 @@ class Table5Ant(PairTable):
     paper_thresholds_note = "1200 on the target and the last stage, 1000 on earlier stages (the code's rule)"
     column_sets = {"all": PAIRS}
     classes, env_label, example = CLASSES, "Ant", "Down-Up"
-    source_budget_factor, source_candidates = 1, 2
+    #: 2 candidates × 500 k both ended Up on the Down task (the class is settled in the first steps: the band
+    #: costs 1000 per step from the second step on), so the Down source gets 4 candidates × 1 M
+    source_budget_factor, source_candidates = 2, 4
     curve_ylim, stage_ylim, curves_per_row = (-3000.0, 3000.0), (-3000.0, 3000.0), 4
     ppo_options = {"n_envs": 32, "n_steps": 64, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True}
