@@ -23,9 +23,11 @@ from envs.toy import ToyNavigation
 #: name -> "module:class"; MJX envs are imported on first use, so ``import envs`` does not load MuJoCo
 REGISTRY = {"nav1": "envs.navigation:Navigation1", "nav2": "envs.navigation2:Navigation2",
             "toy": "envs.toy:ToyNavigation", "lunar": "envs.lunar:LunarLander",
-            "ant": "envs.ant:Ant", "fetch": "envs.fetch:FetchReach"}
+            "ant": "envs.ant:Ant", "fetch": "envs.fetch:FetchReach",
+            "feeding": "envs.feeding:Feeding"}
 _LAZY = {"LunarLander": "envs.lunar", "LanderParams": "envs.lunar", "Ant": "envs.ant", "AntParams": "envs.ant",
-         "FetchReach": "envs.fetch", "FetchParams": "envs.fetch"}
+         "FetchReach": "envs.fetch", "FetchParams": "envs.fetch",
+         "Feeding": "envs.feeding", "FeedingParams": "envs.feeding"}
 
 
 def env_class(name: str) -> type:
@@ -53,7 +55,7 @@ def __getattr__(name):
 
 __all__ = [
     "LEFT", "NOT_REACHED", "RIGHT", "THROUGH", "Ant", "AntParams", "AutoReset", "Box", "Discrete", "Environment", "EpisodeSummary",
-    "FetchParams", "FetchReach", "LanderParams", "LunarLander", "NavParams", "env_class",
+    "Feeding", "FeedingParams", "FetchParams", "FetchReach", "LanderParams", "LunarLander", "NavParams", "env_class",
     "Nav2Params", "Navigation1", "Navigation2", "State", "ToyNavigation", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode",
     "REGISTRY",
 ]

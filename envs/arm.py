@@ -68,8 +68,8 @@ def _vec(v) -> str:
 
 
 def arm_xml(spec: ArmSpec, world_xml: str = "") -> str:
-    """MJCF of ``spec``: nested bodies with hinges and capsule links (no contacts), a ``tool`` body with the site
-    ``ee``; ``world_xml`` adds static worldbody geometry (visual only)."""
+    """MJCF of ``spec``: nested bodies with hinges, a sphere at each joint and capsule links (no contacts), a
+    ``tool`` body with the site ``ee``; ``world_xml`` adds static worldbody geometry (visual only)."""
     opened, closed = [], []
     for i, j in enumerate(spec.joints):
         nxt = spec.joints[i + 1].pos if i + 1 < len(spec.joints) else spec.tool
@@ -77,7 +77,8 @@ def arm_xml(spec: ArmSpec, world_xml: str = "") -> str:
         link = (f'<geom name="{j.name}_link" type="capsule" fromto="0 0 0 {_vec(nxt)}" size="{j.radius:g}"/>'
                 if np.linalg.norm(nxt) > 0 else "")
         opened.append(f'<body name="{j.name}" pos="{_vec(j.pos)}"><joint name="{j.name}" type="hinge" '
-                      f'axis="{_vec(j.axis)}" {lim}/>{link}')
+                      f'axis="{_vec(j.axis)}" {lim}/><geom name="{j.name}_joint" type="sphere" '
+                      f'size="{j.radius:g}"/>{link}')
         closed.append("</body>")
     tool = (f'<body name="tool" pos="{_vec(spec.tool)}"><site name="ee" pos="0 0 0" size="0.01"/>'
             f'{spec.extra_tool_xml}</body>')
@@ -204,4 +205,25 @@ FETCH_ARM = ArmSpec(
     ),
     tool=(0.1664 + 0.02, 0, 0),
     q0=(0.0, -1.128231087, 0.0, 1.9, 0.0, 0.955, 0.0),
+)
+
+#: The PR2 right arm (the reference's robot in Assistive Gym) with the PR2 URDF's offsets, axes and ranges: the
+#: shoulder 0.188 m right of the torso lift link (torso at (−0.05, 0, 0.74 + 0.2 lift) from the base), the upper
+#: arm 0.4 m, the forearm 0.321 m, the tool frame 0.18 m past the wrist roll. Zero-length offsets (the roll joints
+#: sit at their parent's origin) make no link. q0: the upper arm down and forward, the forearm and the tool level,
+#: panned right (the Feeding start: the tool at about (0.6, −0.5, 0.57)).
+PR2_RIGHT_ARM = ArmSpec(
+    name="pr2_right_arm",
+    mount=(-0.05, 0.0, 0.94),
+    joints=(
+        Joint("r_shoulder_pan", (0.0, -0.188, 0.0), (0, 0, 1), (-2.285, 0.714), 0.07),
+        Joint("r_shoulder_lift", (0.1, 0.0, 0.0), (0, 1, 0), (-0.524, 1.396), 0.07),
+        Joint("r_upper_arm_roll", (0.0, 0.0, 0.0), (1, 0, 0), (-3.9, 0.8), 0.07),
+        Joint("r_elbow_flex", (0.4, 0.0, 0.0), (0, 1, 0), (-2.321, 0.0), 0.06),
+        Joint("r_forearm_roll", (0.0, 0.0, 0.0), (1, 0, 0), None, 0.06),
+        Joint("r_wrist_flex", (0.321, 0.0, 0.0), (0, 1, 0), (-2.18, 0.0), 0.05),
+        Joint("r_wrist_roll", (0.0, 0.0, 0.0), (1, 0, 0), None, 0.04),
+    ),
+    tool=(0.18, 0.0, 0.0),
+    q0=(-0.5, 1.2, 0.0, -1.2, 0.0, -0.05, 0.0),
 )

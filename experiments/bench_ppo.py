@@ -1,8 +1,8 @@
 """Training throughput of the jitted, vmapped PPO (Random method): Navigation 1 (size-1 left target) or a table's
-learner on its target task (``--env lunar|ant|fetch``: the settings of Tables 3, 5 and 4, e.g. the lander's 2-episode
+learner on its target task (``--env lunar|ant|fetch|feeding``: the settings of Tables 3, 5 and 4, e.g. the lander's 2-episode
 evaluation every 20 updates).
 
-    python -m experiments.bench_ppo [--env nav1|lunar|ant|fetch] [--runs 1 8 32 128] [--steps 256000] [--devices N]
+    python -m experiments.bench_ppo [--env nav1|lunar|ant|fetch|feeding] [--runs 1 8 32 128] [--steps 256000] [--devices N]
                                     [--bss] [--profile]
 
 For each number of vmapped runs: compile time (apart), wall time of the whole budget, env steps/s of training
@@ -20,7 +20,8 @@ import resource
 from experiments.hostdevices import use_host_devices
 
 #: env -> (table module whose learner settings to use, success threshold, target class)
-TABLE_ENVS = {"lunar": ("table3", 250.0, "L"), "ant": ("table5", 1200.0, "Up"), "fetch": ("table4", 10.0, "R")}
+TABLE_ENVS = {"lunar": ("table3", 250.0, "L"), "ant": ("table5", 1200.0, "Up"), "fetch": ("table4", 10.0, "R"),
+              "feeding": ("table5_feeding", 80.0, "Down")}
 
 
 def main(argv=None):

@@ -233,6 +233,38 @@ def fetch_trajectories(records: list[dict], columns: list, path: Path, methods: 
     return path
 
 
+def feeding_trajectories(records: list[dict], columns: list, path: Path, methods: list[str]) -> Path:
+    """Assistive Feeding, one panel per pair: the spoon's roll φ against its distance d to the mouth, with the
+    barrier band ``|φ − φ₀| < 0.1·(0.4 − d)/0.4`` shaded; the source, relaxed and final policies of the first Ours
+    variant present (first seed), other seeds' finals thin. Time runs right to left (d shrinks)."""
+    from envs import feeding
+    from experiments.tables import is_ours
+
+    ours = [m for m in methods if is_ours(m)] or list(methods)
+    fig, axes = plt.subplots(1, max(1, len(columns)), figsize=(4.2 * max(1, len(columns)), 3.6), squeeze=False)
+    d = np.linspace(0.0, feeding.BAND_RANGE, 50)
+    half = 0.1 * (feeding.BAND_RANGE - d) / feeding.BAND_RANGE
+    for ax, col in zip(axes[0], columns):
+        tag = "-".join(col)
+        ax.fill_between(d, feeding.PHI0 - half, feeding.PHI0 + half, color="0.3", alpha=0.6, lw=0, label="barrier")
+        ax.axhline(feeding.PHI0, color="0.6", lw=0.5, ls=":")
+        m = next((m for m in ours if any(r["method"] == m and r["column"] == tag for r in records)), None)
+        ax.set_title(f"{col[0]}→{col[1]}" + (f"  {LABELS.get(m, m)}" if m else ""), fontsize=9)
+        ax.set_xlim(0.65, 0.0)
+        ax.set_ylim(feeding.PHI0 - 0.8, feeding.PHI0 + 0.8)
+        ax.set_xlabel("distance to the mouth d (m)")
+        ax.set_ylabel("spoon roll φ (rad; Up above φ₀)")
+        runs = sorted([r for r in records if r["method"] == m and r["column"] == tag and "trajectories" in r],
+                      key=lambda r: r["seed"])
+        if runs:
+            _source_relaxed_final(ax, runs)
+        ax.legend(fontsize=6, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _source_relaxed_final(ax, runs: list[dict]) -> None:
     """The first run's source, relaxed and final trajectories, and the other runs' finals thin."""
     for name, (label, color, ls) in TRAJ_STYLE.items():

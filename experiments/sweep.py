@@ -35,6 +35,8 @@ TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Le
           "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)",
           "lunar": "Table 3 — Lunar Lander (MJX), L → R and R → L",
           "fetch": "Table 4 — Fetch Reach around a wall (contact-free kinematic arm), L → R and R → L",
+          "feeding": "Table 5, Feeding column — Assistive Feeding (contact-free PR2 arm), spoon-roll band, Up → "
+                     "Down (CPU-sized budget)",
           "ant": "Table 5, Ant column — MuJoCo Ant (MJX), hip-angle band, Down → Up (CPU-sized budget)",
           "regularisers": "Appendix — deeper net, dropout, entropy bonus beside the baselines: Lunar Lander (both "
                           "directions) and Navigation 1 size 7"}
@@ -167,12 +169,12 @@ def _unwritable(path: Path) -> str | None:
 
 
 def table_def(name: str):
-    from experiments import table1, table2, table3, table4, table5
+    from experiments import table1, table2, table3, table4, table5, table5_feeding
 
     if name == "regularisers":
         raise ValueError("regularisers is a composite of the lunar and nav1 tables (experiments.regularisers)")
     return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE, "fetch": table4.TABLE,
-            "ant": table5.TABLE}[name]
+            "ant": table5.TABLE, "feeding": table5_feeding.TABLE}[name]
 
 
 def _columns(tdef, given) -> list:

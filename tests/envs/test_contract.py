@@ -16,7 +16,7 @@ STEPS = 40
 BATCH = 4
 #: small static options where they keep the compile short and still reach a time limit within STEPS
 OPTIONS = {"nav1": dict(max_steps=30), "nav2": dict(max_steps=30), "toy": dict(max_steps=30),
-           "lunar": dict(max_steps=30), "ant": dict(max_steps=30)}
+           "lunar": dict(max_steps=30), "ant": dict(max_steps=30), "feeding": dict(max_steps=30)}
 
 
 def _mixed_params(env):

@@ -1,0 +1,120 @@
+"""Table 5 of the paper, right column: Assistive Feeding, the barrier a band of spoon rolls near the mouth, Up → Down
+(PAPER.md Table 5, SPEC §7), on the contact-free PR2 arm of :mod:`envs.feeding`.
+
+The one column is the pair ``("Up", "Down")``. The source is trained from scratch on Up with the band and checked by
+the class oracle (the side of φ₀ the spoon's roll is on when it comes within 0.1 m of the mouth). Ours is the
+reference's one stage: relax the band (``…DownNo``), then the full band (``…DownAdjust`` with obs_size and
+rew_factor 1). Every method's target is the same reward (k = 3; the reference's baselines ran on k = 3 and Ours on
+k = 1, SPEC §7.3). Success: the 2-episode deterministic mean return at the threshold calibrated by the paper's rule
+(the mean best return of 3 from-scratch runs on the task, minus the margin 5; the paper's 80 ± 5 is for a reward
+with the contact terms this kinematic env drops) and, by default, the target class.
+
+**Learner**: the reference's PPO (SPEC §7.2) is 10 epochs × 32 minibatches on 200 steps × cpu_count processes,
+lr 3e-4 decayed linearly, observation and reward normalisation. Here: 8 envs × 200 steps (1 600 per update),
+8 minibatches of 200, 4 epochs (a CPU-sized optimisation: the reference's 320 minibatch steps per update would be
+10× the cost), constant Adam 3e-4 (no decay; this trainer has none yet), running observation normalisation, no
+reward normalisation, entropy 0, bootstrapping at the 200-step limit; 2 deterministic episodes every 5 updates.
+Budget: the paper's 2 M steps per run and 10 seeds are an accelerator's job (``--budget 2000000 --seeds 10``);
+the CPU defaults are ``SEEDS`` and ``BUDGET`` below.
+"""
+
+from __future__ import annotations
+
+import envs
+from envs.core import LEFT, RIGHT
+from experiments.tabledef import PairTable, StagePlan
+
+NAME = "feeding"
+TITLE = "Table 5 (Feeding) — Assistive Feeding, spoon-roll band, Up → Down (steps ×1000 to the threshold)"
+CLASSES = ("Up", "Down")
+PAIRS = (("Up", "Down"),)
+METHODS = ("ours", "pnn", "l2sp", "bss", "finetune", "random")
+ALL_METHODS = METHODS + ("ours-reward", "entropy", "deeper", "dropout", "ours-auto-reward")
+SEEDS = 3
+BUDGET = 320_000
+MARGIN = 5.0
+REWARD_WEIGHTS = (0.1, 0.5, 1.0)  # ``ours-reward`` (beyond the paper: it had one stage)
+AUTO_REWARD_ROWS = 4
+EVAL_EVERY = 5
+
+#: the paper's Table 5, Feeding column (thousands of steps; None = "> 2000")
+PAPER = {
+    "ours": {("Up", "Down"): (416.0, 32.0)},
+    "pnn": {("Up", "Down"): None},
+    "l2sp": {("Up", "Down"): None},
+    "bss": {("Up", "Down"): None},
+    "finetune": {("Up", "Down"): None},
+    "random": {("Up", "Down"): (494.0, 28.0)},
+}
+PAPER_LETTERS = {("ours", ("Up", "Down")): "plbf"}
+_CODE = {"Up": RIGHT, "Down": LEFT}
+
+
+class Table5Feeding(PairTable):
+    """Table 5's Feeding column for the sweep."""
+
+    name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
+    columns, seeds, budget, margin, calibrate = PAIRS, SEEDS, BUDGET, MARGIN, True
+    paper, paper_letters = PAPER, PAPER_LETTERS
+    paper_thresholds_note = "80 ± 5 in the paper (a reward with contact terms); calibrated here, margin 5"
+    column_sets = {"all": PAIRS}
+    classes, env_label, example = CLASSES, "Feeding", "Up-Down"
+    source_budget_factor, source_candidates = 1, 2
+    curve_ylim, stage_ylim, curves_per_row = (-150.0, 110.0), (-200.0, 110.0), 4
+    ppo_options = {"n_envs": 8, "n_steps": 200, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
+                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True}
+    hp = {"learning_rate": 3e-4, "ent_coef": 0.0}
+    quick_budget = 8 * 200 * EVAL_EVERY * 2
+    merge_groups = True
+    stage_rule = {"plateau_window": 10}
+
+    def make_env(self, cells: int = 1, reference: bool = False):
+        return envs.make("feeding")
+
+    def trajectory_figure(self, records, methods, columns, path):
+        from experiments import plots
+
+        return plots.feeding_trajectories(records, columns, path, methods)
+
+    def reference_steps(self, n_stages: int) -> list[int]:
+        raise ValueError("the Feeding reference ran 2 M steps per stage and picked a checkpoint by hand; use "
+                         "--protocol online or threshold")
+
+    def class_name(self, codes):
+        return envs.Feeding.class_names[int(codes[0])]
+
+    def class_codes(self, column):
+        return [_CODE[column[1]]], [_CODE[column[0]]]
+
+    def threshold_tasks(self, columns, methods):
+        """The targets and the relaxed tasks; the intermediate stages' (the same task as the target, calibrated
+        apart) only when a multi-stage Ours variant runs, since each costs from-scratch calibration runs."""
+        targets = sorted({c[1] for c in columns})
+        kinds = ("relaxed", "stage") if {"ours-reward", "ours-auto-reward"} & set(methods) else ("relaxed",)
+        return targets + [f"{p}-{t}" for t in targets for p in kinds]
+
+    def task_of(self, env, name):
+        import jax.numpy as jnp
+
+        kind, _, cls = name.rpartition("-")
+        params = env.make_params(homotopy=cls)
+        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if kind == "relaxed" else params
+
+    def paper_threshold(self, name):
+        return 80.0
+
+    def plan(self, column, method, budget, rows):
+        tgt = column[1]
+        kind = method.removeprefix("ours-") if method != "ours" else "paper"
+        if kind == "paper":
+            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=2)
+        if kind == "reward":
+            names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(REWARD_WEIGHTS) - 1) + (tgt,)
+            return StagePlan("reward", REWARD_WEIGHTS, threshold_names=names, rows=len(REWARD_WEIGHTS) + 1)
+        if kind == "auto-reward":
+            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
+                             stage_budget=budget // AUTO_REWARD_ROWS)
+        raise ValueError(f"the Feeding table has no curriculum {method!r}")
+
+
+TABLE = Table5Feeding()

@@ -1,0 +1,50 @@
+"""Table 4 (Fetch Reach) and Table 5's Feeding column as the sweep sees them: the pairs, the classes, the per-direction Ours schedules (L→R one
+step, R→L α 0.1 / 0.5 / 1), the threshold 10 on every task and the table's learner settings. Host-side only."""
+
+import numpy as np
+import pytest
+
+from envs.core import LEFT, RIGHT
+from experiments import sweep, table4
+from experiments.table4 import TABLE
+
+
+def test_pairs_classes_and_thresholds():
+    assert sweep.parse_args(["fetch"]).columns == [("L", "R"), ("R", "L")]
+    assert TABLE.class_codes(("L", "R")) == ([RIGHT], [LEFT])
+    assert sorted(TABLE.threshold_tasks(TABLE.columns, TABLE.methods)) == ["L", "R", "relaxed-L", "relaxed-R",
+                                                                           "stage-L", "stage-R"]
+    assert {TABLE.paper_threshold(n) for n in ("L", "relaxed-R", "stage-L")} == {10.0}
+    s = sweep.resolve(sweep.parse_args(["fetch"]), TABLE)
+    assert s.budget == 512_000 and s.seeds == 5
+    with pytest.raises(ValueError, match="no fixed steps"):
+        TABLE.reference_steps(2)
+
+
+def test_ours_follows_the_papers_schedule_per_direction():
+    env = TABLE.make_env()
+    lr = TABLE.plan(("L", "R"), "ours", TABLE.budget, 0)
+    rl = TABLE.plan(("R", "L"), "ours", TABLE.budget, 0)
+    assert lr.threshold_names == ("relaxed-R", "R") and lr.rows == 2
+    assert rl.threshold_names == ("relaxed-L", "stage-L", "stage-L", "L") and rl.rows == 4
+    target = TABLE.target_task(env, ("R", "L"))
+    assert float(target.homotopy) == 1.0  # L = +y
+    cur = sweep._curriculum(rl, target, [10.0] * 4)
+    assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
+    np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table4.SCHEDULES[("R", "L")])
+    assert not np.any(TABLE.task_of(env, "relaxed-L").barrier_mask)
+    assert TABLE.ppo_options["normalize_obs"] and TABLE.ppo_options["eval_every"] == table4.EVAL_EVERY
+
+
+def test_feeding_column_one_stage_and_calibrated_threshold():
+    from experiments.table5_feeding import TABLE as FEEDING
+
+    assert sweep.parse_args(["feeding"]).columns == [("Up", "Down")]
+    assert FEEDING.class_codes(("Up", "Down")) == ([LEFT], [RIGHT])
+    plan = FEEDING.plan(("Up", "Down"), "ours", FEEDING.budget, 0)
+    assert plan.threshold_names == ("relaxed-Down", "Down") and plan.rows == 2
+    s = sweep.resolve(sweep.parse_args(["feeding"]), FEEDING)
+    assert s.calibrate and FEEDING.margin == 5.0
+    env = FEEDING.make_env()
+    assert not np.any(FEEDING.task_of(env, "relaxed-Down").barrier_mask)
+    assert float(FEEDING.target_task(env, ("Up", "Down")).homotopy) == -1.0
