@@ -292,6 +292,21 @@ class Environment(abc.ABC):
         cells) ``traj`` passed, as the codes ``NOT_REACHED``/``LEFT``/``RIGHT``/``THROUGH``."""
 
 
+class NamedTargetEnv(Environment):
+    """An env whose ``homotopy`` is a ±1 target given by name (:attr:`homotopy_targets`) and whose ``barrier_scale``
+    must be positive (the relaxed task is the mask off): the physics and arm envs."""
+
+    #: names of the ±1 ``homotopy`` targets (``make_params(homotopy="Up")``)
+    homotopy_targets: dict = {}
+
+    def _convert_param(self, name, value):
+        if name == "homotopy":
+            value = signed_target(value, self.homotopy_targets)
+        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
+            raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
+        return super()._convert_param(name, value)
+
+
 class AutoReset(Environment):
     """Wraps an env so that a finished episode restarts inside ``step``.
 

@@ -38,8 +38,8 @@ import numpy as np
 from flax import struct
 
 from envs.arm import PR2_RIGHT_ARM, KinematicArm, _rotation
-from envs.core import LEFT, NOT_REACHED, RIGHT, THROUGH, Environment, State, StepMetrics, Trajectory, float_dtype
-from envs.core import signed_target
+from envs.core import (LEFT, NOT_REACHED, RIGHT, THROUGH, NamedTargetEnv, State, StepMetrics, Trajectory,
+                       float_dtype)
 
 CLASS_NAMES = {NOT_REACHED: "none", LEFT: "Down", RIGHT: "Up", THROUGH: "through"}
 HOMOTOPY_TARGETS = {"Up": 1.0, "Down": -1.0, "up": 1.0, "down": -1.0}
@@ -101,7 +101,7 @@ def _quaternion(r: jax.Array) -> jax.Array:
     return q * jnp.where(q[0] < 0, -1.0, 1.0)
 
 
-class Feeding(Environment):
+class Feeding(NamedTargetEnv):
     """Static configuration; ``default_params()`` is the Down task (the Up → Down target) with the full band."""
 
     obs_size = 25
@@ -111,6 +111,7 @@ class Feeding(Environment):
     n_barriers = 1
     feature_size = 6
     class_names = CLASS_NAMES
+    homotopy_targets = HOMOTOPY_TARGETS
     static_fields = ("max_steps", "joint_step")
 
     def __init__(self, max_steps: int = 200, joint_step: float = 0.05):
@@ -129,13 +130,6 @@ class Feeding(Environment):
         a = lambda x: jnp.asarray(x, float_dtype())  # noqa: E731
         return FeedingParams(barrier_alpha=a(1.0), barrier_mask=jnp.ones((1,), bool), barrier_scale=a(1.0),
                              band_penalty=a(50.0), homotopy=a(-1.0), homotopy_gain=a(3.0))
-
-    def _convert_param(self, name, value):
-        if name == "homotopy":
-            value = signed_target(value, HOMOTOPY_TARGETS)
-        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
-            raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
-        return super()._convert_param(name, value)
 
     # ---- scene ---------------------------------------------------------------------------------------------
     @staticmethod
@@ -213,7 +207,8 @@ class Feeding(Environment):
         zero_b = jnp.zeros((), bool)
         _, _, mouth = self.head(params.homotopy, f)
         feature = self._feature(jnp.linalg.norm(mouth - spoon), self.roll(frame), spoon, zero_b)
-        es = FeedingState(q=q, spoon=spoon, feature=feature, t=jnp.zeros((), jnp.int32), reached=zero_b, done_next=zero_b,
+        es = FeedingState(q=q, spoon=spoon, feature=feature, t=jnp.zeros((), jnp.int32), reached=zero_b,
+                          done_next=zero_b,
                           cls=jnp.full((1,), NOT_REACHED, jnp.int32))
         obs = self.observe(q, spoon, frame, params.homotopy)
         return State(obs=obs, reward=jnp.zeros((), f), terminated=zero_b, truncated=zero_b, env_state=es, key=key,
@@ -241,7 +236,8 @@ class Feeding(Environment):
         terminated = es.done_next
         truncated = (t >= self.max_steps) & ~terminated
         obs = self.observe(q, spoon, frame, params.homotopy)
-        es = FeedingState(q=q, spoon=spoon, feature=feature, t=t, reached=es.reached | arrive, done_next=es.done_next | arrive,
+        es = FeedingState(q=q, spoon=spoon, feature=feature, t=t, reached=es.reached | arrive,
+                          done_next=es.done_next | arrive,
                           cls=cls)
         return State(obs=obs, reward=reward.astype(f), terminated=terminated, truncated=truncated, env_state=es,
                      key=state.key, metrics=StepMetrics(collided=hit, homotopy_class=cls), final_obs=obs)

@@ -38,8 +38,8 @@ import numpy as np
 from flax import struct
 
 from envs.arm import FETCH_ARM, KinematicArm
-from envs.core import LEFT, NOT_REACHED, RIGHT, THROUGH, Environment, State, StepMetrics, Trajectory, float_dtype
-from envs.core import signed_target
+from envs.core import (LEFT, NOT_REACHED, RIGHT, THROUGH, NamedTargetEnv, State, StepMetrics, Trajectory,
+                       float_dtype)
 from envs.geometry import segment_distance
 
 CLASS_NAMES = {NOT_REACHED: "none", LEFT: "L", RIGHT: "R", THROUGH: "through"}
@@ -78,7 +78,7 @@ class FetchState:
     cls: jax.Array
 
 
-class FetchReach(Environment):
+class FetchReach(NamedTargetEnv):
     """Static configuration; ``default_params()`` is the R task (the L→R target) with the full wall cost."""
 
     obs_size = 16
@@ -87,6 +87,7 @@ class FetchReach(Environment):
     n_cells = 1
     n_barriers = 1
     class_names = CLASS_NAMES
+    homotopy_targets = HOMOTOPY_TARGETS
     static_fields = ("max_steps", "wall_blocks", "ik_iters")
 
     def __init__(self, max_steps: int = 12, wall_blocks: bool = True, ik_iters: int = 2):
@@ -105,13 +106,6 @@ class FetchReach(Environment):
         a = lambda x: jnp.asarray(x, float_dtype())  # noqa: E731
         return FetchParams(barrier_alpha=a(1.0), barrier_mask=jnp.ones((1,), bool), barrier_scale=a(1.0),
                            wall_penalty=a(10.0), homotopy=a(-1.0), success_bonus=a(10.0))
-
-    def _convert_param(self, name, value):
-        if name == "homotopy":
-            value = signed_target(value, HOMOTOPY_TARGETS)
-        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
-            raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
-        return super()._convert_param(name, value)
 
     # ---- geometry ------------------------------------------------------------------------------------------
     def wall_radius(self, params: FetchParams) -> jax.Array:

@@ -21,11 +21,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import Environment, signed_target
+from envs.core import NamedTargetEnv
 
 
 @struct.dataclass
@@ -36,22 +35,11 @@ class PhysicsState:
     qvel: jax.Array
 
 
-class MJXEnv(Environment):
+class MJXEnv(NamedTargetEnv):
     """An env whose dynamics are an MJCF model stepped by MJX. Subclasses call :meth:`_load` with their XML."""
 
     #: physics substeps per env step
     n_substeps: int = 1
-    #: names of the ±1 ``homotopy`` targets (``make_params(homotopy="Up")``)
-    homotopy_targets: dict = {}
-
-    def _convert_param(self, name, value):
-        """Named ``homotopy`` targets; ``barrier_scale`` must be positive (the relaxed task is the mask off)."""
-        if name == "homotopy":
-            value = signed_target(value, self.homotopy_targets)
-        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
-            raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
-        return super()._convert_param(name, value)
-
     def _load(self, xml: str, timestep: float, n_substeps: int, iterations: int = 1, ls_iterations: int = 4,
               integrator: int = mujoco.mjtIntegrator.mjINT_EULER) -> None:
         mj = mujoco.MjModel.from_xml_string(xml)

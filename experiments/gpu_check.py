@@ -1,4 +1,4 @@
-"""What a lent accelerator runs: every MJX env's throughput at a large batch, a short PPO on it, and the projected
+"""What a lent accelerator runs: every physics env's (MJX, and the kinematic arms) throughput at a large batch, a short PPO on it, and the projected
 wall time of its paper table on this device.
 
     python -m experiments.gpu_check [--envs 4096] [--runs 64] [--quick]      (or: make gpu-check)
@@ -12,7 +12,10 @@ import argparse
 
 #: MJX env name -> (table module, its label, runs in the full table, env steps per run, target homotopy, threshold)
 TABLES = {"lunar": ("table3", "Table 3 (lunar)", 2 * 7 * 10 + 2 * 4, 300_000, "L", 250.0),
-          "ant": ("table5", "Table 5 Ant (paper budget)", 7 * 10 + 2, 10_000_000, "Up", 1200.0)}
+          "ant": ("table5", "Table 5 Ant (paper budget)", 7 * 10 + 2, 10_000_000, "Up", 1200.0),
+          "fetch": ("table4", "Table 4 (fetch)", 2 * 6 * 5 + 2 * 2, 512_000, "R", 10.0),
+          "feeding": ("table5_feeding", "Table 5 Feeding (paper budget)", 6 * 10 + 2 + 2 * 3, 2_000_000, "Down",
+                      80.0)}
 
 
 def main(argv=None):

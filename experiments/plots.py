@@ -170,67 +170,31 @@ def lander_trajectories(records: list[dict], columns: list, path: Path, methods:
     """Lunar Lander, one panel per pair in the barrier's screen coordinates (x_n, y_s): the obstacle, the walls and
     the pad; the source, relaxed and final trajectories of the first Ours variant present (first seed), other
     seeds' finals thin."""
-    from experiments.tables import is_ours
-
-    ours = [m for m in methods if is_ours(m)] or list(methods)
-    fig, axes = plt.subplots(1, max(1, len(columns)), figsize=(3.6 * max(1, len(columns)), 3.6), squeeze=False)
-    for ax, col in zip(axes[0], columns):
-        tag = "-".join(col)
+    def scene(ax):
         ax.add_patch(patches.Rectangle((-0.05, 1 / 6), 0.1, 1 / 6, color="0.3"))
         for x0 in (-1.2, 0.9):
             ax.add_patch(patches.Rectangle((x0, -0.6), 0.3, 1.7, color="0.8"))
         ax.plot([-0.2, 0.2], [-0.5, -0.5], color="tab:green", lw=3)  # the pad (y_s of the ground)
-        m = next((m for m in ours if any(r["method"] == m and r["column"] == tag for r in records)), None)
-        ax.set_title(f"{col[0]}→{col[1]}" + (f"  {LABELS.get(m, m)}" if m else ""), fontsize=9)
-        ax.set_xlim(-1.0, 1.0)
-        ax.set_ylim(-0.6, 1.05)
-        ax.set_xlabel("x_n")
-        ax.set_ylabel("y_s")
-        runs = sorted([r for r in records if r["method"] == m and r["column"] == tag and "trajectories" in r],
-                      key=lambda r: r["seed"])
-        if not runs:
-            continue
-        _source_relaxed_final(ax, runs)
-        ax.legend(fontsize=6, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+        ax.set(xlim=(-1.0, 1.0), ylim=(-0.6, 1.05), xlabel="x_n", ylabel="y_s")
+
+    return _pair_panels(records, columns, path, methods, scene, (3.6, 3.6), "upper right")
 
 
 def fetch_trajectories(records: list[dict], columns: list, path: Path, methods: list[str]) -> Path:
-    """Fetch Reach, one top-down panel (x, y) per pair: the wall's cross-section, the two boxes' front faces and
-    the start; the gripper paths of the source, relaxed and final policies of the first Ours variant present (first
-    seed), other seeds' finals thin."""
+    """Fetch Reach, one top-down panel (x, y) per pair: the wall's cross-section, the two boxes and the line
+    between the classes; the gripper paths of the source, relaxed and final policies of the first Ours variant
+    present (first seed), other seeds' finals thin."""
     from envs import fetch
-    from experiments.tables import is_ours
 
-    ours = [m for m in methods if is_ours(m)] or list(methods)
-    fig, axes = plt.subplots(1, max(1, len(columns)), figsize=(3.8 * max(1, len(columns)), 3.8), squeeze=False)
-    for ax, col in zip(axes[0], columns):
-        tag = "-".join(col)
+    def scene(ax):
         ax.add_patch(patches.Circle((fetch.WALL_X, fetch.WALL_Y), fetch.WALL_RADIUS, color="0.3"))
         for (x0, y0, x1, y1), name in zip(fetch.BOXES, ("R box", "L box")):
-            ax.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.85"))
+            ax.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fc="0.85", ec="0.5"))
             ax.text(x0 + 0.02, (y0 + y1) / 2, name, fontsize=7, va="center")
         ax.axhline(fetch.WALL_Y, color="0.6", lw=0.5, ls=":")
-        m = next((m for m in ours if any(r["method"] == m and r["column"] == tag for r in records)), None)
-        ax.set_title(f"{col[0]}→{col[1]}" + (f"  {LABELS.get(m, m)}" if m else ""), fontsize=9)
-        ax.set_xlim(1.1, 1.65)
-        ax.set_ylim(0.3, 1.2)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m; L = +y)")
-        runs = sorted([r for r in records if r["method"] == m and r["column"] == tag and "trajectories" in r],
-                      key=lambda r: r["seed"])
-        if not runs:
-            continue
-        _source_relaxed_final(ax, runs)
-        ax.legend(fontsize=6, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+        ax.set(xlim=(1.1, 1.65), ylim=(0.3, 1.2), aspect="equal", xlabel="x (m)", ylabel="y (m; L = +y)")
+
+    return _pair_panels(records, columns, path, methods, scene, (3.8, 3.8), "upper left")
 
 
 def feeding_trajectories(records: list[dict], columns: list, path: Path, methods: list[str]) -> Path:
@@ -238,27 +202,37 @@ def feeding_trajectories(records: list[dict], columns: list, path: Path, methods
     barrier band ``|φ − φ₀| < 0.1·(0.4 − d)/0.4`` shaded; the source, relaxed and final policies of the first Ours
     variant present (first seed), other seeds' finals thin. Time runs right to left (d shrinks)."""
     from envs import feeding
+
+    d = np.linspace(0.0, feeding.BAND_RANGE, 50)
+    half = 0.1 * (feeding.BAND_RANGE - d) / feeding.BAND_RANGE
+
+    def scene(ax):
+        ax.fill_between(d, feeding.PHI0 - half, feeding.PHI0 + half, color="0.3", alpha=0.6, lw=0, label="barrier")
+        ax.axhline(feeding.PHI0, color="0.6", lw=0.5, ls=":")
+        ax.set(xlim=(0.65, 0.0), ylim=(feeding.PHI0 - 0.8, feeding.PHI0 + 0.8),
+               xlabel="distance to the mouth d (m)", ylabel="spoon roll φ (rad; Up above φ₀)")
+
+    return _pair_panels(records, columns, path, methods, scene, (4.2, 3.6), "upper left")
+
+
+def _pair_panels(records: list[dict], columns: list, path: Path, methods: list[str], scene, size: tuple,
+                 legend: str) -> Path:
+    """One panel per (source, target) pair: ``scene(ax)`` draws the env, then the first Ours variant's runs."""
     from experiments.tables import is_ours
 
     ours = [m for m in methods if is_ours(m)] or list(methods)
-    fig, axes = plt.subplots(1, max(1, len(columns)), figsize=(4.2 * max(1, len(columns)), 3.6), squeeze=False)
-    d = np.linspace(0.0, feeding.BAND_RANGE, 50)
-    half = 0.1 * (feeding.BAND_RANGE - d) / feeding.BAND_RANGE
+    n = max(1, len(columns))
+    fig, axes = plt.subplots(1, n, figsize=(size[0] * n, size[1]), squeeze=False)
     for ax, col in zip(axes[0], columns):
         tag = "-".join(col)
-        ax.fill_between(d, feeding.PHI0 - half, feeding.PHI0 + half, color="0.3", alpha=0.6, lw=0, label="barrier")
-        ax.axhline(feeding.PHI0, color="0.6", lw=0.5, ls=":")
+        scene(ax)
         m = next((m for m in ours if any(r["method"] == m and r["column"] == tag for r in records)), None)
         ax.set_title(f"{col[0]}→{col[1]}" + (f"  {LABELS.get(m, m)}" if m else ""), fontsize=9)
-        ax.set_xlim(0.65, 0.0)
-        ax.set_ylim(feeding.PHI0 - 0.8, feeding.PHI0 + 0.8)
-        ax.set_xlabel("distance to the mouth d (m)")
-        ax.set_ylabel("spoon roll φ (rad; Up above φ₀)")
         runs = sorted([r for r in records if r["method"] == m and r["column"] == tag and "trajectories" in r],
                       key=lambda r: r["seed"])
         if runs:
             _source_relaxed_final(ax, runs)
-        ax.legend(fontsize=6, loc="upper left")
+        ax.legend(fontsize=6, loc=legend)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

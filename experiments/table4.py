@@ -19,7 +19,6 @@ Budget 512 k steps per run (the paper's), 5 seeds.
 
 from __future__ import annotations
 
-import envs
 from envs.core import LEFT, RIGHT
 from experiments.tabledef import PairTable, StagePlan
 
@@ -59,7 +58,7 @@ class Table4(PairTable):
     paper, paper_letters = PAPER, PAPER_LETTERS
     paper_thresholds_note = "10 for every task and stage (the paper's 'return > 10'; 1 deterministic episode)"
     column_sets = {"all": PAIRS, "table4": PAIRS}
-    classes, env_label, example = CLASSES, "Fetch", "L-R"
+    classes, env_label, example, env_name, class_code = CLASSES, "Fetch", "L-R", "fetch", _CODE
     source_budget_factor, source_candidates = 1, 2
     curve_ylim, stage_ylim, curves_per_row = (-40.0, 15.0), (-60.0, 15.0), 4
     ppo_options = {"n_envs": 16, "n_steps": 32, "n_minibatches": 4, "n_epochs": 4, "eval_episodes": 1,
@@ -69,9 +68,6 @@ class Table4(PairTable):
     merge_groups = True
     stage_rule = {"plateau_window": 10}  # 10 evaluations = 20 480 steps
 
-    def make_env(self, cells: int = 1, reference: bool = False):
-        return envs.make("fetch")
-
     def trajectory_figure(self, records, methods, columns, path):
         from experiments import plots
 
@@ -80,23 +76,6 @@ class Table4(PairTable):
     def reference_steps(self, n_stages: int) -> list[int]:
         raise ValueError("the Fetch reference kept the best checkpoint of each stage (no fixed steps per stage); "
                          "use --protocol online or threshold")
-
-    def class_name(self, codes):
-        return envs.FetchReach.class_names[int(codes[0])]
-
-    def class_codes(self, column):
-        return [_CODE[column[1]]], [_CODE[column[0]]]
-
-    def threshold_tasks(self, columns, methods):
-        targets = sorted({c[1] for c in columns})
-        return targets + [f"{p}-{t}" for t in targets for p in ("relaxed", "stage")]
-
-    def task_of(self, env, name):
-        import jax.numpy as jnp
-
-        kind, _, cls = name.rpartition("-")
-        params = env.make_params(homotopy=cls)
-        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if kind == "relaxed" else params
 
     def paper_threshold(self, name):
         return THRESHOLD

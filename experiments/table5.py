@@ -26,7 +26,6 @@ code's implied success level is an easy bar for PPO. Note the paper's counting: 
 
 from __future__ import annotations
 
-import envs
 from envs.core import LEFT, RIGHT
 from experiments.tabledef import PairTable, StagePlan
 
@@ -66,7 +65,7 @@ class Table5Ant(PairTable):
     paper, paper_letters = PAPER, PAPER_LETTERS
     paper_thresholds_note = "1200 on the target and the last stage, 1000 on earlier stages (the code's rule)"
     column_sets = {"all": PAIRS}
-    classes, env_label, example = CLASSES, "Ant", "Down-Up"
+    classes, env_label, example, env_name, class_code = CLASSES, "Ant", "Down-Up", "ant", _CODE
     #: 2 candidates × 500 k both ended Up on the Down task (the class is settled in the first steps: the band
     #: costs 1000 per step from the second step on), so the Down source gets 4 candidates × 1 M
     source_budget_factor, source_candidates = 2, 4
@@ -78,29 +77,9 @@ class Table5Ant(PairTable):
     merge_groups = True  # one compile per architecture: each MJX Ant program takes minutes to compile here
     stage_rule = {"relax_left": True, "plateau_window": 5}
 
-    def make_env(self, cells: int = 1, reference: bool = False):
-        return envs.make("ant")
-
     def reference_steps(self, n_stages: int) -> list[int]:
         raise ValueError("the Ant reference ran every stage until its threshold (no fixed steps per stage); "
                          "use --protocol online or threshold")
-
-    def class_name(self, codes):
-        return envs.Ant.class_names[int(codes[0])]
-
-    def class_codes(self, column):
-        return [_CODE[column[1]]], [_CODE[column[0]]]
-
-    def threshold_tasks(self, columns, methods):
-        targets = sorted({c[1] for c in columns})
-        return targets + [f"{p}-{t}" for t in targets for p in ("relaxed", "stage")]
-
-    def task_of(self, env, name):
-        import jax.numpy as jnp
-
-        kind, _, cls = name.rpartition("-")
-        params = env.make_params(homotopy=cls)
-        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if kind == "relaxed" else params
 
     def paper_threshold(self, name):
         return THRESHOLD if name in CLASSES else STAGE_THRESHOLD

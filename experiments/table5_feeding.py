@@ -20,7 +20,6 @@ the CPU defaults are ``SEEDS`` and ``BUDGET`` below.
 
 from __future__ import annotations
 
-import envs
 from envs.core import LEFT, RIGHT
 from experiments.tabledef import PairTable, StagePlan
 
@@ -58,7 +57,7 @@ class Table5Feeding(PairTable):
     paper, paper_letters = PAPER, PAPER_LETTERS
     paper_thresholds_note = "80 ± 5 in the paper (a reward with contact terms); calibrated here, margin 5"
     column_sets = {"all": PAIRS}
-    classes, env_label, example = CLASSES, "Feeding", "Up-Down"
+    classes, env_label, example, env_name, class_code = CLASSES, "Feeding", "Up-Down", "feeding", _CODE
     source_budget_factor, source_candidates = 1, 2
     curve_ylim, stage_ylim, curves_per_row = (-150.0, 110.0), (-200.0, 110.0), 4
     ppo_options = {"n_envs": 8, "n_steps": 200, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
@@ -67,9 +66,6 @@ class Table5Feeding(PairTable):
     quick_budget = 8 * 200 * EVAL_EVERY * 2
     merge_groups = True
     stage_rule = {"plateau_window": 10}
-
-    def make_env(self, cells: int = 1, reference: bool = False):
-        return envs.make("feeding")
 
     def trajectory_figure(self, records, methods, columns, path):
         from experiments import plots
@@ -80,25 +76,12 @@ class Table5Feeding(PairTable):
         raise ValueError("the Feeding reference ran 2 M steps per stage and picked a checkpoint by hand; use "
                          "--protocol online or threshold")
 
-    def class_name(self, codes):
-        return envs.Feeding.class_names[int(codes[0])]
-
-    def class_codes(self, column):
-        return [_CODE[column[1]]], [_CODE[column[0]]]
-
     def threshold_tasks(self, columns, methods):
         """The targets and the relaxed tasks; the intermediate stages' (the same task as the target, calibrated
         apart) only when a multi-stage Ours variant runs, since each costs from-scratch calibration runs."""
         targets = sorted({c[1] for c in columns})
         kinds = ("relaxed", "stage") if {"ours-reward", "ours-auto-reward"} & set(methods) else ("relaxed",)
-        return targets + [f"{p}-{t}" for t in targets for p in kinds]
-
-    def task_of(self, env, name):
-        import jax.numpy as jnp
-
-        kind, _, cls = name.rpartition("-")
-        params = env.make_params(homotopy=cls)
-        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if kind == "relaxed" else params
+        return targets + [f"{kind}-{t}" for t in targets for kind in kinds]
 
     def paper_threshold(self, name):
         return 80.0

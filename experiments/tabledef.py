@@ -162,12 +162,45 @@ class TableDef:
 class PairTable(TableDef):
     """A table whose columns are ordered (source class, target class) pairs, sources trained on their class and
     targets set by the env's ``homotopy`` parameter (Table 2, Table 3). Subclasses set ``classes`` and
-    ``env_label`` (for error messages) and ``example``."""
+    ``env_label`` (for error messages) and ``example``.
+
+    Tables of one-barrier envs set ``env_name`` (the registered env) and ``class_code`` (class name -> the env's
+    class code) and get the env, the class names and codes and the tasks ``<class>``, ``relaxed-<class>`` (the
+    barrier mask off) and ``stage-<class>`` (an intermediate curriculum stage: the target task, its threshold
+    apart) from here (Tables 4 and 5)."""
 
     classes: tuple = ()
     env_label: str = ""
     example: str = ""
     column_flag = "pairs"
+    env_name: str = ""
+    class_code: dict = {}
+    #: the task kinds besides the target that get thresholds
+    threshold_kinds: tuple = ("relaxed", "stage")
+
+    def make_env(self, cells: int = 1, reference: bool = False):
+        import envs
+
+        return envs.make(self.env_name)
+
+    def class_name(self, codes):
+        import envs
+
+        return envs.env_class(self.env_name).class_names[int(codes[0])]
+
+    def class_codes(self, column):
+        return [self.class_code[column[1]]], [self.class_code[column[0]]]
+
+    def threshold_tasks(self, columns, methods):
+        targets = sorted({c[1] for c in columns})
+        return targets + [f"{kind}-{t}" for t in targets for kind in self.threshold_kinds]
+
+    def task_of(self, env, name):
+        import jax.numpy as jnp
+
+        kind, _, cls = name.rpartition("-")
+        params = env.make_params(homotopy=cls)
+        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if kind == "relaxed" else params
 
     def parse_column(self, text):
         if text == "all":
