@@ -21,7 +21,7 @@ sweep: $(STAMP)
 
 ## the fast test suite (what CI runs)
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=20
 
 ## every test, the slow-marked learning tests included
 test-slow: $(STAMP)
