@@ -192,7 +192,7 @@ def fetch_trajectories(records: list[dict], columns: list, path: Path, methods: 
             ax.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fc="0.85", ec="0.5"))
             ax.text(x0 + 0.02, (y0 + y1) / 2, name, fontsize=7, va="center")
         ax.axhline(fetch.WALL_Y, color="0.6", lw=0.5, ls=":")
-        ax.set(xlim=(1.1, 1.65), ylim=(0.3, 1.2), aspect="equal", xlabel="x (m)", ylabel="y (m; L = +y)")
+        ax.set(xlim=(1.0, 1.75), ylim=(0.0, 1.5), aspect="equal", xlabel="x (m)", ylabel="y (m; L = +y)")
 
     return _pair_panels(records, columns, path, methods, scene, (3.8, 3.8), "upper left")
 

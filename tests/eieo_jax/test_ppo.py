@@ -213,6 +213,7 @@ def test_bad_configuration_errors():
 
 # ---- learning ----------------------------------------------------------------------------------------------
 
+@pytest.mark.slow  # a learning test (~1 min on 2 cores)
 def test_random_ppo_learns_navigation1_left():
     """SPEC §1.1 PPO from scratch reaches return ≥ 60 on the size-1 left task within 256 k steps (most of 5).
 

@@ -38,6 +38,7 @@ def test_sweep_argument_errors():
     assert sweep.parse_args(["nav2", "--pairs", "table2"]).columns == list(table2.TABLE2_PAIRS)
 
 
+@pytest.mark.slow  # ~1.7 min on 2 cores; every method's jit smoke runs in the Table 1 quick sweep
 def test_quick_nav2_sweep_runs_every_method(tmp_path):
     summary = sweep.main(["nav2", "--quick", "--devices", "1", "--pairs", "LL-RR", "--seeds", "1", "--methods",
                           *NAV2_METHODS, "--curriculum", "auto-barrier", "--out", str(tmp_path / "out"),
