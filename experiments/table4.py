@@ -20,7 +20,7 @@ Budget 512 k steps per run (the paper's), 5 seeds.
 from __future__ import annotations
 
 from envs.core import LEFT, RIGHT
-from experiments.tabledef import PairTable, StagePlan
+from experiments.tabledef import PairTable, auto_reward_plan, reward_plan
 
 NAME = "fetch"
 TITLE = "Table 4 — Fetch Reach around a wall, classes L / R (steps ×1000 to return ≥ 10)"
@@ -85,11 +85,9 @@ class Table4(PairTable):
         kind = method.removeprefix("ours-") if method != "ours" else "paper"
         weights = SCHEDULES[column] if kind == "paper" else REWARD_WEIGHTS if kind == "reward" else None
         if weights is not None:
-            names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(weights) - 1) + (tgt,)
-            return StagePlan("reward", weights, threshold_names=names, rows=len(weights) + 1)
+            return reward_plan(tgt, weights)
         if kind == "auto-reward":
-            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
-                             stage_budget=budget // AUTO_REWARD_ROWS)
+            return auto_reward_plan(tgt, AUTO_REWARD_ROWS, budget)
         raise ValueError(f"Table 4 has no curriculum {method!r}")
 
 

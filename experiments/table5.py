@@ -27,7 +27,7 @@ code's implied success level is an easy bar for PPO. Note the paper's counting: 
 from __future__ import annotations
 
 from envs.core import LEFT, RIGHT
-from experiments.tabledef import PairTable, StagePlan
+from experiments.tabledef import PairTable, StagePlan, auto_reward_plan, reward_plan
 
 NAME = "ant"
 TITLE = "Table 5 (Ant) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 1200)"
@@ -91,11 +91,9 @@ class Table5Ant(PairTable):
             names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(BAND_RATIOS) - 1) + (tgt,)
             return StagePlan("scale", BAND_RATIOS, "barrier_scale", names, len(BAND_RATIOS) + 1)
         if kind == "reward":
-            names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(REWARD_WEIGHTS) - 1) + (tgt,)
-            return StagePlan("reward", REWARD_WEIGHTS, threshold_names=names, rows=len(REWARD_WEIGHTS) + 1)
+            return reward_plan(tgt, REWARD_WEIGHTS)
         if kind == "auto-reward":
-            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
-                             stage_budget=budget // AUTO_REWARD_ROWS)
+            return auto_reward_plan(tgt, AUTO_REWARD_ROWS, budget)
         raise ValueError(f"the Ant table has no curriculum {method!r}")
 
 

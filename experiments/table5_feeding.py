@@ -21,7 +21,7 @@ the CPU defaults are ``SEEDS`` and ``BUDGET`` below.
 from __future__ import annotations
 
 from envs.core import LEFT, RIGHT
-from experiments.tabledef import PairTable, StagePlan
+from experiments.tabledef import PairTable, auto_reward_plan, reward_plan
 
 NAME = "feeding"
 TITLE = "Table 5 (Feeding) — Assistive Feeding, spoon-roll band, Up → Down (steps ×1000 to the threshold)"
@@ -89,14 +89,10 @@ class Table5Feeding(PairTable):
     def plan(self, column, method, budget, rows):
         tgt = column[1]
         kind = method.removeprefix("ours-") if method != "ours" else "paper"
-        if kind == "paper":
-            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=2)
-        if kind == "reward":
-            names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(REWARD_WEIGHTS) - 1) + (tgt,)
-            return StagePlan("reward", REWARD_WEIGHTS, threshold_names=names, rows=len(REWARD_WEIGHTS) + 1)
+        if kind in ("paper", "reward"):
+            return reward_plan(tgt, (1.0,) if kind == "paper" else REWARD_WEIGHTS)
         if kind == "auto-reward":
-            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
-                             stage_budget=budget // AUTO_REWARD_ROWS)
+            return auto_reward_plan(tgt, AUTO_REWARD_ROWS, budget)
         raise ValueError(f"the Feeding table has no curriculum {method!r}")
 
 

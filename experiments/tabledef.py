@@ -47,6 +47,19 @@ class StagePlan:
     n_stages: int = 0
 
 
+def reward_plan(target: str, weights: tuple) -> StagePlan:
+    """Relaxed, then one stage per barrier weight α in ``weights``: the last at ``target``'s threshold, the earlier
+    ones at ``stage-<target>``'s, the relaxed one at ``relaxed-<target>``'s (the one-barrier tables' names)."""
+    names = (f"relaxed-{target}",) + (f"stage-{target}",) * (len(weights) - 1) + (target,)
+    return StagePlan("reward", tuple(weights), threshold_names=names, rows=len(weights) + 1)
+
+
+def auto_reward_plan(target: str, rows: int, budget: int) -> StagePlan:
+    """``ours-auto-reward``: relaxed, then α = 1, midpoints inserted while the table has fewer than ``rows``."""
+    return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{target}", target), rows=rows,
+                     stage_budget=budget // rows)
+
+
 class TableDef:
     """Interface of a paper table for the sweep; see the module docstring. Subclasses set the attributes and
     implement the methods."""
