@@ -12,7 +12,8 @@ follow the commanded gripper target kinematically:
 * **Contacts are geometry.** The wall capsule (axis (1.4, 0.745, 0)–(1.4, 0.745, 2.0), radius ``0.12·scale``)
   is a physical geom in the reference: the gripper could press against it but not pass. ``wall_blocks=True``
   (default) keeps that: a target inside the wall (inflated by the gripper link's radius) is pushed radially out to
-  its surface. The boxes' front faces at x = 1.5 block the same way (the target's x is clipped to 1.5). The other
+  its surface; ``"masked"`` blocks only where the wall's mask is on, so the relaxed task (mask off) lets the gripper
+  through while every penalised task still blocks it. The boxes' front faces at x = 1.5 block the same way (the target's x is clipped to 1.5). The other
   links are not blocked (a swinging elbow may pass through the wall, and pays for it).
 * **Barrier** (one cell): a link capsule within contact distance of the wall, ``dist(link, axis) ≤ r_link +
   0.12·scale`` (the reference's "any contact involving a geom named side*"). Its cost is ``−α·10`` per step (the
@@ -90,12 +91,16 @@ class FetchReach(NamedTargetEnv):
     homotopy_targets = HOMOTOPY_TARGETS
     static_fields = ("max_steps", "wall_blocks", "ik_iters")
 
-    def __init__(self, max_steps: int = 12, wall_blocks: bool = True, ik_iters: int = 2):
+    WALL_BLOCKS = (True, False, "masked")
+
+    def __init__(self, max_steps: int = 12, wall_blocks: bool | str = True, ik_iters: int = 2):
+        if wall_blocks not in self.WALL_BLOCKS:
+            raise ValueError(f"wall_blocks must be one of {self.WALL_BLOCKS}, got {wall_blocks!r}")
         if int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         if int(ik_iters) < 1:
             raise ValueError(f"ik_iters must be >= 1, got {ik_iters}")
-        self.max_steps, self.wall_blocks, self.ik_iters = int(max_steps), bool(wall_blocks), int(ik_iters)
+        self.max_steps, self.wall_blocks, self.ik_iters = int(max_steps), wall_blocks, int(ik_iters)
         self.arm = KinematicArm(FETCH_ARM, ik_iters=self.ik_iters)
         self.feature_size = 3 + 6 * self.arm.n_segments
         self._grip0 = _native_ee(self.arm, self.arm.q0)
@@ -122,7 +127,7 @@ class FetchReach(NamedTargetEnv):
         """The gripper target after the physical obstacles: x ≤ 1.5 (the boxes), and, with ``wall_blocks``, out
         of the wall capsule inflated by the gripper link's radius (pushed radially in the x–y plane)."""
         target = target.at[0].set(jnp.minimum(target[0], FACE_X))
-        if not self.wall_blocks:
+        if self.wall_blocks is False:
             return target
         centre = jnp.asarray([WALL_X, WALL_Y], target.dtype)
         off = target[:2] - centre
@@ -130,6 +135,8 @@ class FetchReach(NamedTargetEnv):
         reach = self.wall_radius(params) + self.tool_radius
         unit = jnp.where(dist > 1e-9, off / jnp.maximum(dist, 1e-9), jnp.asarray([-1.0, 0.0], target.dtype))
         inside = (dist < reach) & (target[2] <= WALL_Z[1])
+        if self.wall_blocks == "masked":  # only where the wall is a barrier of the task: the relaxed task passes
+            inside = inside & params.barrier_mask[0]
         return target.at[:2].set(jnp.where(inside, centre + reach * unit, target[:2]))
 
     def feature(self, state: State) -> jax.Array:

@@ -79,6 +79,9 @@ def parse_args(argv):
     ap.add_argument("--hp", nargs="+", default=[], metavar="NAME=VALUE",
                     help="hyperparameters of every run (eieo_jax.ppo.Hyperparams names, e.g. gamma=0.995 "
                          "gae_lambda=0.97), over the table's; a method's own (entropy's ent_coef) still win")
+    ap.add_argument("--env-option", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="static options of the table's env (one-barrier pair tables: fetch, ant, feeding), e.g. "
+                         "wall_blocks=masked; they are part of the env's identity, so of every run id")
     ap.add_argument("--stage-cap", type=float, default=0.25,
                     help="online: a stage's step cap as a fraction of the budget (default 0.25; 0 = none)")
     ap.add_argument("--rollback-window", type=int, default=None,
@@ -119,6 +122,7 @@ def parse_args(argv):
         ap.error(f"unknown method(s) {unknown}; known: {sorted(METHODS)}")
     tdef = table_def(args.table)
     tdef.hp = {**type(tdef).hp, **_parse_hp(ap, args.hp)}
+    tdef.env_options = _parse_env_options(ap, tdef, args.env_option)
     bad = sorted(set(args.methods or []) - set(tdef.all_methods))
     if bad:
         ap.error(f"table {args.table} has no method(s) {bad}; it has {list(tdef.all_methods)}")
@@ -204,6 +208,25 @@ def _key(text: str):
     import jax
 
     return jax.random.key(zlib.crc32(text.encode()))
+
+
+def _parse_env_options(ap, tdef, items: list) -> dict:
+    """``["wall_blocks=masked", …]`` -> keyword arguments of the table's env (values read as Python literals,
+    else kept as text); only tables that build a registered env by name (``PairTable.env_name``) take them."""
+    import ast
+
+    if items and not getattr(tdef, "env_name", ""):
+        ap.error(f"--env-option: table {tdef.name} does not take env options")
+    options = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            ap.error(f"--env-option takes NAME=VALUE, got {item!r}")
+        try:
+            options[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            options[name] = value
+    return options
 
 
 def _parse_hp(ap, items: list) -> dict:

@@ -128,3 +128,18 @@ def test_class_oracle_reads_the_first_crossing_of_the_walls_x(env):
     through = [[1.2, 0.75, 0.5], [1.41, 0.76, 0.3], [1.5, 0.8, 0.3], [1.5, 0.8, 0.2]]
     assert int(env.homotopy_class(traj(through), p)[0]) == THROUGH
     assert int(env.homotopy_class(traj(right, (True, True, False, False)), p)[0]) == NOT_REACHED
+
+
+def test_masked_blocking_lets_only_the_relaxed_task_through():
+    env = envs.make("fetch", wall_blocks="masked")
+    full = env.make_params(homotopy="R")
+    relaxed = full.replace(barrier_mask=jnp.zeros((1,), bool))
+    ends = {}
+    for name, p in (("full", full), ("relaxed", relaxed)):
+        s = env.reset(jax.random.key(0), p)
+        for _ in range(6):
+            s = env.step(s, jnp.asarray([1.0, 0.0, 0.0]), p)
+        ends[name] = float(s.env_state.grip[0])
+    assert ends["relaxed"] > fetch.WALL_X > ends["full"]
+    with pytest.raises(ValueError, match="wall_blocks"):
+        envs.make("fetch", wall_blocks="sometimes")
