@@ -151,6 +151,13 @@ class KinematicArm:
         segments = jnp.stack([points[self._seg_from], points[self._seg_from + 1]], axis=1)
         return ArmPose(anchors=jnp.stack(anchors), axes=jnp.stack(axes), ee=ee, ee_mat=rot, segments=segments)
 
+    def native_ee(self, q) -> np.ndarray:
+        """The tool site position at ``q`` by native MuJoCo (host-side, no JAX call: for env construction)."""
+        d = mujoco.MjData(self.mj_model)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(self.mj_model, d)
+        return np.asarray(d.site_xpos[self._ee_site], np.float32)
+
     def clip(self, q: jax.Array) -> jax.Array:
         """``q`` clipped to the joint ranges (unlimited joints pass)."""
         return jnp.clip(q, self.q_low, self.q_high)

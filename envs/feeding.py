@@ -122,8 +122,7 @@ class Feeding(NamedTargetEnv):
         self.max_steps, self.joint_step = int(max_steps), float(joint_step)
         self.arm = KinematicArm(PR2_RIGHT_ARM, ik_iters=3)
         self._spoon_rot = np.asarray(_rotation(jnp.asarray([1.0, 0.0, 0.0]), jnp.asarray(PHI0)), np.float32)
-        pose = self.arm.pose(jnp.asarray(self.arm.q0))
-        self._start_tool = np.asarray(pose.ee, np.float32)
+        self._start_tool = self.arm.native_ee(self.arm.q0)
 
     # ---- params ------------------------------------------------------------------------------------------
     def default_params(self) -> FeedingParams:

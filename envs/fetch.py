@@ -103,7 +103,7 @@ class FetchReach(NamedTargetEnv):
         self.max_steps, self.wall_blocks, self.ik_iters = int(max_steps), wall_blocks, int(ik_iters)
         self.arm = KinematicArm(FETCH_ARM, ik_iters=self.ik_iters)
         self.feature_size = 3 + 6 * self.arm.n_segments
-        self._grip0 = _native_ee(self.arm, self.arm.q0)
+        self._grip0 = self.arm.native_ee(self.arm.q0)
         self.tool_radius = float(self.arm.link_radii[-1])
 
     # ---- params ------------------------------------------------------------------------------------------
@@ -201,12 +201,3 @@ class FetchReach(NamedTargetEnv):
                      env_state=FetchState(q=q, grip=grip, t=t, cls=cls), key=state.key,
                      metrics=StepMetrics(collided=hit, homotopy_class=cls), final_obs=obs)
 
-
-def _native_ee(arm: KinematicArm, q) -> np.ndarray:
-    """The tool site position at ``q`` by native MuJoCo (no JAX call at construction)."""
-    import mujoco
-
-    d = mujoco.MjData(arm.mj_model)
-    d.qpos[:] = q
-    mujoco.mj_kinematics(arm.mj_model, d)
-    return np.asarray(d.site_xpos[arm._ee_site], np.float32)
