@@ -200,4 +200,3 @@ class FetchReach(NamedTargetEnv):
         return State(obs=obs, reward=reward.astype(f), terminated=success, truncated=truncated,
                      env_state=FetchState(q=q, grip=grip, t=t, cls=cls), key=state.key,
                      metrics=StepMetrics(collided=hit, homotopy_class=cls), final_obs=obs)
-
