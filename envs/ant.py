@@ -30,10 +30,14 @@ widened from ±30° to ±40°) and its homotopy terms. Here the same model is st
 Choices and where they differ from the reference (documented): **Euler** integration by default (MJX's RK4 is the
 reference's and an option, ``integrator="rk4"``, at ~4× the cost); ``contacts="feet"`` (default) lets only the
 four foot spheres touch the floor, as Brax's Ant (gym's model lets every capsule touch it: ``contacts="all"``);
-Newton solver with ``iterations`` 4 and ``ls_iterations`` 8: with 1 iteration (what ``../shared/PHYSICS.md`` lists
-for Brax's Ant) the joint limits do not converge at the start — gym's ``qpos0`` holds the ankles outside their
-30–70° range — and 3 of 4 reset states launched the ant to z > 1.1 under zero action, in native MuJoCo as in MJX;
-with 4 / 8 every one settled at z ≈ 0.51 (the reference's RK4 with 100 iterations: 0.53–0.56).
+Newton solver with ``iterations`` 1 and ``ls_iterations`` 4 and MuJoCo's implicit joint damping in Euler
+(``eulerdamp``) **disabled**, as Brax's MJX Ant. Measured on this 2-core CPU (2 host devices, 2 × 256 envs, random
+actions): 21.7 k physics env steps/s against 7.3 k with 4 / 8 and ``eulerdamp`` on (Brax's own MJX Ant in the same
+run: 23.9 k). With ``eulerdamp`` on, 1 iteration is unstable from gym's ``qpos0`` (which holds the ankles outside
+their 30–70° range): the joint limits do not converge and 3 of 4 reset states launched the ant above z = 1.1 under
+zero action, in native MuJoCo as in MJX. With it off, 8 of 8 reset states stay below z = 0.88 and settle at
+0.38–0.51 under zero action (the reference's RK4 with 100 iterations: 0.53–0.56). ``iterations`` /
+``ls_iterations`` / ``eulerdamp`` are constructor options (the previous defaults were 4 / 8 / on).
 """
 
 from __future__ import annotations
@@ -56,9 +60,10 @@ LEGS = (("front_left", 1, 1, (30, 70), "-1 1 0"), ("front_right", -1, 1, (-70, -
 MOTORS = ("hip_4", "ankle_4", "hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3")  # gym's actuator order
 
 
-def ant_xml(hip_range: float = 40.0, contacts: str = "feet") -> str:
+def ant_xml(hip_range: float = 40.0, contacts: str = "feet", eulerdamp: bool = False) -> str:
     """gym's Ant MJCF with hips ``±hip_range`` degrees. ``contacts``: ``"feet"`` (a sphere at each foot is the only
-    geometry that touches the floor) or ``"all"`` (gym's: every body geom touches it)."""
+    geometry that touches the floor) or ``"all"`` (gym's: every body geom touches it). ``eulerdamp``: MuJoCo's
+    implicit joint damping in the Euler integrator (off by default, as Brax's Ant)."""
     body_contype = 1 if contacts == "all" else 0
     legs = []
     for i, (name, sx, sy, ankle, axis) in enumerate(LEGS, start=1):
@@ -82,7 +87,9 @@ def ant_xml(hip_range: float = 40.0, contacts: str = "feet") -> str:
     return f"""
 <mujoco model="homotopy_ant">
   <compiler angle="degree" coordinate="local" inertiafromgeom="true"/>
-  <option timestep="0.01" integrator="Euler" iterations="4" ls_iterations="8"/>
+  <option timestep="0.01" integrator="Euler" iterations="1" ls_iterations="4">
+    <flag eulerdamp="{'enable' if eulerdamp else 'disable'}"/>
+  </option>
   <default>
     <joint armature="1" damping="1" limited="true"/>
     <geom contype="{body_contype}" conaffinity="0" condim="3" density="5.0" friction="1 0.5 0.5" margin="0.01"/>
@@ -143,13 +150,14 @@ class Ant(MJXEnv):
     n_barriers = 1
     feature_size = 1
     class_names = CLASS_NAMES
-    static_fields = ("max_steps", "contact_forces", "contacts", "integrator")
+    static_fields = ("max_steps", "contact_forces", "contacts", "integrator", "iterations", "ls_iterations",
+                     "eulerdamp")
     homotopy_targets = HOMOTOPY_TARGETS
     CONTACT_FORCES = ("computed", "zeros", "none")
     INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "rk4": mujoco.mjtIntegrator.mjINT_RK4}
 
     def __init__(self, max_steps: int = 1000, contact_forces: str = "computed", contacts: str = "feet",
-                 integrator: str = "euler"):
+                 integrator: str = "euler", iterations: int = 1, ls_iterations: int = 4, eulerdamp: bool = False):
         if int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         if contact_forces not in self.CONTACT_FORCES:
@@ -158,9 +166,13 @@ class Ant(MJXEnv):
             raise ValueError(f"contacts must be 'feet' or 'all', got {contacts!r}")
         if integrator not in self.INTEGRATORS:
             raise ValueError(f"integrator must be one of {sorted(self.INTEGRATORS)}, got {integrator!r}")
+        if int(iterations) < 1 or int(ls_iterations) < 1:
+            raise ValueError(f"iterations and ls_iterations must be >= 1, got {iterations}, {ls_iterations}")
         self.max_steps, self.contact_forces, self.contacts = int(max_steps), contact_forces, contacts
         self.integrator = integrator
-        self._load(ant_xml(contacts=contacts), timestep=0.01, n_substeps=5, iterations=4, ls_iterations=8,
+        self.iterations, self.ls_iterations, self.eulerdamp = int(iterations), int(ls_iterations), bool(eulerdamp)
+        self._load(ant_xml(contacts=contacts, eulerdamp=self.eulerdamp), timestep=0.01, n_substeps=5,
+                   iterations=self.iterations, ls_iterations=self.ls_iterations,
                    integrator=self.INTEGRATORS[integrator])
         nb = self.mj_model.nbody
         self.obs_size = 27 + (6 * nb if contact_forces != "none" else 0)

@@ -120,8 +120,9 @@ def test_leaving_the_height_band_terminates_with_the_exit_penalty():
 def test_mjx_matches_native_mujoco_for_a_few_steps():
     """The same model, state and controls in native MuJoCo (float64, Euler) and in MJX: the positions agree."""
     m = mujoco.MjModel.from_xml_string(ant_xml())
-    m.opt.timestep, m.opt.iterations, m.opt.ls_iterations = 0.01, 4, 8
+    m.opt.timestep, m.opt.iterations, m.opt.ls_iterations = 0.01, ENV.iterations, ENV.ls_iterations
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP  # the env's default, written in the XML
     d = mujoco.MjData(m)
     s = RESET(jax.random.key(4), PARAMS)
     d.qpos[:] = np.asarray(s.env_state.physics.qpos, np.float64)
