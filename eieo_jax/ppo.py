@@ -443,14 +443,13 @@ class Trainer:
             params, opt_state, bad = carry
             mb, mb_key = xs
             grads, terms = grad_fn(params, mb, run, mb_key)
-            updates, new_opt = optimizer.update(grads, opt_state, params)
-            finite = (jnp.isfinite(terms.total) & jnp.isfinite(optax.tree.norm(grads))
-                      & jnp.isfinite(optax.tree.norm(updates)))
-            new_params = optax.apply_updates(params, updates)
-            # A non-finite step is not applied; the run is marked failed by the caller.
-            pick = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
-            return (jax.tree.map(pick, new_params, params), jax.tree.map(pick, new_opt, opt_state),
-                    bad | ~finite), terms
+            updates, opt_state = optimizer.update(grads, opt_state, params)
+            # A non-finite loss or gradient marks the update bad. Nothing is undone here: the caller keeps the
+            # pre-update params and optimiser state of a bad update and marks the run failed, so the later
+            # minibatches' work (on non-finite params) is discarded. (Finite gradients give finite Adam steps: a
+            # finite global norm bounds every squared entry.)
+            bad = bad | ~(jnp.isfinite(terms.total) & jnp.isfinite(optax.tree.norm(grads)))
+            return (optax.apply_updates(params, updates), opt_state, bad), terms
 
         def epoch(carry, epoch_key):
             perm_key, mb_key = jax.random.split(epoch_key)

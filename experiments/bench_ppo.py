@@ -3,7 +3,12 @@ learner on its target task (``--env lunar|ant|fetch|feeding``: the settings of T
 evaluation every 20 updates).
 
     python -m experiments.bench_ppo [--env nav1|lunar|ant|fetch|feeding] [--runs 1 8 32 128] [--steps 256000] [--devices N]
-                                    [--bss] [--profile]
+                                    [--bss] [--profile] [--config table|peers]
+
+``--config peers`` is the side-by-side setting of ``../shared/peers/`` (SB3's PPO defaults with 128 steps per env:
+8 envs, 10 epochs of 16 minibatches of 64, lr 3e-4, no entropy bonus, unclipped value loss, time-out
+bootstrapping, 262,144 env steps per run) on Navigation 1 (7 observations, 1 action; the peers' car task has 5
+and 1), with one deterministic evaluation every 16 updates (the peers evaluate only at the end).
 
 For each number of vmapped runs: compile time (apart), wall time of the whole budget, env steps/s of training
 (PPO updates and the per-update evaluation included; evaluation steps not counted as throughput), and peak
@@ -19,6 +24,11 @@ import resource
 
 from experiments.hostdevices import use_host_devices
 
+#: the peers' PPO (``../shared/peers/README.md``): PPOConfig options and hyperparameters
+PEERS_OPTIONS = dict(n_envs=8, n_steps=128, n_minibatches=16, n_epochs=10, bootstrap_truncation=True, eval_every=16)
+PEERS_HP = dict(learning_rate=3e-4, ent_coef=0.0, vf_clip=1e9)  # vf_clip 1e9: SB3's clip_range_vf=None
+PEERS_STEPS = 262_144
+
 #: env -> (table module whose learner settings to use, success threshold, target class)
 TABLE_ENVS = {"lunar": ("table3", 250.0, "L"), "ant": ("table5", 1200.0, "Up"), "fetch": ("table4", 10.0, "R"),
               "feeding": ("table5_feeding", 80.0, "Down")}
@@ -28,7 +38,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", choices=["nav1", *TABLE_ENVS], default="nav1")
     ap.add_argument("--runs", type=int, nargs="+", default=[1, 8, 32, 128])
-    ap.add_argument("--steps", type=int, default=256_000, help="env-step budget per run")
+    ap.add_argument("--steps", type=int, default=None, help="env-step budget per run (256,000; peers: 262,144)")
+    ap.add_argument("--config", choices=["table", "peers"], default="table",
+                    help="the table's PPO settings (default) or the peers' (nav1 only)")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: cores)")
     ap.add_argument("--bss", action="store_true", help="compile the BSS term into the program")
     ap.add_argument("--stages", type=int, default=1,
@@ -38,7 +50,11 @@ def main(argv=None):
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per case before aborting")
     ap.add_argument("--out", default=None, help="JSON path (default bench_results/bench_ppo[_<env>].json)")
     args = ap.parse_args(argv)
-    args.out = args.out or f"bench_results/bench_ppo{'' if args.env == 'nav1' else '_' + args.env}.json"
+    if args.config == "peers" and args.env != "nav1":
+        ap.error("--config peers runs on nav1 only")
+    args.steps = args.steps or (PEERS_STEPS if args.config == "peers" else 256_000)
+    suffix = ("" if args.env == "nav1" else "_" + args.env) + ("_peers" if args.config == "peers" else "")
+    args.out = args.out or f"bench_results/bench_ppo{suffix}.json"
     n_dev = use_host_devices(args.devices)
 
     import jax
@@ -59,6 +75,8 @@ def main(argv=None):
     else:
         env, threshold = envs.Navigation1(), 60.0
         target = env.make_params(barrier_size=1.0, homotopy="left")
+        if args.config == "peers":
+            options, hp = PEERS_OPTIONS, PEERS_HP
     config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages, **options)
     trainer = ej.make_train(env, config)
     mesh = Mesh(jax.devices(), ("runs",))
@@ -92,22 +110,67 @@ def main(argv=None):
         })
         print(f"runs={n_runs}: {rows[-1]['steps_per_s']:,.0f} env steps/s, compile {tc.seconds:.1f}s, "
               f"run {tr.seconds:.1f}s, solved {rows[-1]['solved']}/{n_runs}", flush=True)
+    flops = ppo_flops_per_env_step(trainer)
+    peak = matmul_gflops()
+    for r in rows:
+        r["gflops"] = flops * r["steps_per_s"] / 1e9
+        r["of_matmul"] = r["gflops"] / (peak * r["devices"])
+    print(f"model FLOPs per training env step: {flops:,.0f} (rollout, {config.n_epochs} epochs of forward+backward, "
+          f"evaluation); dense f32 matmul on this CPU: {peak:.1f} GFLOP/s per device", flush=True)
     table = print_table(rows, [
         ("runs", "runs", "d"), ("devices", "devices", "d"), ("steps_per_run", "steps/run", ",d"),
         ("compile_s", "compile (s)", ".1f"), ("run_s", "run (s)", ".1f"), ("steps_per_s", "env steps/s", ",.0f"),
         ("temp_mib", "XLA temp (MiB)", ".1f"), ("peak_rss_mib", "peak RSS (MiB)", ".0f"),
-        ("solved", f"runs ≥ {threshold:g}", "d")])
-    payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "rows": rows, "table": table,
+        ("solved", f"runs ≥ {threshold:g}", "d"), ("gflops", "GFLOP/s", ".2f"), ("of_matmul", "of matmul", ".1%")])
+    payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "hp": hp, "rows": rows, "table": table,
+               "flops_per_env_step": flops, "matmul_gflops_per_device": peak,
                "machine": machine_info(), "argv": vars(args)}
     if args.profile:
         with watchdog(args.timeout, "bench_ppo profile"):
-            payload["profile"] = profile(trainer, target, args.profile_runs, mesh, n_dev, threshold)
+            whole = [r for r in rows if r["runs"] == args.profile_runs]
+            whole_ms = whole[0]["run_s"] / config.n_updates * 1e3 if whole else None
+            payload["profile"] = profile(trainer, target, args.profile_runs, mesh, n_dev, threshold, hp=hp,
+                                         whole_ms=whole_ms)
     write_json(args.out, payload)
 
 
-def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50) -> dict:
+def ppo_flops_per_env_step(trainer) -> float:
+    """Dense-layer FLOPs (2 per multiply-add) per training env step of the reference MLP: the rollout's forward pass
+    of both towers, ``n_epochs`` forward+backward passes (3× a forward) over every sample, and the evaluation's
+    policy forward passes (``eval_episodes × max_steps`` per evaluation, twice with a curriculum), spread over
+    the ``eval_every × batch_size`` steps between evaluations. Elementwise work (Adam, tanh, the loss) is not
+    counted."""
+    cfg, env = trainer.config, trainer.env
+    widths = (env.obs_size, *cfg.network.hidden)
+    hidden = sum(a * b for a, b in zip(widths[:-1], widths[1:]))
+    pi = 2 * (hidden + widths[-1] * trainer.network.action_size)
+    vf = 2 * (hidden + widths[-1])
+    evals = cfg.eval_episodes * env.max_steps * (2 if cfg.n_stages > 1 else 1)
+    return (pi + vf) * (1 + 3 * cfg.n_epochs) + pi * evals / (cfg.eval_every * cfg.batch_size)
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
+    """Measured dense f32 ``n × n`` matmul throughput of one device (GFLOP/s, best of ``repeats``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from experiments.benchlib import Timer
+
+    a = jax.device_put(jnp.ones((n, n), jnp.float32), jax.devices()[0])
+    f = jax.jit(lambda x: x @ x)
+    jax.block_until_ready(f(a))
+    best = float("inf")
+    for _ in range(repeats):
+        with Timer() as t:
+            jax.block_until_ready(f(a))
+        best = min(best, t.seconds)
+    return 2 * n**3 / best / 1e9
+
+
+def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50, hp=None, whole_ms=None) -> dict:
     """Per-update wall time of the rollout, the optimisation and the evaluation, each in its own program
-    (state carried through the loop so XLA cannot hoist anything)."""
+    (state carried through the loop so XLA cannot hoist anything). ``whole_ms``: the whole ``train``'s time per
+    update for the same batch, if measured; the difference is what runs outside the three phases."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec as P
 
@@ -116,7 +179,7 @@ def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50) -> 
     from experiments.benchlib import Timer, print_table
 
     keys = jax.random.split(jax.random.key(0), n_runs)
-    runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold) for k in keys])
+    runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold, base_hp=hp) for k in keys])
     keys, runs = jax.device_put((keys, runs), NamedSharding(mesh, P("runs") if n_runs % n_dev == 0 else P()))
     states, _ = jax.jit(jax.vmap(trainer.init))(keys, runs)
     cfg = trainer.config
@@ -159,11 +222,17 @@ def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50) -> 
             jax.block_until_ready(compiled(states, runs))
         rows.append({"part": name, "ms_per_update": t.seconds / n_iter * 1e3})
     rows[-1]["ms_per_update"] /= cfg.eval_every  # per update: one evaluation every eval_every updates
+    rows[1]["us_per_minibatch"] = rows[1]["ms_per_update"] * 1e3 / (cfg.n_epochs * cfg.n_minibatches)
     total = sum(r["ms_per_update"] for r in rows)
+    if whole_ms is not None:  # the whole train() of the same batch: what the phases leave out
+        rows.append({"part": "outside the phases (stage rule, records, copies)", "ms_per_update": whole_ms - total})
+        rows.append({"part": "whole train (per update)", "ms_per_update": whole_ms})
+        total = whole_ms
     for r in rows:
         r["share"] = r["ms_per_update"] / total
     print(f"profile, {n_runs} vmapped runs:")
-    print_table(rows, [("part", "part", "s"), ("ms_per_update", "ms / update", ".2f"), ("share", "share", ".0%")])
+    print_table(rows, [("part", "part", "s"), ("ms_per_update", "ms / update", ".2f"),
+                       ("us_per_minibatch", "µs / minibatch step", ".0f"), ("share", "share", ".0%")])
     return {"runs": n_runs, "rows": rows}
 
 

@@ -18,10 +18,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Collection
 
 import jax
 import jax.numpy as jnp
@@ -303,9 +304,10 @@ def run_pool(
     record_trajectories: bool = True,
     crash_after_chunks: dict | None = None,
     on_record: Callable[[dict], None] | None = None,
+    skip: Collection[str] = (),
 ) -> GroupResult:
-    """Train every run of ``group`` in a pool of ``slots`` vmapped slots (default: all runs, padded to the device
-    count) with **early stop**: between chunks a run that has succeeded (``solved_at`` set) or failed leaves, as
+    """Train every run of ``group`` (except the run ids in ``skip``: already recorded) in a pool of ``slots``
+    vmapped slots (default: all runs to train, padded to the device count) with **early stop**: between chunks a run that has succeeded (``solved_at`` set) or failed leaves, as
     does one that has spent its budget, and the next queued run takes its slot, so no compute is spent on a run
     after its first success. Each run's maths is the same as in :func:`run_group` (runs never interact under
     ``vmap``, and a run computes the same chunks whenever it starts). Records say where a run stopped
@@ -314,14 +316,30 @@ def run_pool(
     where, the histories) is checkpointed after every chunk through orbax; a killed pool resumes where it was.
 
     A refill resets and evaluates the whole slot batch once (``trainer.init``) and keeps the new slots' part: one
-    evaluation's cost, at most once per chunk."""
+    evaluation's cost, at most once per chunk.
+
+    Resuming a killed sweep: pass the *whole* program as ``group`` and its recorded run ids as ``skip``. The
+    checkpoint is named by the whole program's digest and remembers its slot count, so the pool picks up its
+    in-progress runs where they were; records come back only for the runs not skipped."""
     if multi_process():
         raise ValueError("run pools (--stop-at-success) need one process: their slots are refilled on one host; "
                          "drop --stop-at-success or --distributed")
     trainer, cfg = group.trainer, group.trainer.config
     n_runs = len(group.specs)
+    skipped = np.asarray([spec.run_id in set(skip) for spec in group.specs])
+    n_todo = int(np.sum(~skipped))
+    if n_todo == 0:
+        raise ValueError(f"[{group.name}] run_pool: every run is in skip; nothing to train")
     n_dev = jax.device_count()
-    size = -(-min(max(1, slots or n_runs), n_runs) // n_dev) * n_dev
+    ckpt = Checkpoint(Path(ckpt_dir) / f"{group.name}-{group.digest}-pool") if ckpt_dir else None
+    size_file = ckpt.directory.with_name(ckpt.directory.name + ".json") if ckpt is not None else None
+    if ckpt is not None and ckpt.exists() and size_file.exists():  # a resumed pool keeps its slot count
+        size = int(json.loads(size_file.read_text())["slots"])
+    else:
+        size = -(-min(max(1, slots or n_todo), n_todo) // n_dev) * n_dev
+    queue = [r for r in range(n_runs) if not skipped[r]]  # in the program's order
+    first_runs = queue[:size]
+    next_queued = lambda start: next((r for r in range(start, n_runs) if not skipped[r]), n_runs)  # noqa: E731
     all_keys = jnp.stack([s.key for s in group.specs])
     all_runs = jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *[s.run for s in group.specs])
     mesh = Mesh(np.asarray(jax.devices()), ("runs",))
@@ -333,16 +351,16 @@ def run_pool(
     init, updates = _programs(trainer, chunk * every)
 
     # slot batch: keys and runs on the host (raw: key data), refilled in place
-    slot_keys = to_raw(_pad(all_keys[:min(size, n_runs)], size))
-    slot_runs = jax.tree.map(lambda x: np.array(_pad(x[:min(size, n_runs)], size)), all_runs)
+    slot_keys = to_raw(_pad(all_keys[np.asarray(first_runs)], size))
+    slot_runs = jax.tree.map(lambda x: np.array(_pad(x[np.asarray(first_runs)], size)), all_runs)
     on_device = lambda keys, runs: jax.device_put((from_raw(keys, all_keys[:size]), runs), sharding)  # noqa: E731
     t0 = time.perf_counter()
     state, first = init(*on_device(slot_keys, slot_runs))
     host = to_raw(state)
-    book = {  # everything the pool needs to resume, all fixed shapes
-        "slot_run": np.where(np.arange(size) < n_runs, np.arange(size), -1).astype(np.int32),
+    book = {  # everything the pool needs to resume, all fixed shapes; next_run: a run index in program order
+        "slot_run": np.asarray(first_runs + [-1] * (size - len(first_runs)), np.int32),
         "slot_chunks": np.zeros(size, np.int32),
-        "next_run": np.asarray(min(size, n_runs), np.int32),
+        "next_run": np.asarray(next_queued(first_runs[-1] + 1), np.int32),
         "hist": jax.tree.map(lambda x: np.zeros((n_runs, length) + np.shape(x)[1:], np.asarray(x).dtype), first),
         "hist_len": np.zeros(n_runs, np.int32),
         "finals": jax.tree.map(lambda x: np.zeros((n_runs,) + x.shape[1:], x.dtype), host),
@@ -352,7 +370,6 @@ def run_pool(
     for s, r in enumerate(book["slot_run"]):
         if r >= 0:
             _write_history(book, r, jax.tree.map(lambda x: np.asarray(x)[s:s + 1], first))
-    ckpt = Checkpoint(Path(ckpt_dir) / f"{group.name}-{group.digest}-pool{size}") if ckpt_dir else None
     if ckpt is not None and ckpt.exists():
         _, (host, book) = ckpt.restore((host, book))
         host = to_raw(host)
@@ -361,6 +378,10 @@ def run_pool(
                 slot_keys[s], slot_runs = to_raw(all_keys[r]), _set_slot(slot_runs, s, all_runs, r)
         log(f"[{group.name}] resumed pool from {ckpt.directory.name}: {int(book['finished'].sum())} of {n_runs} "
             f"runs done")
+    # recorded elsewhere: never handed over again (one that sat in a slot when the pool stopped trains on until
+    # it leaves, unrecorded)
+    book["finished"] |= skipped
+    book["emitted"] |= skipped
     state = jax.device_put(from_raw(host, state), sharding)
     log(f"[{group.name}] pool of {size} slots for {n_runs} runs (early stop at success), {cfg.n_updates} updates "
         f"of {cfg.batch_size} steps per run at most, chunks of {chunk * every}, evaluation every {every}")
@@ -385,9 +406,10 @@ def run_pool(
                 r = int(book["slot_run"][s])
                 book["finals"] = jax.tree.map(lambda f, h: _set_row(f, r, h[s]), book["finals"], host)
                 book["finished"][r] = True
-                nxt = int(book["next_run"])
+                nxt = next_queued(int(book["next_run"]))
                 if nxt < n_runs:
-                    book["slot_run"][s], book["slot_chunks"][s], book["next_run"] = nxt, 0, np.int32(nxt + 1)
+                    book["slot_run"][s], book["slot_chunks"][s] = nxt, 0
+                    book["next_run"] = np.int32(next_queued(nxt + 1))
                     slot_keys[s], slot_runs = to_raw(all_keys[nxt]), _set_slot(slot_runs, s, all_runs, nxt)
                     fill.append(s)
                 else:
@@ -411,12 +433,13 @@ def run_pool(
             book["emitted"][r] = True
         if ckpt is not None and np.any(book["slot_run"] >= 0):
             ckpt.save(chunks_run, (state, book))
+            size_file.write_text(json.dumps({"slots": size}))
         if crash_after_chunks and crash_after_chunks.get("left") is not None:
             crash_after_chunks["left"] -= 1
             if crash_after_chunks["left"] < 0:
                 raise Interrupted(f"[{group.name}] interrupted after pool chunk {chunks_run} (test hook)")
         done = int(book["finished"].sum())
-        queued = n_runs - int(book["next_run"])
+        queued = int(np.sum(~skipped[int(book["next_run"]):]))
         left = int(np.sum(n_chunks - book["slot_chunks"][book["slot_run"] >= 0])) + queued * n_chunks
         rate = chunks_run / (time.perf_counter() - t_start)
         log(f"[{group.name}] pool chunk {chunks_run}  done {done}/{n_runs}  active {int(np.sum(book['slot_run'] >= 0))}"
@@ -424,9 +447,10 @@ def run_pool(
             f"ETA ≤ {left / max(1, size) / rate:.0f}s")
     final = jax.tree.map(jnp.asarray, from_raw(book["finals"], state))
     # runs that left before a resume were recorded (and handed to ``on_record``) by the earlier process
-    out = [records.get(i) or _pool_record(group, i, book, 0.0, state, all_runs, False) for i in range(n_runs)]
+    out = [records.get(i) or _pool_record(group, i, book, 0.0, state, all_runs, False) for i in queue]
     if ckpt is not None:
         ckpt.delete()
+        size_file.unlink(missing_ok=True)
     return GroupResult(final=final, records=out)
 
 

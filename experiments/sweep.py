@@ -640,11 +640,11 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
     n_dev = jax.device_count()
     for gname, (trainer, specs) in plan.groups.items():
         if s.stop_at_success:  # one pool per program: each record is stored as its run leaves
-            pending = [sp for sp in specs if sp.run_id not in finished]
-            if pending:
-                run_pool(Group(gname, trainer, pending), slots=s.max_batch, ckpt_dir=s.out / "checkpoints",
+            # the whole program with its recorded runs skipped, so a killed pool resumes its in-progress runs
+            if any(sp.run_id not in finished for sp in specs):
+                run_pool(Group(gname, trainer, specs), slots=s.max_batch, ckpt_dir=s.out / "checkpoints",
                          chunk_updates=s.chunk, log=log, crash_after_chunks=crash,
-                         on_record=lambda r: store.append([r]))
+                         on_record=lambda r: store.append([r]), skip=finished)
             continue
         # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
         # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.

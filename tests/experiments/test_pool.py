@@ -64,3 +64,32 @@ def test_a_killed_pool_resumes_with_the_same_records(group, tmp_path):
         assert by_id[r["run_id"]]["history"] == r["history"] and by_id[r["run_id"]]["solved_at"] == r["solved_at"]
     assert not [p for p in tmp_path.iterdir() if p.is_dir()]  # deleted when the pool finished
     del again
+
+
+def test_the_sweeps_resume_skips_recorded_runs_and_picks_up_the_rest(group, plain, tmp_path):
+    """What ``sweep --stop-at-success`` does after a kill: the whole program again, its recorded runs skipped.
+    The pool resumes its checkpoint (not a fresh pool of the unrecorded runs) and hands over only the rest."""
+    seen = []
+    with pytest.raises(Interrupted):
+        run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+                 crash_after_chunks={"left": 2}, on_record=seen.append)
+    recorded = {r["run_id"] for r in seen}
+    assert recorded and len(recorded) < len(group.specs)
+    logs, later = [], []
+    again = run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=logs.append,
+                     record_trajectories=False, on_record=later.append, skip=recorded)
+    assert any("resumed pool" in line for line in logs)
+    assert sorted(r["run_id"] for r in later) == sorted(s.run_id for s in group.specs if s.run_id not in recorded)
+    assert [r["run_id"] for r in again.records] == [s.run_id for s in group.specs if s.run_id not in recorded]
+    by_id = {r["run_id"]: r for r in plain.records}
+    for r in seen + later:  # every run's results equal the plain runner's up to where it stopped
+        n = len(r["history"]["steps"])
+        assert r["solved_at"] == by_id[r["run_id"]]["solved_at"]
+        np.testing.assert_allclose(r["history"]["target_return"], by_id[r["run_id"]]["history"]["target_return"][:n],
+                                   rtol=1e-5)
+    # a fresh pool with runs skipped trains only the others
+    fresh = run_pool(group, slots=2, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+                     skip={"r0", "r3"})
+    assert [r["run_id"] for r in fresh.records] == ["r1", "r2", "r4"]
+    with pytest.raises(ValueError, match="every run is in skip"):
+        run_pool(group, slots=2, log=lambda s: None, skip={s.run_id for s in group.specs})
