@@ -17,9 +17,10 @@ reference evaluated 100 stochastic episodes every 5 iterations (250 k steps); he
 10 updates (20 480 steps).
 
 Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
-The CPU defaults (``SEEDS`` 3, ``BUDGET`` 500 k) are sized from ``experiments.bench_ppo --env ant --runs 4
---steps 40960`` (4.6 k training env steps/s here, 2 host devices): 21 runs × 500 k + 4 source candidates × 1 M. That benchmark also checked the threshold: 2 of 4 from-scratch runs passed 1200 within
-41 k steps (the hip on the right side and the torso up earn ≈ 2 per step for 1000 steps without walking), so the
+The CPU defaults (``SEEDS`` 3, ``BUDGET`` 500 k) were sized from ``experiments.bench_ppo --env ant --runs 4
+--steps 40960`` (4.6 k training env steps/s here with the old 4-iteration solver; 12.9 k with the current one, 2
+host devices): 21 runs × 500 k + 4 source candidates × 1 M. That benchmark also checked the threshold: 2 of 4 (3 of
+4 with the current solver) from-scratch runs passed 1200 within 41 k steps (the hip on the right side and the torso up earn ≈ 2 per step for 1000 steps without walking), so the
 code's implied success level is an easy bar for PPO. Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
 5 000 while the batch was 50 000 steps (SPEC §6.3), so its step counts may be 10× low.
 """
