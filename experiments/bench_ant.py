@@ -32,7 +32,7 @@ def main(argv=None):
 
     import envs
     from envs.ant import Ant
-    from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
+    from experiments.benchlib import compile_and_time, machine_info, print_table, watchdog, write_json
 
     mesh = Mesh(jax.devices(), ("runs",))
     sharding = NamedSharding(mesh, P("runs"))
@@ -86,15 +86,8 @@ def main(argv=None):
     for name, fn in cases:
         run = jax.jit(jax.vmap(fn), in_shardings=sharding, out_shardings=sharding)
         with watchdog(args.timeout, f"bench_ant {name}"):
-            with Timer() as tc:
-                compiled = run.lower(keys).compile()
-            jax.block_until_ready(compiled(keys))
-            best = float("inf")
-            for _ in range(args.repeats):
-                with Timer() as tr:
-                    jax.block_until_ready(compiled(keys))
-                best = min(best, tr.seconds)
-        rows.append({"case": name, "envs": b * n_dev, "devices": n_dev, "compile_s": tc.seconds,
+            compile_s, best = compile_and_time(run, keys, repeats=args.repeats)
+        rows.append({"case": name, "envs": b * n_dev, "devices": n_dev, "compile_s": compile_s,
                      "steps_per_s": b * n_dev * t / best})
         print(f"{name}: {rows[-1]['steps_per_s']:,.0f} env steps/s", flush=True)
     table = print_table(rows, [("case", "case", "s"), ("envs", "envs", "d"), ("devices", "devices", "d"),

@@ -35,7 +35,7 @@ def main(argv=None):
     import envs
     from eieo_jax import losses
     from experiments.bench_ppo import PEERS_HP, PEERS_OPTIONS, PEERS_STEPS
-    from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
+    from experiments.benchlib import compile_and_time, machine_info, print_table, watchdog, write_json
 
     env = envs.Navigation1()
     cfg = ej.PPOConfig(total_steps=PEERS_STEPS, with_bss=False, **PEERS_OPTIONS)
@@ -100,15 +100,8 @@ def main(argv=None):
         for name, fn, inputs in [("eieo-jax Trainer._optimise", ours, (states, batches, runs)),
                                  ("PureJaxRL-style minibatch step", peer_optimise, (keys, batches))]:
             with watchdog(args.timeout, f"bench_step {name} runs={n_runs}"):
-                with Timer() as tc:
-                    compiled = jax.jit(jax.vmap(fn)).lower(*inputs).compile()
-                jax.block_until_ready(compiled(*inputs))
-                best = float("inf")
-                for _ in range(args.repeats):
-                    with Timer() as t:
-                        jax.block_until_ready(compiled(*inputs))
-                    best = min(best, t.seconds)
-            rows.append({"impl": name, "runs": n_runs, "compile_s": tc.seconds, "ms_per_update": best * 1e3,
+                compile_s, best = compile_and_time(jax.jit(jax.vmap(fn)), *inputs, repeats=args.repeats)
+            rows.append({"impl": name, "runs": n_runs, "compile_s": compile_s, "ms_per_update": best * 1e3,
                          "us_per_minibatch": best * 1e6 / (cfg.n_epochs * cfg.n_minibatches)})
             print(f"{name}, {n_runs} runs: {best * 1e3:.1f} ms per update", flush=True)
     table = print_table(rows, [("impl", "optimisation", "s"), ("runs", "runs", "d"), ("compile_s", "compile (s)", ".1f"),

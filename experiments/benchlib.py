@@ -34,6 +34,22 @@ class Timer:
         self.seconds = time.perf_counter() - self.start
 
 
+def compile_and_time(fn, *args, repeats: int = 3) -> tuple[float, float]:
+    """``(compile seconds, best run seconds)`` of the jitted ``fn`` on ``args``: compiled ahead of time, one
+    warm-up call, then the best of ``repeats`` timed calls (each waits for the result)."""
+    import jax
+
+    with Timer() as tc:
+        compiled = fn.lower(*args).compile()
+    jax.block_until_ready(compiled(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        with Timer() as t:
+            jax.block_until_ready(compiled(*args))
+        best = min(best, t.seconds)
+    return tc.seconds, best
+
+
 def machine_info() -> dict:
     import jax
 
