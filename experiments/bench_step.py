@@ -104,8 +104,9 @@ def main(argv=None):
             rows.append({"impl": name, "runs": n_runs, "compile_s": compile_s, "ms_per_update": best * 1e3,
                          "us_per_minibatch": best * 1e6 / (cfg.n_epochs * cfg.n_minibatches)})
             print(f"{name}, {n_runs} runs: {best * 1e3:.1f} ms per update", flush=True)
-    table = print_table(rows, [("impl", "optimisation", "s"), ("runs", "runs", "d"), ("compile_s", "compile (s)", ".1f"),
-                               ("ms_per_update", "ms / update", ".1f"), ("us_per_minibatch", "µs / minibatch", ".0f")])
+    table = print_table(rows, [("impl", "optimisation", "s"), ("runs", "runs", "d"),
+                               ("compile_s", "compile (s)", ".1f"), ("ms_per_update", "ms / update", ".1f"),
+                               ("us_per_minibatch", "µs / minibatch", ".0f")])
     write_json(args.out, {"benchmark": "step", "config": repr(cfg), "rows": rows, "table": table,
                           "machine": machine_info(), "argv": vars(args)})
 

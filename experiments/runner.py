@@ -307,10 +307,11 @@ def run_pool(
     skip: Collection[str] = (),
 ) -> GroupResult:
     """Train every run of ``group`` (except the run ids in ``skip``: already recorded) in a pool of ``slots``
-    vmapped slots (default: all runs to train, padded to the device count) with **early stop**: between chunks a run that has succeeded (``solved_at`` set) or failed leaves, as
-    does one that has spent its budget, and the next queued run takes its slot, so no compute is spent on a run
-    after its first success. Each run's maths is the same as in :func:`run_group` (runs never interact under
-    ``vmap``, and a run computes the same chunks whenever it starts). Records say where a run stopped
+    vmapped slots (default: all runs to train, padded to the device count) with **early stop**: between chunks a
+    run that has succeeded (``solved_at`` set) or failed leaves, as does one that has spent its budget, and the
+    next queued run takes its slot, so no compute is spent on a run after its first success. Each run's maths is
+    the same as in :func:`run_group` (runs never interact under ``vmap``, and a run computes the same chunks
+    whenever it starts). Records say where a run stopped
     (``stopped_early``, ``steps_spent``) and their history ends there. ``on_record`` receives each record as
     soon as its run has left (the sweep appends it to its store at once). The pool (slot states, which run sits
     where, the histories) is checkpointed after every chunk through orbax; a killed pool resumes where it was.
@@ -337,6 +338,9 @@ def run_pool(
         size = int(json.loads(size_file.read_text())["slots"])
     else:
         size = -(-min(max(1, slots or n_todo), n_todo) // n_dev) * n_dev
+        if ckpt is not None:  # written before the first checkpoint, so a checkpoint never lacks it
+            size_file.parent.mkdir(parents=True, exist_ok=True)
+            size_file.write_text(json.dumps({"slots": size}))
     queue = [r for r in range(n_runs) if not skipped[r]]  # in the program's order
     first_runs = queue[:size]
     next_queued = lambda start: next((r for r in range(start, n_runs) if not skipped[r]), n_runs)  # noqa: E731
@@ -433,7 +437,6 @@ def run_pool(
             book["emitted"][r] = True
         if ckpt is not None and np.any(book["slot_run"] >= 0):
             ckpt.save(chunks_run, (state, book))
-            size_file.write_text(json.dumps({"slots": size}))
         if crash_after_chunks and crash_after_chunks.get("left") is not None:
             crash_after_chunks["left"] -= 1
             if crash_after_chunks["left"] < 0:
