@@ -62,7 +62,7 @@ def main(argv=None):
 
     import eieo_jax as ej
     import envs
-    from experiments.benchlib import Timer, machine_info, print_table, watchdog, write_json
+    from experiments.benchlib import Timer, machine_info, matmul_gflops, print_table, watchdog, write_json
 
     hp, options = {}, {}
     if args.env in TABLE_ENVS:  # the table's learner on its target task
@@ -147,24 +147,6 @@ def ppo_flops_per_env_step(trainer) -> float:
     vf = 2 * (hidden + widths[-1])
     evals = cfg.eval_episodes * env.max_steps * (2 if cfg.n_stages > 1 else 1)
     return (pi + vf) * (1 + 3 * cfg.n_epochs) + pi * evals / (cfg.eval_every * cfg.batch_size)
-
-
-def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
-    """Measured dense f32 ``n × n`` matmul throughput of one device (GFLOP/s, best of ``repeats``)."""
-    import jax
-    import jax.numpy as jnp
-
-    from experiments.benchlib import Timer
-
-    a = jax.device_put(jnp.ones((n, n), jnp.float32), jax.devices()[0])
-    f = jax.jit(lambda x: x @ x)
-    jax.block_until_ready(f(a))
-    best = float("inf")
-    for _ in range(repeats):
-        with Timer() as t:
-            jax.block_until_ready(f(a))
-        best = min(best, t.seconds)
-    return 2 * n**3 / best / 1e9
 
 
 def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50, hp=None, whole_ms=None) -> dict:

@@ -50,6 +50,16 @@ def compile_and_time(fn, *args, repeats: int = 3) -> tuple[float, float]:
     return tc.seconds, best
 
 
+def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
+    """Measured dense f32 ``n × n`` matmul throughput of one device (GFLOP/s, best of ``repeats``)."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.device_put(jnp.ones((n, n), jnp.float32), jax.devices()[0])
+    _, best = compile_and_time(jax.jit(lambda x: x @ x), a, repeats=repeats)
+    return 2 * n**3 / best / 1e9
+
+
 def machine_info() -> dict:
     import jax
 
