@@ -327,7 +327,8 @@ def run_pool(
                          "drop --stop-at-success or --distributed")
     trainer, cfg = group.trainer, group.trainer.config
     n_runs = len(group.specs)
-    skipped = np.asarray([spec.run_id in set(skip) for spec in group.specs])
+    skip = set(skip)
+    skipped = np.asarray([spec.run_id in skip for spec in group.specs])
     n_todo = int(np.sum(~skipped))
     if n_todo == 0:
         raise ValueError(f"[{group.name}] run_pool: every run is in skip; nothing to train")
