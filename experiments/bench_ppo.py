@@ -48,21 +48,31 @@ def main(argv=None):
     ap.add_argument("--profile", action="store_true", help="also time rollout / optimise / eval of one update")
     ap.add_argument("--profile-runs", type=int, default=32)
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per case before aborting")
+    ap.add_argument("--distributed", default=None, metavar="HOST:PORT,N,I",
+                    help="join a multi-process run (jax.distributed; the run axis spans every process's devices; "
+                         "process 0 writes the JSON); experiments.bench_distributed launches it on loopback")
     ap.add_argument("--out", default=None, help="JSON path (default bench_results/bench_ppo[_<env>].json)")
     args = ap.parse_args(argv)
     if args.config == "peers" and args.env != "nav1":
         ap.error("--config peers runs on nav1 only")
+    if args.profile and args.distributed:
+        ap.error("--profile runs in one process; drop --distributed")
     args.steps = args.steps or (PEERS_STEPS if args.config == "peers" else 256_000)
     suffix = ("" if args.env == "nav1" else "_" + args.env) + ("_peers" if args.config == "peers" else "")
     args.out = args.out or f"bench_results/bench_ppo{suffix}.json"
-    n_dev = use_host_devices(args.devices)
+    use_host_devices(args.devices)
 
     import jax
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    from jax.sharding import NamedSharding, PartitionSpec as P
 
     import eieo_jax as ej
     import envs
     from experiments.benchlib import Timer, machine_info, matmul_gflops, print_table, watchdog, write_json
+    from experiments.hostdevices import init_distributed
+    from experiments.runner import fetch, per_device, put, run_mesh
+
+    process, n_processes = init_distributed(args.distributed)
+    n_dev = jax.device_count()  # every process's devices
 
     hp, options = {}, {}
     if args.env in TABLE_ENVS:  # the table's learner on its target task
@@ -79,30 +89,33 @@ def main(argv=None):
             options, hp = PEERS_OPTIONS, PEERS_HP
     config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages, **options)
     trainer = ej.make_train(env, config)
-    mesh = Mesh(jax.devices(), ("runs",))
+    mesh = run_mesh()
 
     def batch(n_runs):
         keys = jax.random.split(jax.random.key(0), n_runs)
         runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold, base_hp=hp) for k in keys])
         spec = P("runs") if n_runs % n_dev == 0 else P()
-        return jax.device_put((keys, runs), NamedSharding(mesh, spec)), (n_dev if spec == P("runs") else 1)
+        return put((keys, runs), NamedSharding(mesh, spec)), (n_dev if spec == P("runs") else 1)
 
     def summarise(out):  # keep what leaves the program small
         return out.history.target.ret, out.final.solved_at
 
-    train = jax.jit(lambda k, r: summarise(jax.vmap(trainer.train)(k, r)))
+    # per device (experiments.runner.per_device, as the sweep) when the runs divide over the devices
+    sharded = per_device(lambda k, r: summarise(trainer.train(k, r)))
+    replicated = jax.jit(lambda k, r: summarise(jax.vmap(trainer.train)(k, r)))
     rows = []
     for n_runs in args.runs:
         (keys, runs), used = batch(n_runs)
+        train = sharded if used == n_dev else replicated
         with watchdog(args.timeout, f"bench_ppo runs={n_runs}"):
             with Timer() as tc:
                 compiled = train.lower(keys, runs).compile()
             with Timer() as tr:
-                ret, solved_at = jax.block_until_ready(compiled(keys, runs))
+                ret, solved_at = fetch(jax.block_until_ready(compiled(keys, runs)))
         mem = compiled.memory_analysis()
         total = n_runs * config.n_updates * config.batch_size
         rows.append({
-            "runs": n_runs, "devices": used, "steps_per_run": config.n_updates * config.batch_size,
+            "runs": n_runs, "devices": used, "processes": n_processes, "steps_per_run": config.n_updates * config.batch_size,
             "compile_s": tc.seconds, "run_s": tr.seconds, "steps_per_s": total / tr.seconds,
             "temp_mib": getattr(mem, "temp_size_in_bytes", 0) / 2**20,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -118,10 +131,12 @@ def main(argv=None):
     print(f"model FLOPs per training env step: {flops:,.0f} (rollout, {config.n_epochs} epochs of forward+backward, "
           f"evaluation); dense f32 matmul on this CPU: {peak:.1f} GFLOP/s per device", flush=True)
     table = print_table(rows, [
-        ("runs", "runs", "d"), ("devices", "devices", "d"), ("steps_per_run", "steps/run", ",d"),
+        ("runs", "runs", "d"), ("processes", "processes", "d"), ("devices", "devices", "d"), ("steps_per_run", "steps/run", ",d"),
         ("compile_s", "compile (s)", ".1f"), ("run_s", "run (s)", ".1f"), ("steps_per_s", "env steps/s", ",.0f"),
         ("temp_mib", "XLA temp (MiB)", ".1f"), ("peak_rss_mib", "peak RSS (MiB)", ".0f"),
         ("solved", f"runs ≥ {threshold:g}", "d"), ("gflops", "GFLOP/s", ".2f"), ("of_matmul", "of matmul", ".1%")])
+    if process != 0:  # one process writes
+        return
     payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "hp": hp, "rows": rows, "table": table,
                "flops_per_env_step": flops, "matmul_gflops_per_device": peak,
                "machine": machine_info(), "argv": vars(args)}

@@ -6,6 +6,12 @@ run. :func:`run_group` pads the run axis to a multiple of the device count, shar
 whole group's state after every chunk, and turns the result into one JSON record per run. A killed sweep
 restarts the group from its last chunk with the same batch, so the records equal an uninterrupted run's.
 
+**No cross-device work.** The programs are ``jit(shard_map(vmap(f)))`` (:func:`per_device`): each device runs
+its own shard of runs as a local vmap. (A plain ``jit(vmap(f))`` of a sharded batch lets the partitioner treat the
+batch as one: a vmapped ``while_loop`` — the evaluation episode, which stops when every episode of the batch has
+ended — then all-reduces its predicate over every device at every step, a loopback round trip per step across
+processes.)
+
 **Several processes** (``jax.distributed``, :func:`experiments.hostdevices.init_distributed`): the mesh spans every
 process's devices, every process runs the same program on its shard of the run axis (the runs never
 communicate), inputs are placed with ``jax.make_array_from_callback`` and outputs gathered to every host with
@@ -93,6 +99,20 @@ def multi_process() -> bool:
     return jax.process_count() > 1
 
 
+def run_mesh() -> Mesh:
+    """The 1-D mesh of every device (every process's, under ``jax.distributed``) over the run axis."""
+    return Mesh(np.asarray(jax.devices()), ("runs",))
+
+
+def per_device(fn: Callable, mesh: Mesh | None = None) -> Callable:
+    """``jit(shard_map(vmap(fn)))`` over the run axis of ``mesh`` (default :func:`run_mesh`): every argument and
+    output has a leading run axis, a multiple of the device count, and each device vmaps ``fn`` over its own
+    shard with no collective (runs never interact)."""
+    mesh = mesh or run_mesh()
+    return jax.jit(jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=P("runs"), out_specs=P("runs"),
+                                 check_vma=False))
+
+
 def put(tree: Any, sharding: NamedSharding) -> Any:
     """Host data (the same full arrays in every process) onto ``sharding``, also when it spans processes."""
     if not multi_process():
@@ -151,8 +171,7 @@ def run_group(
     # phase-1 program next to fresh parameters), which one jitted stack would refuse
     runs = jax.tree.map(lambda *x: jnp.asarray(np.stack([np.asarray(a) for a in x])), *[s.run for s in group.specs])
     keys, runs = _pad(keys, padded), _pad(runs, padded)
-    mesh = Mesh(np.asarray(jax.devices()), ("runs",))
-    sharding = NamedSharding(mesh, P("runs"))
+    sharding = NamedSharding(run_mesh(), P("runs"))
     keys, runs = put((keys, runs), sharding)
     if multi_process():
         ckpt_dir = None  # see the module docstring
@@ -210,8 +229,9 @@ def run_group(
 
 @functools.lru_cache(maxsize=32)
 def _programs(trainer: Trainer, chunk: int):
-    """The jitted, vmapped ``init`` and ``updates`` of a trainer (cached: equal trainers reuse compilations)."""
-    return jax.jit(jax.vmap(trainer.init)), jax.jit(jax.vmap(lambda s, r: trainer.updates(s, r, chunk)))
+    """The per-device ``init`` and ``updates`` of a trainer (:func:`per_device`; cached: equal trainers reuse
+    compilations)."""
+    return per_device(trainer.init), per_device(lambda s, r: trainer.updates(s, r, chunk))
 
 
 @functools.lru_cache(maxsize=32)
@@ -347,8 +367,7 @@ def run_pool(
     next_queued = lambda start: next((r for r in range(start, n_runs) if not skipped[r]), n_runs)  # noqa: E731
     all_keys = jnp.stack([s.key for s in group.specs])
     all_runs = jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *[s.run for s in group.specs])
-    mesh = Mesh(np.asarray(jax.devices()), ("runs",))
-    sharding = NamedSharding(mesh, P("runs"))
+    sharding = NamedSharding(run_mesh(), P("runs"))
     every = cfg.eval_every
     chunk = _chunk_size(cfg.n_evals, max(1, chunk_updates // every))
     n_chunks = cfg.n_evals // chunk

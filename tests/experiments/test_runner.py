@@ -58,3 +58,36 @@ def test_orbax_checkpoint_roundtrip_with_keys_keeps_only_the_latest_step(tmp_pat
         ckpt.restore({"k": tree["k"], "x": jax.numpy.arange(4.0)})
     ckpt.delete()
     assert not (tmp_path / "c").exists()
+
+
+PROBE = """
+from experiments.hostdevices import use_host_devices
+use_host_devices(2)
+import re, jax
+from jax.sharding import NamedSharding, PartitionSpec as P
+import eieo_jax as ej, envs
+from experiments.runner import per_device, run_mesh
+env = envs.Navigation1()
+trainer = ej.make_train(env, ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=96, with_bss=False))
+target = env.make_params(barrier_size=3.0)
+keys = jax.random.split(jax.random.key(0), 2)
+runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, 0.0) for k in keys])
+keys, runs = jax.device_put((keys, runs), NamedSharding(run_mesh(), P("runs")))
+count = lambda f: len(re.findall(r"all-reduce|all-gather|collective-permute|all-to-all", f.lower(keys, runs).compile().as_text()))
+ours = per_device(lambda k, r: trainer.train(k, r).history.target.ret)
+plain = jax.jit(jax.vmap(lambda k, r: trainer.train(k, r).history.target.ret))
+print("COLLECTIVES", count(ours), count(plain))
+"""
+
+
+def test_per_device_programs_have_no_cross_device_collective():
+    """The sweep's programs run each device's shard of runs on its own; a plain jit(vmap) of the same sharded batch
+    all-reduces the evaluation loop's predicate over the devices at every step (the check can fail)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    ours, plain = map(int, out.stdout.split("COLLECTIVES")[1].split())
+    assert ours == 0
+    assert plain > 0
