@@ -39,16 +39,15 @@ def main(argv=None):
         cmd = [sys.executable, "-m", "experiments.sweep", args.table, "--seeds", str(seeds), "--out",
                str(work / "out"), "--cache-dir", str(work / "cache"), "--no-plots", *extra]
         print("$ " + " ".join(cmd), flush=True)
+        work.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
-            status = "ok" if proc.returncode == 0 else f"exit {proc.returncode}"
-            log = proc.stderr
-        except subprocess.TimeoutExpired as exc:
-            status, log = f"timeout after {args.timeout:.0f}s", (exc.stderr or b"").decode(errors="replace")
+        with open(work / "stderr.log", "w") as log:  # streamed: a killed or timed-out case keeps its log
+            try:
+                proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=log, timeout=args.timeout)
+                status = "ok" if proc.returncode == 0 else f"exit {proc.returncode}"
+            except subprocess.TimeoutExpired:
+                status = f"timeout after {args.timeout:.0f}s"
         wall = time.perf_counter() - t0
-        (work / "stderr.log").parent.mkdir(parents=True, exist_ok=True)
-        (work / "stderr.log").write_text(log)
         summary_path = work / "out" / "summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         rows.append({"seeds": seeds, "status": status, "wall_s": wall, "wall_min": wall / 60,

@@ -325,6 +325,7 @@ def run_pool(
     crash_after_chunks: dict | None = None,
     on_record: Callable[[dict], None] | None = None,
     skip: Collection[str] = (),
+    shrink: str = "auto",
 ) -> GroupResult:
     """Train every run of ``group`` (except the run ids in ``skip``: already recorded) in a pool of ``slots``
     vmapped slots (default: all runs to train, padded to the device count) with **early stop**: between chunks a
@@ -338,6 +339,13 @@ def run_pool(
 
     A refill resets and evaluates the whole slot batch once (``trainer.init``) and keeps the new slots' part: one
     evaluation's cost, at most once per chunk.
+
+    **Shrinking.** Once the queue is empty, slots that runs have left would still be computed (a vmapped batch has
+    a fixed size). When at most half the slots are busy, the pool can move its runs into a smaller batch (the
+    next multiple of the device count), at the cost of compiling the chunk program for that size: ``shrink``
+    ``"auto"`` does it when the busy runs' remaining chunks, at the chunk time saved, outweigh twice the measured
+    compile time; ``"always"`` whenever at most half are busy (tests); ``"never"`` keeps the size. A run computes
+    the same chunks in any batch size (up to float rounding of a different vectorised shape).
 
     Resuming a killed sweep: pass the *whole* program as ``group`` and its recorded run ids as ``skip``. The
     checkpoint is named by the whole program's digest and remembers its slot count, so the pool picks up its
@@ -355,13 +363,20 @@ def run_pool(
     n_dev = jax.device_count()
     ckpt = Checkpoint(Path(ckpt_dir) / f"{group.name}-{group.digest}-pool") if ckpt_dir else None
     size_file = ckpt.directory.with_name(ckpt.directory.name + ".json") if ckpt is not None else None
-    if ckpt is not None and ckpt.exists() and size_file.exists():  # a resumed pool keeps its slot count
-        size = int(json.loads(size_file.read_text())["slots"])
+    if shrink not in ("auto", "always", "never"):
+        raise ValueError(f"run_pool: shrink must be 'auto', 'always' or 'never', got {shrink!r}")
+    # the sidecar maps a checkpoint step to the slot count from that step on (written before that step's save, so
+    # the latest complete checkpoint always has its size on record)
+    sizes = json.loads(size_file.read_text())["slots_from_step"] if size_file is not None and size_file.exists() else {}
+    if ckpt is not None and ckpt.exists() and sizes:  # a resumed pool keeps its slot count
+        latest = ckpt.latest_step()
+        size = int(sizes[max((k for k in sizes if int(k) <= latest), key=int)])
     else:
         size = -(-min(max(1, slots or n_todo), n_todo) // n_dev) * n_dev
+        sizes = {"0": size}
         if ckpt is not None:  # written before the first checkpoint, so a checkpoint never lacks it
             size_file.parent.mkdir(parents=True, exist_ok=True)
-            size_file.write_text(json.dumps({"slots": size}))
+            size_file.write_text(json.dumps({"slots_from_step": sizes}))
     queue = [r for r in range(n_runs) if not skipped[r]]  # in the program's order
     first_runs = queue[:size]
     next_queued = lambda start: next((r for r in range(start, n_runs) if not skipped[r]), n_runs)  # noqa: E731
@@ -394,7 +409,8 @@ def run_pool(
     for s, r in enumerate(book["slot_run"]):
         if r >= 0:
             _write_history(book, r, jax.tree.map(lambda x: np.asarray(x)[s:s + 1], first))
-    if ckpt is not None and ckpt.exists():
+    resumed = ckpt is not None and ckpt.exists()
+    if resumed:
         _, (host, book) = ckpt.restore((host, book))
         host = to_raw(host)
         for s, r in enumerate(book["slot_run"]):  # the slots' runs as they were
@@ -410,12 +426,21 @@ def run_pool(
     log(f"[{group.name}] pool of {size} slots for {n_runs} runs (early stop at success), {cfg.n_updates} updates "
         f"of {cfg.batch_size} steps per run at most, chunks of {chunk * every}, evaluation every {every}")
 
-    t_start, chunks_run, records = time.perf_counter(), 0, {}
+    t_start, chunks_run, records = time.perf_counter(), (ckpt.latest_step() or 0) if resumed else 0, {}
+    chunks_here, chunk_s, compile_s = 0, [], None
     _, runs_dev = on_device(slot_keys, slot_runs)
+    program = {}  # slot count -> compiled chunk program
     while np.any(book["slot_run"] >= 0):
-        state, recs = updates(state, runs_dev)
-        recs = jax.tree.map(np.asarray, recs)
+        if size not in program:
+            with _timer() as tc:
+                program[size] = updates.lower(state, runs_dev).compile()
+            compile_s = tc.seconds
+        with _timer() as tk:
+            state, recs = program[size](state, runs_dev)
+            recs = jax.tree.map(np.asarray, recs)
+        chunk_s.append(tk.seconds)
         chunks_run += 1
+        chunks_here += 1
         active = np.nonzero(book["slot_run"] >= 0)[0]
         for s in active:
             _write_history(book, int(book["slot_run"][s]), jax.tree.map(lambda x: x[s], recs))
@@ -450,11 +475,27 @@ def run_pool(
             state = jax.device_put(from_raw(host, state), sharding)
         for r in np.nonzero(book["finished"] & ~book["emitted"])[0]:  # each record once, as its run leaves
             # wall time: the run's share of the chunks it sat in a slot for
-            held = (int(book["hist_len"][r]) - 1) / chunk * (time.perf_counter() - t_start) / chunks_run / size
+            held = (int(book["hist_len"][r]) - 1) / chunk * (time.perf_counter() - t_start) / chunks_here / size
             records[int(r)] = _pool_record(group, int(r), book, held, state, all_runs, record_trajectories)
             if on_record is not None:
                 on_record(records[int(r)])
             book["emitted"][r] = True
+        busy = np.nonzero(book["slot_run"] >= 0)[0]
+        queued_now = int(np.sum(~skipped[int(book["next_run"]):]))
+        smaller = -(-len(busy) // n_dev) * n_dev
+        if len(busy) and not queued_now and smaller <= size // 2 and shrink != "never":
+            left_chunks = int(np.max(n_chunks - book["slot_chunks"][busy]))
+            saved = left_chunks * float(np.median(chunk_s[-3:])) * (1 - smaller / size)
+            if shrink == "always" or saved > 2 * (compile_s or 0.0):
+                log(f"[{group.name}] pool shrinks from {size} to {smaller} slots ({len(busy)} busy, ≤ {left_chunks} "
+                    f"chunks left; compile {compile_s or 0:.0f}s)")
+                state, book, slot_keys, slot_runs = _compact(state, book, slot_keys, slot_runs, busy, smaller)
+                size = smaller
+                state = jax.device_put(state, sharding)
+                _, runs_dev = on_device(slot_keys, slot_runs)
+                if ckpt is not None:
+                    sizes[str(chunks_run)] = size
+                    size_file.write_text(json.dumps({"slots_from_step": sizes}))
         if ckpt is not None and np.any(book["slot_run"] >= 0):
             ckpt.save(chunks_run, (state, book))
         if crash_after_chunks and crash_after_chunks.get("left") is not None:
@@ -464,7 +505,7 @@ def run_pool(
         done = int(book["finished"].sum())
         queued = int(np.sum(~skipped[int(book["next_run"]):]))
         left = int(np.sum(n_chunks - book["slot_chunks"][book["slot_run"] >= 0])) + queued * n_chunks
-        rate = chunks_run / (time.perf_counter() - t_start)
+        rate = chunks_here / (time.perf_counter() - t_start)
         log(f"[{group.name}] pool chunk {chunks_run}  done {done}/{n_runs}  active {int(np.sum(book['slot_run'] >= 0))}"
             f"  queued {queued}  elapsed {time.perf_counter() - t0:.0f}s  "
             f"ETA ≤ {left / max(1, size) / rate:.0f}s")
@@ -475,6 +516,27 @@ def run_pool(
         ckpt.delete()
         size_file.unlink(missing_ok=True)
     return GroupResult(final=final, records=out)
+
+
+def _compact(state, book: dict, slot_keys, slot_runs, busy: np.ndarray, size: int):
+    """Move the busy slots' runs into the first ``len(busy)`` of ``size`` slots (the rest: copies of the last busy
+    slot, marked free)."""
+    idx = np.concatenate([busy, np.repeat(busy[-1:], size - len(busy))])
+    host = jax.tree.map(lambda x: x[idx], to_raw(state))
+    free = np.arange(size) >= len(busy)
+    book = dict(book, slot_run=np.where(free, -1, book["slot_run"][idx]).astype(np.int32),
+                slot_chunks=np.where(free, 0, book["slot_chunks"][idx]).astype(np.int32))
+    return (from_raw(host, state), book, np.array(slot_keys[idx]),
+            jax.tree.map(lambda x: np.array(x[idx]), slot_runs))
+
+
+class _timer:
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.seconds = time.perf_counter() - self.t0
 
 
 def _set_row(buf: np.ndarray, r: int, value) -> np.ndarray:

@@ -106,6 +106,10 @@ class Checkpoint:
     def exists(self) -> bool:
         return self.directory.exists() and self._manager().latest_step() is not None
 
+    def latest_step(self) -> int | None:
+        """The step of the latest complete checkpoint (None: none)."""
+        return self._manager().latest_step() if self.directory.exists() else None
+
     def save(self, step: int, tree: Any) -> None:
         import orbax.checkpoint as ocp
 

@@ -31,7 +31,7 @@ def plain(group):
 
 def test_runs_leave_at_success_and_match_the_plain_runner(group, plain):
     seen = []
-    pooled = run_pool(group, slots=2, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+    pooled = run_pool(group, slots=2, shrink="never", chunk_updates=2, log=lambda s: None, record_trajectories=False,
                       on_record=seen.append)
     assert sorted(r["run_id"] for r in seen) == [s.run_id for s in group.specs]  # each handed over once
     for a, b in zip(plain.records, pooled.records):
@@ -50,15 +50,15 @@ def test_runs_leave_at_success_and_match_the_plain_runner(group, plain):
 def test_a_killed_pool_resumes_with_the_same_records(group, tmp_path):
     seen = []
     with pytest.raises(Interrupted):
-        run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+        run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
                  crash_after_chunks={"left": 2}, on_record=seen.append)
     assert [p for p in tmp_path.iterdir() if p.is_dir()]  # the pool's orbax checkpoint
     logs = []
-    again = run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=logs.append,
+    again = run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=logs.append,
                      record_trajectories=False, on_record=seen.append)
     assert any("resumed pool" in line for line in logs)
     assert sorted(r["run_id"] for r in seen) == [s.run_id for s in group.specs]  # nothing twice, nothing lost
-    whole = run_pool(group, slots=2, chunk_updates=2, log=lambda s: None, record_trajectories=False)
+    whole = run_pool(group, slots=2, shrink="never", chunk_updates=2, log=lambda s: None, record_trajectories=False)
     by_id = {r["run_id"]: r for r in seen}
     for r in whole.records:
         assert by_id[r["run_id"]]["history"] == r["history"] and by_id[r["run_id"]]["solved_at"] == r["solved_at"]
@@ -71,12 +71,12 @@ def test_the_sweeps_resume_skips_recorded_runs_and_picks_up_the_rest(group, plai
     The pool resumes its checkpoint (not a fresh pool of the unrecorded runs) and hands over only the rest."""
     seen = []
     with pytest.raises(Interrupted):
-        run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+        run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
                  crash_after_chunks={"left": 2}, on_record=seen.append)
     recorded = {r["run_id"] for r in seen}
     assert recorded and len(recorded) < len(group.specs)
     logs, later = [], []
-    again = run_pool(group, slots=2, ckpt_dir=tmp_path, chunk_updates=2, log=logs.append,
+    again = run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=logs.append,
                      record_trajectories=False, on_record=later.append, skip=recorded)
     assert any("resumed pool" in line for line in logs)
     assert sorted(r["run_id"] for r in later) == sorted(s.run_id for s in group.specs if s.run_id not in recorded)
@@ -88,8 +88,43 @@ def test_the_sweeps_resume_skips_recorded_runs_and_picks_up_the_rest(group, plai
         np.testing.assert_allclose(r["history"]["target_return"], by_id[r["run_id"]]["history"]["target_return"][:n],
                                    rtol=1e-5)
     # a fresh pool with runs skipped trains only the others
-    fresh = run_pool(group, slots=2, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+    fresh = run_pool(group, slots=2, shrink="never", chunk_updates=2, log=lambda s: None, record_trajectories=False,
                      skip={"r0", "r3"})
     assert [r["run_id"] for r in fresh.records] == ["r1", "r2", "r4"]
     with pytest.raises(ValueError, match="every run is in skip"):
-        run_pool(group, slots=2, log=lambda s: None, skip={s.run_id for s in group.specs})
+        run_pool(group, slots=2, shrink="never", log=lambda s: None, skip={s.run_id for s in group.specs})
+
+
+def test_a_pool_shrinks_when_half_its_slots_are_free_and_resumes_at_the_smaller_size(tmp_path):
+    """Three of four slots leave after the first chunk and the last queued run fills one: two busy of four, so
+    the pool moves them into two slots. Results equal the plain runner's; a pool killed after the shrink
+    resumes at two slots with the same records."""
+    trainer = ej.make_train(ENV, CFG)
+    target = ENV.make_params(barrier_size=1.0)
+    thresholds = [-np.inf, np.inf, -np.inf, -np.inf, np.inf]
+    specs = [RunSpec(f"s{i}", {"seed": i}, jax.random.key(10 + i),
+                     ej.make_run(trainer, jax.random.key(10 + i), "random", target, t)) for i, t in enumerate(thresholds)]
+    group = Group("shrink", trainer, specs)
+    plain = {r["run_id"]: r for r in run_group(group, chunk_updates=2, log=lambda s: None,
+                                               record_trajectories=False).records}
+    logs = []
+    pooled = run_pool(group, slots=4, chunk_updates=2, log=logs.append, record_trajectories=False, shrink="always")
+    assert any("pool shrinks from 4 to 2 slots" in line for line in logs)
+    for r in pooled.records:
+        n = len(r["history"]["steps"])
+        assert r["solved_at"] == plain[r["run_id"]]["solved_at"]
+        np.testing.assert_allclose(r["history"]["target_return"], plain[r["run_id"]]["history"]["target_return"][:n],
+                                   rtol=1e-5)
+    assert [r["steps_spent"] for r in pooled.records] == [64, 256, 64, 64, 256]
+    seen = []
+    with pytest.raises(Interrupted):
+        run_pool(group, slots=4, ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+                 shrink="always", crash_after_chunks={"left": 1}, on_record=seen.append)
+    logs = []
+    run_pool(group, slots=4, ckpt_dir=tmp_path, chunk_updates=2, log=logs.append, record_trajectories=False,
+             shrink="always", on_record=seen.append)
+    assert any("resumed pool" in line for line in logs) and any("pool of 2 slots" in line for line in logs)
+    assert sorted(r["run_id"] for r in seen) == [s.run_id for s in specs]
+    by_id = {r["run_id"]: r for r in pooled.records}
+    for r in seen:
+        assert r["history"] == by_id[r["run_id"]]["history"]
