@@ -94,7 +94,8 @@ FOOT_RADIUS = 2 / SCALE
 _FOOT = _LEG_CENTER + (8 / SCALE - FOOT_RADIUS) * np.array([math.sin(_LEG_ANGLE), -math.cos(_LEG_ANGLE)])
 
 
-def lander_xml(leg_stiffness: float = 400.0, leg_damping: float = 8.0, friction: float = 0.15) -> str:
+def lander_xml(leg_stiffness: float = 400.0, leg_damping: float = 8.0, friction: float = 0.15,
+               eulerdamp: bool = True) -> str:
     """The planar lander's MJCF (world x right, z up; the ground plane at the pad's height)."""
     fx, fz = _FOOT
     cx, cz = _LEG_CENTER
@@ -112,7 +113,7 @@ def lander_xml(leg_stiffness: float = 400.0, leg_damping: float = 8.0, friction:
     return f"""
 <mujoco model="lunar_lander">
   <option timestep="0.01" gravity="0 0 -10" integrator="Euler" iterations="2" ls_iterations="4">
-    <flag warmstart="disable"/>
+    <flag warmstart="disable"{'' if eulerdamp else ' eulerdamp="disable"'}/>
   </option>
   <default><geom friction="{friction} 0.005 0.0001" solref="0.02 1" condim="3"/></default>
   <worldbody>
@@ -177,20 +178,32 @@ class LunarLander(MJXEnv):
     feature_size = 2
     class_names = CLASS_NAMES
     action_low, action_high = 0.0, 3.0
-    static_fields = ("max_steps", "legs")
+    static_fields = ("max_steps", "legs", "iterations", "ls_iterations", "eulerdamp")
+    repr_quiet = {"iterations": None, "ls_iterations": None, "eulerdamp": True}
     homotopy_targets = HOMOTOPY_TARGETS
     #: legs -> (spring stiffness, solver iterations, line-search iterations)
     LEGS = {"rigid": (0.0, 2, 4), "spring": (400.0, 4, 8)}
 
-    def __init__(self, max_steps: int = 1000, legs: str = "spring"):
+    def __init__(self, max_steps: int = 1000, legs: str = "spring", iterations: int | None = None,
+                 ls_iterations: int | None = None, eulerdamp: bool = True):
+        """``iterations`` / ``ls_iterations``: Newton solver iterations and line-search steps (None: the legs'
+        default, :attr:`LEGS`); ``eulerdamp``: MuJoCo's implicit joint damping in the Euler integrator (on by
+        default; the spring legs are damped). ``iterations=2, ls_iterations=4, eulerdamp=False`` is 1.55× faster
+        with the same pilot landings and free-fall crashes (``experiments.bench_lander_solver``); it is not the
+        default because Table 3's records were made with the default."""
         if int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         if legs not in self.LEGS:
             raise ValueError(f"legs must be one of {sorted(self.LEGS)}, got {legs!r}")
-        self.max_steps, self.legs = int(max_steps), legs
-        stiffness, iterations, ls_iterations = self.LEGS[legs]
-        self._load(lander_xml(stiffness), timestep=1.0 / FPS / 2, n_substeps=2, iterations=iterations,
-                   ls_iterations=ls_iterations)
+        for name, value in (("iterations", iterations), ("ls_iterations", ls_iterations)):
+            if value is not None and int(value) < 1:
+                raise ValueError(f"{name} must be >= 1 (or None for the legs' default), got {value}")
+        self.max_steps, self.legs, self.eulerdamp = int(max_steps), legs, bool(eulerdamp)
+        self.iterations = None if iterations is None else int(iterations)
+        self.ls_iterations = None if ls_iterations is None else int(ls_iterations)
+        stiffness, default_iterations, default_ls = self.LEGS[legs]
+        self._load(lander_xml(stiffness, eulerdamp=self.eulerdamp), timestep=1.0 / FPS / 2, n_substeps=2,
+                   iterations=self.iterations or default_iterations, ls_iterations=self.ls_iterations or default_ls)
         self._hull = self.body_id("hull")
         self._feet = (self.geom_id("foot_right"), self.geom_id("foot_left"))
 

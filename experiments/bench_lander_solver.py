@@ -25,21 +25,9 @@ SETTINGS = [(4, 8, True), (4, 8, False), (2, 4, False), (1, 4, False), (2, 4, Tr
 
 
 def probe_env(iterations: int, ls_iterations: int, eulerdamp: bool):
-    """The default ``LunarLander`` with its MJX model's solver options replaced (a benchmark device; the env's
-    own options are unchanged)."""
-    import mujoco
-    from mujoco import mjx
-
     from envs.lunar import LunarLander
 
-    env = LunarLander()
-    mj = env.mj_model
-    mj.opt.iterations, mj.opt.ls_iterations = iterations, ls_iterations
-    if not eulerdamp:
-        mj.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
-    env.model = mjx.put_model(mj)
-    env._data0 = mjx.make_data(env.model)
-    return env
+    return LunarLander(iterations=iterations, ls_iterations=ls_iterations, eulerdamp=eulerdamp)
 
 
 def heuristic(obs):
