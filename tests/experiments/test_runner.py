@@ -63,7 +63,7 @@ def test_orbax_checkpoint_roundtrip_with_keys_keeps_only_the_latest_step(tmp_pat
 PROBE = """
 from experiments.hostdevices import use_host_devices
 use_host_devices(2)
-import re, jax
+import re, jax, jax.numpy as jnp
 from jax.sharding import NamedSharding, PartitionSpec as P
 import eieo_jax as ej, envs
 from experiments.runner import per_device, run_mesh
@@ -72,17 +72,21 @@ trainer = ej.make_train(env, ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=
 target = env.make_params(barrier_size=3.0)
 keys = jax.random.split(jax.random.key(0), 2)
 runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, 0.0) for k in keys])
-keys, runs = jax.device_put((keys, runs), NamedSharding(run_mesh(), P("runs")))
-count = lambda f: len(re.findall(r"all-reduce|all-gather|collective-permute|all-to-all", f.lower(keys, runs).compile().as_text()))
-ours = per_device(lambda k, r: trainer.train(k, r).history.target.ret)
-plain = jax.jit(jax.vmap(lambda k, r: trainer.train(k, r).history.target.ret))
-print("COLLECTIVES", count(ours), count(plain))
+sharded = lambda x: jax.device_put(x, NamedSharding(run_mesh(), P("runs")))
+count = lambda f, *a: len(re.findall(r"all-reduce|all-gather|collective-permute|all-to-all",
+                                     f.lower(*a).compile().as_text()))
+ours = count(per_device(lambda k, r: trainer.train(k, r).history.target.ret), *sharded((keys, runs)))
+# the pattern the trainer's evaluation has, a vmapped while_loop that ends when every element has ended
+loop = lambda n: jax.lax.while_loop(lambda c: c[0] < n, lambda c: (c[0] + 1, c[1] * 2.0), (0, 1.0))[1]
+plain = count(jax.jit(jax.vmap(loop)), sharded(jnp.arange(2)))
+print("COLLECTIVES", ours, plain)
 """
 
 
 def test_per_device_programs_have_no_cross_device_collective():
-    """The sweep's programs run each device's shard of runs on its own; a plain jit(vmap) of the same sharded batch
-    all-reduces the evaluation loop's predicate over the devices at every step (the check can fail)."""
+    """The sweep's programs run each device's shard of runs on its own. Under a plain jit(vmap) of a sharded batch,
+    a vmapped while_loop (the evaluation episode's) all-reduces its predicate over the devices at every step: the
+    probe shows that the check sees it."""
     import subprocess
     import sys
 
