@@ -38,6 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from eieo_jax.curriculum import END_NAMES
 from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
 from envs.core import run_episode
+from experiments.benchlib import Timer
 from experiments.store import Checkpoint, from_raw, is_key, to_raw
 
 
@@ -432,10 +433,10 @@ def run_pool(
     program = {}  # slot count -> compiled chunk program
     while np.any(book["slot_run"] >= 0):
         if size not in program:
-            with _timer() as tc:
+            with Timer() as tc:
                 program[size] = updates.lower(state, runs_dev).compile()
             compile_s = tc.seconds
-        with _timer() as tk:
+        with Timer() as tk:
             state, recs = program[size](state, runs_dev)
             recs = jax.tree.map(np.asarray, recs)
         chunk_s.append(tk.seconds)
@@ -528,15 +529,6 @@ def _compact(state, book: dict, slot_keys, slot_runs, busy: np.ndarray, size: in
                 slot_chunks=np.where(free, 0, book["slot_chunks"][idx]).astype(np.int32))
     return (from_raw(host, state), book, np.array(slot_keys[idx]),
             jax.tree.map(lambda x: np.array(x[idx]), slot_runs))
-
-
-class _timer:
-    def __enter__(self):
-        self.t0 = time.perf_counter()
-        return self
-
-    def __exit__(self, *exc):
-        self.seconds = time.perf_counter() - self.t0
 
 
 def _set_row(buf: np.ndarray, r: int, value) -> np.ndarray:

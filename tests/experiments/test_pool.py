@@ -96,9 +96,9 @@ def test_the_sweeps_resume_skips_recorded_runs_and_picks_up_the_rest(group, plai
 
 
 def test_a_pool_shrinks_when_half_its_slots_are_free_and_resumes_at_the_smaller_size(tmp_path):
-    """Three of four slots leave after the first chunk and the last queued run fills one: two busy of four, so
-    the pool moves them into two slots. Results equal the plain runner's; a pool killed after the shrink
-    resumes at two slots with the same records."""
+    """Three of five slots leave after the first chunk: two busy of five, so the pool moves them into two slots
+    (five slots: the plain runner's batch, so no extra compile). Results equal the plain runner's; a pool killed
+    after the shrink resumes at two slots with the same records."""
     trainer = ej.make_train(ENV, CFG)
     target = ENV.make_params(barrier_size=1.0)
     thresholds = [-np.inf, np.inf, -np.inf, -np.inf, np.inf]
@@ -108,8 +108,8 @@ def test_a_pool_shrinks_when_half_its_slots_are_free_and_resumes_at_the_smaller_
     plain = {r["run_id"]: r for r in run_group(group, chunk_updates=2, log=lambda s: None,
                                                record_trajectories=False).records}
     logs = []
-    pooled = run_pool(group, slots=4, chunk_updates=2, log=logs.append, record_trajectories=False, shrink="always")
-    assert any("pool shrinks from 4 to 2 slots" in line for line in logs)
+    pooled = run_pool(group, slots=5, chunk_updates=2, log=logs.append, record_trajectories=False, shrink="always")
+    assert any("pool shrinks from 5 to 2 slots" in line for line in logs)
     for r in pooled.records:
         n = len(r["history"]["steps"])
         assert r["solved_at"] == plain[r["run_id"]]["solved_at"]
@@ -118,10 +118,10 @@ def test_a_pool_shrinks_when_half_its_slots_are_free_and_resumes_at_the_smaller_
     assert [r["steps_spent"] for r in pooled.records] == [64, 256, 64, 64, 256]
     seen = []
     with pytest.raises(Interrupted):
-        run_pool(group, slots=4, ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+        run_pool(group, slots=5, ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
                  shrink="always", crash_after_chunks={"left": 1}, on_record=seen.append)
     logs = []
-    run_pool(group, slots=4, ckpt_dir=tmp_path, chunk_updates=2, log=logs.append, record_trajectories=False,
+    run_pool(group, slots=5, ckpt_dir=tmp_path, chunk_updates=2, log=logs.append, record_trajectories=False,
              shrink="always", on_record=seen.append)
     assert any("resumed pool" in line for line in logs) and any("pool of 2 slots" in line for line in logs)
     assert sorted(r["run_id"] for r in seen) == [s.run_id for s in specs]
