@@ -482,9 +482,9 @@ def run_pool(
                 on_record(records[int(r)])
             book["emitted"][r] = True
         busy = np.nonzero(book["slot_run"] >= 0)[0]
-        queued_now = int(np.sum(~skipped[int(book["next_run"]):]))
+        queued = int(np.sum(~skipped[int(book["next_run"]):]))
         smaller = -(-len(busy) // n_dev) * n_dev
-        if len(busy) and not queued_now and smaller <= size // 2 and shrink != "never":
+        if len(busy) and not queued and smaller <= size // 2 and shrink != "never":
             left_chunks = int(np.max(n_chunks - book["slot_chunks"][busy]))
             saved = left_chunks * float(np.median(chunk_s[-3:])) * (1 - smaller / size)
             if shrink == "always" or saved > 2 * (compile_s or 0.0):
@@ -504,7 +504,6 @@ def run_pool(
             if crash_after_chunks["left"] < 0:
                 raise Interrupted(f"[{group.name}] interrupted after pool chunk {chunks_run} (test hook)")
         done = int(book["finished"].sum())
-        queued = int(np.sum(~skipped[int(book["next_run"]):]))
         left = int(np.sum(n_chunks - book["slot_chunks"][book["slot_run"] >= 0])) + queued * n_chunks
         rate = chunks_here / (time.perf_counter() - t_start)
         log(f"[{group.name}] pool chunk {chunks_run}  done {done}/{n_runs}  active {int(np.sum(book['slot_run'] >= 0))}"
