@@ -174,11 +174,14 @@ def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50, hp=
     import eieo_jax as ej
     from eieo_jax import losses
     from experiments.benchlib import Timer, print_table
+    from experiments.runner import per_device
 
     keys = jax.random.split(jax.random.key(0), n_runs)
     runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold, base_hp=hp) for k in keys])
     keys, runs = jax.device_put((keys, runs), NamedSharding(mesh, P("runs") if n_runs % n_dev == 0 else P()))
-    states, _ = jax.jit(jax.vmap(trainer.init))(keys, runs)
+    # as the sweep runs them (experiments.runner.per_device) when the runs divide over the devices
+    batched = (lambda f: per_device(f, mesh)) if n_runs % n_dev == 0 else (lambda f: jax.jit(jax.vmap(f)))
+    states, _ = batched(trainer.init)(keys, runs)
     cfg = trainer.config
 
     def collect(state, run):
@@ -213,7 +216,7 @@ def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50, hp=
                      (f"optimise ({cfg.n_epochs} epochs x {cfg.n_minibatches} minibatches)", optimise),
                      (f"evaluate ({cfg.eval_episodes} episode(s), {env.max_steps} steps; every {cfg.eval_every} "
                       "update(s))", evaluate)]:
-        compiled = jax.jit(jax.vmap(fn)).lower(states, runs).compile()
+        compiled = batched(fn).lower(states, runs).compile()
         jax.block_until_ready(compiled(states, runs))
         with Timer() as t:
             jax.block_until_ready(compiled(states, runs))
