@@ -18,7 +18,10 @@ numbers where they matter:
 * **Engines**: gym's impulses (main 13, side 0.6, dispersion noise uniform ±1/30, the same application points),
   applied as forces and torques on the hull's centre of mass over the env step (``xfrc_applied``), so the
   impulse per step is gym's. 50 Hz: 2 Euler substeps of 0.01 s; Newton solver iterations / line-search steps
-  4 / 8 (spring legs: fewer let the resting lander jitter, or spin it up) or 2 / 4 (rigid legs).
+  2 / 4 with MuJoCo's implicit joint damping (``eulerdamp``) off: ``experiments.bench_lander_solver`` measured it
+  1.55× faster than 4 / 8 with ``eulerdamp`` on (the setting every record before the switch was made with, still
+  available as ``iterations=4, ls_iterations=8, eulerdamp=True``) with the same pilot landings at rest and
+  free-fall crashes; 1 / 4 breaks the spring legs (no landing comes to rest).
 * **Observation** (gym's 8 numbers): ``x_n = (x−10)/10``, ``y_n = (y − (H/4 + 0.6))/(H/2)``, ``ẋ·10/50``,
   ``ẏ·(H/2)/50``, angle, ``20·ω/50``, right-leg and left-leg ground contact (gym's ``legs[0]`` is the +x leg).
 * **Reward**: the potential shaping ``Φ = −100‖(x_n, y_n)‖ − 100‖(ẋ_n, ẏ_n)‖ − 100|θ| + 10·(leg contacts)``,
@@ -179,18 +182,19 @@ class LunarLander(MJXEnv):
     class_names = CLASS_NAMES
     action_low, action_high = 0.0, 3.0
     static_fields = ("max_steps", "legs", "iterations", "ls_iterations", "eulerdamp")
-    repr_quiet = {"iterations": None, "ls_iterations": None, "eulerdamp": True}
+    #: the solver settings the records before the switch to 2 / 4 were made with: left out of ``repr`` so those
+    #: records and caches keep their names (and the new default's name differs from them)
+    repr_quiet = {"iterations": 4, "ls_iterations": 8, "eulerdamp": True}
     homotopy_targets = HOMOTOPY_TARGETS
-    #: legs -> (spring stiffness, solver iterations, line-search iterations)
-    LEGS = {"rigid": (0.0, 2, 4), "spring": (400.0, 4, 8)}
+    #: legs -> (spring stiffness, Newton iterations, line-search steps, eulerdamp): the defaults
+    LEGS = {"rigid": (0.0, 2, 4, True), "spring": (400.0, 2, 4, False)}
 
     def __init__(self, max_steps: int = 1000, legs: str = "spring", iterations: int | None = None,
-                 ls_iterations: int | None = None, eulerdamp: bool = True):
-        """``iterations`` / ``ls_iterations``: Newton solver iterations and line-search steps (None: the legs'
-        default, :attr:`LEGS`); ``eulerdamp``: MuJoCo's implicit joint damping in the Euler integrator (on by
-        default; the spring legs are damped). ``iterations=2, ls_iterations=4, eulerdamp=False`` is 1.55× faster
-        with the same pilot landings and free-fall crashes (``experiments.bench_lander_solver``); it is not the
-        default because Table 3's records were made with the default."""
+                 ls_iterations: int | None = None, eulerdamp: bool | None = None):
+        """``iterations`` / ``ls_iterations``: Newton solver iterations and line-search steps; ``eulerdamp``:
+        MuJoCo's implicit joint damping in the Euler integrator; None takes the legs' default (:attr:`LEGS`).
+        ``iterations=4, ls_iterations=8, eulerdamp=True`` is the slower solver the records made before the
+        switch used (their name, ``LunarLander(max_steps=1000, legs='spring')``, is unchanged)."""
         if int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         if legs not in self.LEGS:
@@ -198,12 +202,13 @@ class LunarLander(MJXEnv):
         for name, value in (("iterations", iterations), ("ls_iterations", ls_iterations)):
             if value is not None and int(value) < 1:
                 raise ValueError(f"{name} must be >= 1 (or None for the legs' default), got {value}")
-        self.max_steps, self.legs, self.eulerdamp = int(max_steps), legs, bool(eulerdamp)
-        self.iterations = None if iterations is None else int(iterations)
-        self.ls_iterations = None if ls_iterations is None else int(ls_iterations)
-        stiffness, default_iterations, default_ls = self.LEGS[legs]
+        stiffness, default_iterations, default_ls, default_damp = self.LEGS[legs]
+        self.max_steps, self.legs = int(max_steps), legs
+        self.iterations = default_iterations if iterations is None else int(iterations)
+        self.ls_iterations = default_ls if ls_iterations is None else int(ls_iterations)
+        self.eulerdamp = default_damp if eulerdamp is None else bool(eulerdamp)
         self._load(lander_xml(stiffness, eulerdamp=self.eulerdamp), timestep=1.0 / FPS / 2, n_substeps=2,
-                   iterations=self.iterations or default_iterations, ls_iterations=self.ls_iterations or default_ls)
+                   iterations=self.iterations, ls_iterations=self.ls_iterations)
         self._hull = self.body_id("hull")
         self._feet = (self.geom_id("foot_right"), self.geom_id("foot_left"))
 

@@ -4,7 +4,7 @@ built to show (issue 11's target is 50 k env steps/s at 256+ envs).
     python -m experiments.bench_lander_solver [--envs 256] [--steps 200] [--episodes 32] [--out PATH]
 
 For each setting (Newton iterations / line-search steps, MuJoCo's implicit joint damping ``eulerdamp`` on or off;
-the env's default is 4 / 8 with ``eulerdamp`` on) it measures
+the env's default since the switch is 2 / 4 with ``eulerdamp`` off, before it 4 / 8 with it on) it measures
 
 * env steps/s: ``--envs`` envs per device, sharded over the host devices, random actions, auto-reset;
 * gym's heuristic pilot (``gym.envs.box2d.lunar_lander.heuristic``, on the env's 8 observations), ``--episodes``
@@ -20,7 +20,7 @@ import argparse
 
 from experiments.hostdevices import use_host_devices
 
-#: (iterations, ls_iterations, eulerdamp); the first is the env's default
+#: (iterations, ls_iterations, eulerdamp); the first is the old default, the third the env's default since the switch
 SETTINGS = [(4, 8, True), (4, 8, False), (2, 4, False), (1, 4, False), (2, 4, True)]
 
 
@@ -96,7 +96,7 @@ def main(argv=None):
             pilot = np.asarray(jax.jit(lambda k: episodes(k, True))(ep_keys))
             fall = np.asarray(jax.jit(lambda k: episodes(k, False))(ep_keys))
         rows.append({"setting": name, "iterations": iterations, "ls_iterations": ls_iterations,
-                     "eulerdamp": eulerdamp, "default": (iterations, ls_iterations, eulerdamp) == SETTINGS[0],
+                     "eulerdamp": eulerdamp, "default": (iterations, ls_iterations, eulerdamp) == SETTINGS[2],
                      "envs": n, "compile_s": compile_s, "steps_per_s": n * args.steps / run_s,
                      "pilot_mean": float(pilot.mean()), "pilot_std": float(pilot.std()),
                      "pilot_landed": float(np.mean(pilot >= 200)), "fall_crashed": float(np.mean(fall < 0))})

@@ -159,18 +159,18 @@ def test_step_metrics_class_matches_the_oracle_on_a_rollout():
     assert bool(summary.terminated)  # a free fall from the top crashes
 
 
-def test_solver_options_reach_the_model_and_leave_the_default_name_alone():
-    """The default env's name (part of every run id and cache digest) is what it was before the solver options
-    existed; set options name the env and reach MuJoCo's model."""
+def test_solver_options_reach_the_model_and_name_the_env():
+    """The default solver (2 / 4, eulerdamp off) names itself; the old default (4 / 8, eulerdamp on) keeps the name
+    its records and caches were made under; set options reach MuJoCo's model."""
     import mujoco
 
-    assert repr(ENV) == "LunarLander(max_steps=1000, legs='spring')"
-    fast = LunarLander(iterations=2, ls_iterations=4, eulerdamp=False)
-    assert repr(fast) == "LunarLander(max_steps=1000, legs='spring', iterations=2, ls_iterations=4, eulerdamp=False)"
-    assert fast != ENV and hash(fast) != hash(ENV)
+    assert repr(ENV) == "LunarLander(max_steps=1000, legs='spring', iterations=2, ls_iterations=4, eulerdamp=False)"
+    old = LunarLander(iterations=4, ls_iterations=8, eulerdamp=True)
+    assert repr(old) == "LunarLander(max_steps=1000, legs='spring')"
+    assert old != ENV and hash(old) != hash(ENV)
     damp = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
-    assert (fast.mj_model.opt.iterations, fast.mj_model.opt.ls_iterations) == (2, 4)
-    assert fast.mj_model.opt.disableflags & damp and not ENV.mj_model.opt.disableflags & damp
-    assert (ENV.mj_model.opt.iterations, ENV.mj_model.opt.ls_iterations) == LunarLander.LEGS["spring"][1:]
+    assert (old.mj_model.opt.iterations, old.mj_model.opt.ls_iterations) == (4, 8)
+    assert ENV.mj_model.opt.disableflags & damp and not old.mj_model.opt.disableflags & damp
+    assert (ENV.mj_model.opt.iterations, ENV.mj_model.opt.ls_iterations) == LunarLander.LEGS["spring"][1:3]
     with pytest.raises(ValueError, match="iterations must be >= 1"):
         LunarLander(iterations=0)
