@@ -32,27 +32,45 @@ def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("cache")
 
 
-def test_quick_sweep_runs_every_method(tmp_path, cache):
-    summary = _quick(tmp_path, cache, ALL_METHODS)
+#: the default suite's end-to-end sweep: every method whose network is the source's 64×64 MLP (one source phase);
+#: the deeper and dropout networks need their own sources (two more phases and programs, ~1.5 min of compiles on
+#: 2 cores), so the sweep runs them only in the slow test below; their trainer-level smoke tests are in test_ppo
+FAST_METHODS = [m for m in ALL_METHODS if m not in ("deeper", "dropout")]
+
+
+def _check_quick_sweep(tmp_path, cache, methods, sizes):
+    summary = _quick(tmp_path, cache, methods, sizes=sizes)
     records = _records(tmp_path)
-    assert len(records) == len(ALL_METHODS) * 2 * 2  # methods x sizes x seeds
-    assert {r["method"] for r in records} == set(ALL_METHODS)
+    assert len(records) == len(methods) * len(sizes) * 2  # methods x sizes x seeds
+    assert {r["method"] for r in records} == set(methods)
     for r in records:
         assert len(r["history"]["steps"]) == 5 and r["history"]["steps"][-1] == 512
         assert r["failed"] is False
     ours7 = [r for r in records if r["method"] == "ours" and r["size"] == 7]
-    assert all(len(r["stage_thresholds"]) == 3 for r in ours7)  # relaxed, size 4, size 7
+    assert ours7 and all(len(r["stage_thresholds"]) == 3 for r in ours7)  # relaxed, size 4, size 7
     table = (tmp_path / "table.md").read_text()
-    for label in ("Ours", "PNN", "L²-SP", "BSS", "Fine-tune", "Random", "Entropy", "Deeper", "Dropout"):
-        assert f"| {label} |" in table
-    assert "117.4 ± 128.6" in table  # the paper's numbers beside ours
+    labels = {"ours": "Ours", "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
+              "random": "Random", "entropy": "Entropy", "deeper": "Deeper", "dropout": "Dropout"}
+    for m in methods:
+        if m in labels:
+            assert f"| {labels[m]} |" in table
+    assert "112.3 ± 111.3" in table  # the paper's numbers beside ours (Ours, size 7)
     assert (tmp_path / "table.tex").exists()
     assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
     assert (tmp_path / "trajectories.png").stat().st_size > 10_000
     assert summary["n_records"] == len(records)
     # a rerun of the same command skips every finished run
-    again = _quick(tmp_path, cache, ALL_METHODS)
+    again = _quick(tmp_path, cache, methods, sizes=sizes)
     assert again["n_records"] == len(records) and _records(tmp_path) == records
+
+
+def test_quick_sweep_runs_every_mlp_method(tmp_path, cache):
+    _check_quick_sweep(tmp_path, cache, FAST_METHODS, sizes=("7",))
+
+
+@pytest.mark.slow  # ~4.5 min on 2 cores: two sizes and the deeper / dropout sources and programs
+def test_quick_sweep_runs_every_method(tmp_path, cache):
+    _check_quick_sweep(tmp_path, cache, ALL_METHODS, sizes=("1", "7"))
 
 
 def test_resume_after_a_crash_gives_the_same_records(tmp_path, cache):
