@@ -20,7 +20,7 @@ import argparse
 
 from experiments.hostdevices import use_host_devices
 
-#: (iterations, ls_iterations, eulerdamp); the first is the old default, the third the env's default since the switch
+#: (iterations, ls_iterations, eulerdamp); the first is the env's default before 0043f97, the third the default since
 SETTINGS = [(4, 8, True), (4, 8, False), (2, 4, False), (1, 4, False), (2, 4, True)]
 
 
@@ -65,8 +65,10 @@ def main(argv=None):
     import envs
     from envs.core import run_episode
     from experiments.benchlib import compile_and_time, machine_info, print_table, watchdog, write_json
+    from envs.lunar import LunarLander
     from experiments.runner import run_mesh
 
+    default = LunarLander.LEGS["spring"][1:]  # the env's (iterations, ls_iterations, eulerdamp)
     rows = []
     for iterations, ls_iterations, eulerdamp in SETTINGS:
         env = probe_env(iterations, ls_iterations, eulerdamp)
@@ -96,7 +98,7 @@ def main(argv=None):
             pilot = np.asarray(jax.jit(lambda k: episodes(k, True))(ep_keys))
             fall = np.asarray(jax.jit(lambda k: episodes(k, False))(ep_keys))
         rows.append({"setting": name, "iterations": iterations, "ls_iterations": ls_iterations,
-                     "eulerdamp": eulerdamp, "default": (iterations, ls_iterations, eulerdamp) == SETTINGS[2],
+                     "eulerdamp": eulerdamp, "default": (iterations, ls_iterations, eulerdamp) == default,
                      "envs": n, "compile_s": compile_s, "steps_per_s": n * args.steps / run_s,
                      "pilot_mean": float(pilot.mean()), "pilot_std": float(pilot.std()),
                      "pilot_landed": float(np.mean(pilot >= 200)), "fall_crashed": float(np.mean(fall < 0))})
