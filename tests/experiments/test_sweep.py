@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import runner, sweep
+from experiments import runner, sweep, tables
 from experiments.runner import Interrupted
 
 ALL_METHODS = ["ours", "pnn", "l2sp", "bss", "finetune", "random", "entropy", "deeper", "dropout", "ours-auto-reward"]
@@ -49,11 +49,8 @@ def _check_quick_sweep(tmp_path, cache, methods, sizes):
     ours7 = [r for r in records if r["method"] == "ours" and r["size"] == 7]
     assert ours7 and all(len(r["stage_thresholds"]) == 3 for r in ours7)  # relaxed, size 4, size 7
     table = (tmp_path / "table.md").read_text()
-    labels = {"ours": "Ours", "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
-              "random": "Random", "entropy": "Entropy", "deeper": "Deeper", "dropout": "Dropout"}
-    for m in methods:
-        if m in labels:
-            assert f"| {labels[m]} |" in table
+    for m in set(methods) - {"ours-auto-reward"}:
+        assert f"| {tables.LABELS[m]} |" in table
     assert "112.3 ± 111.3" in table  # the paper's numbers beside ours (Ours, size 7)
     assert (tmp_path / "table.tex").exists()
     assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
