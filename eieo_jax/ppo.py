@@ -44,6 +44,7 @@ import optax
 from flax import struct
 
 from eieo_jax import distributions, losses
+from eieo_jax.batching import cond_any
 from eieo_jax.curriculum import (END_NONE, Curriculum, StageProgress, StageRule, advance, insert_midpoint)
 from eieo_jax.networks import Network, NetworkConfig, make_network
 from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode
@@ -298,6 +299,11 @@ class Trainer:
     # -- public API --
     def init(self, key: jax.Array, run: Run) -> tuple[TrainState, UpdateRecord]:
         """Initial state and the record of the evaluation before any training (``steps = 0``)."""
+        state, eval_key = self._fresh_state(key, run)
+        return self._evaluate_and_advance(state, run, eval_key, _no_losses(), may_advance=False)
+
+    def _fresh_state(self, key: jax.Array, run: Run) -> tuple[TrainState, jax.Array]:
+        """The state before the first evaluation, and that evaluation's key."""
         key, env_key, eval_key = jax.random.split(key, 3)
         k = self.config.n_stages
         state = TrainState(
@@ -320,9 +326,7 @@ class Trainer:
             inserted=jnp.zeros((), jnp.int32),
             rollbacks=jnp.zeros((), jnp.int32),
         )
-        zero = jnp.zeros((), jnp.float32)
-        no_losses = losses.LossTerms(*(zero,) * len(dataclasses.fields(losses.LossTerms)))
-        return self._evaluate_and_advance(state, run, eval_key, no_losses, may_advance=False)
+        return state, eval_key
 
     def updates(self, state: TrainState, run: Run, n: int) -> tuple[TrainState, UpdateRecord]:
         """``n`` (static, a multiple of ``eval_every``) PPO updates; one record per evaluation, ``[n // E]``."""
@@ -339,9 +343,27 @@ class Trainer:
                                           may_advance=True)
 
     def train(self, key: jax.Array, run: Run) -> TrainOutput:
-        state, first = self.init(key, run)
-        state, history = self.updates(state, run, self.config.n_updates)
-        history = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, history)
+        """The whole budget: ``init`` then ``updates(…, n_updates)``, with the same keys and results, written as
+        one scan over the ``n_evals + 1`` evaluations so that the program holds one copy of the evaluation and
+        the stage rule (half the episode code to compile). Each step evaluates, applies the stage rule (not at
+        the first evaluation), then trains one period; the last period's training is skipped by a ``cond`` on
+        the scan index, which is the same for every run, so under ``vmap`` it stays a branch."""
+        cfg = self.config
+        state, eval_key = self._fresh_state(key, run)
+
+        def step(carry, i):
+            state, eval_key, terms = carry
+            state, record = self._evaluate_and_advance(state, run, eval_key, terms, may_advance=i > 0)
+
+            def period(state):
+                state, (terms, eval_keys) = jax.lax.scan(lambda s, _: self._train_step(s, run), state, None,
+                                                         length=cfg.eval_every)
+                return state, eval_keys[-1], jax.tree.map(jnp.mean, terms)
+
+            carry = jax.lax.cond(i < cfg.n_evals, period, lambda s: (s, eval_key, terms), state)
+            return carry, record
+
+        (state, _, _), history = jax.lax.scan(step, (state, eval_key, _no_losses()), jnp.arange(cfg.n_evals + 1))
         return TrainOutput(history=history, final=state)
 
     def update(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
@@ -532,23 +554,37 @@ class Trainer:
                        target_ret=target_ret)
         ended = step.end_reason != END_NONE
         stage_best = _select(step.improved, state.params, state.stage_best_params)
+        optimizer = self._optimizer(run.hp)
+        if self.config.n_stages == 1:  # static: no stage can end and none can be inserted, only a rollback acts
+            params = _select(step.rollback, stage_best, state.params)
+            state = state.replace(
+                params=params,
+                opt_state=_select(step.rollback, optimizer.init(params), state.opt_state),
+                progress=step.progress,
+                stage_best_params=stage_best,
+                rollbacks=state.rollbacks + step.rollback.astype(jnp.int32),
+            )
+            return state, _Decision(stage=k, end_reason=step.end_reason, rollback=step.rollback,
+                                    inserted=jnp.zeros((), bool))
 
         # ---- automatic refinement: a stage over its step budget gets an easier stage inserted before it ----
         stuck = (run.stage_budget > 0) & (state.steps - state.progress.start >= run.stage_budget)
         insert = (jnp.asarray(may_advance) & ~ended & ~state.failed & stuck & (k >= 1)
                   & (cur.n_stages < jnp.minimum(run.max_stages, self.config.n_stages)))
-        if self.config.n_stages > 1:
-            cur = _select(insert, insert_midpoint(cur, k), cur)
+        cur = _select(insert, insert_midpoint(cur, k), cur)
         switched = ended | insert
         new_stage = k + ended.astype(jnp.int32)
         handover = _select(rule.from_best, stage_best, state.params)
         params = _select(switched, handover, _select(step.rollback, stage_best, state.params))
         reset_opt = switched | step.rollback
         progress = _select(switched, StageProgress.fresh(state.steps), step.progress)
+        # fresh training envs only where a run switches; under vmap the batch resets only when some run does
+        env = cond_any(switched, lambda key, row, old: self._reset_envs(key, row), lambda key, row, old: old,
+                       key, cur.row(new_stage), state.env)
         state = state.replace(
             params=params,
-            opt_state=_select(reset_opt, self._optimizer(run.hp).init(params), state.opt_state),
-            env=_select(switched, self._reset_envs(key, cur.row(new_stage)), state.env),
+            opt_state=_select(reset_opt, optimizer.init(params), state.opt_state),
+            env=env,
             stage=new_stage,
             progress=progress,
             stage_best_params=_select(switched, params, stage_best),
@@ -572,6 +608,12 @@ class _Decision:
     end_reason: jax.Array
     rollback: jax.Array
     inserted: jax.Array
+
+
+def _no_losses() -> losses.LossTerms:
+    """The loss terms recorded with the evaluation before any training (all zero)."""
+    zero = jnp.zeros((), jnp.float32)
+    return losses.LossTerms(*(zero,) * len(dataclasses.fields(losses.LossTerms)))
 
 
 def _select(pred: jax.Array, new: Any, old: Any) -> Any:

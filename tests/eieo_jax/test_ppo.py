@@ -121,6 +121,26 @@ def test_same_key_same_result(mixed):
         np.testing.assert_array_equal(x, y)
 
 
+def test_train_equals_init_then_updates(mixed):
+    """``train`` (one scan, the first evaluation folded in) is ``init`` then ``updates`` (the runner's chunks),
+    stage switches included."""
+    trainer, train, _ = mixed
+    keys, runs, _ = _mixed_runs(trainer, 2, 3.0)
+    whole = train(keys, runs)
+
+    def split(key, run):
+        state, first = trainer.init(key, run)
+        state, rest = trainer.updates(state, run, SMOKE.n_updates)
+        return ej.TrainOutput(history=jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest),
+                              final=state)
+
+    chunks = jax.jit(jax.vmap(split))(keys, runs)
+    assert np.any(whole.history.advanced)  # the curriculum run switched stages
+    data = lambda x: jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x  # noqa: E731
+    for x, y in zip(jax.tree.leaves(jax.tree.map(data, whole)), jax.tree.leaves(jax.tree.map(data, chunks))):
+        np.testing.assert_array_equal(x, y)
+
+
 # ---- network variants: same train signature, own programs ------------------------------------------------------
 
 VARIANT = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=64)
