@@ -31,6 +31,10 @@ on, across all stages; evaluation steps are not counted. Per-update records are 
 flat in the budget. With ``eval_every = E`` the updates run as a scan of ``E`` updates inside a scan of
 evaluations, so the evaluation costs nothing between them (a ``cond`` would not skip it under ``vmap``), and there
 is one record per evaluation.
+
+Cost under ``vmap``: a batched ``cond`` runs both branches, so the rare work of a stage switch (fresh training envs)
+goes through :func:`eieo_jax.batching.cond_any`, which the batch runs only when one of its runs switches; a
+program with one stage (``n_stages = 1``) traces no switch at all. ``train`` holds one copy of the evaluation.
 """
 
 from __future__ import annotations

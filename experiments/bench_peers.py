@@ -1,14 +1,18 @@
-"""Our trainer beside the two peer PPOs of ``../shared/peers/``, same settings, one after the other on this machine.
+"""Our trainer beside the two peer PPOs of ``../shared/peers/``, same settings, interleaved on this machine.
 
     python -m experiments.bench_peers [--peers-dir ../shared/peers] [--rejax-python PATH] [--seeds 1 32]
+                                      [--repeats 1] [--steps 262144] [--baseline DIR]
                                       [--out bench_results/bench_peers.json]
 
 Runs, for each ``--seeds`` count: the PureJaxRL-style single file (``purejax_ppo.py``, this interpreter, one XLA
 device), rejax 0.1.3 (``rejax_ppo.py`` under ``--rejax-python``: rejax needs its own venv, see the peers' README;
 skipped when not given), and ``experiments.bench_ppo --config peers`` on 1 host device and, for more than one
-seed, on 2. Every case is a fresh process with a timeout. The peers read the copied folder, never the shared one
-in place (it is read-only). Prints a Markdown table (training env steps/s, compile excluded; compile seconds;
-the ratio to each peer) and writes JSON."""
+seed, on 2. ``--baseline DIR``: also run ``bench_ppo`` from another checkout of eieo-jax (e.g. a ``git worktree`` of
+an older commit), labelled with its commit, for a before/after in the same run. Every case is a fresh process with
+a timeout; ``--repeats`` rounds run every case once per round, in the same order, so slow phases of a noisy
+machine hit every implementation alike; the table gives the median over rounds (and the range). The peers read a
+copied folder, never the shared one in place (it is read-only). Prints a Markdown table (training env steps/s,
+compile excluded; compile seconds; the ratio to each peer) and writes JSON."""
 
 from __future__ import annotations
 
@@ -16,10 +20,13 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+OURS = "eieo-jax (bench_ppo --config peers)"
 
 
 def _result_line(stdout: str) -> dict:
@@ -37,14 +44,58 @@ def _run(cmd: list[str], timeout: float, cwd=None, env=None) -> str:
     return done.stdout
 
 
+def _commit(path: Path) -> str:
+    done = subprocess.run(["git", "-C", str(path), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return done.stdout.strip() or "?"
+
+
+def _cases(args, peers: Path, work: Path, env: dict) -> list[tuple[dict, callable]]:
+    """(row labels, run() -> {"sps", "compile_s"}) for every case of one round."""
+    here = Path(__file__).resolve().parents[1]
+    ours = [(OURS + f" @ {_commit(here)}", here)]
+    if args.baseline:
+        base = Path(args.baseline).resolve()
+        ours.append((f"eieo-jax baseline @ {_commit(base)}", base))
+    cases = []
+    for seeds in args.seeds:
+        common = ["--num-envs", "8", "--num-seeds", str(seeds), "--seed", "0", "--steps", str(args.steps)]
+
+        def peer(python, script, common=common):
+            res = _result_line(_run([python, script, *common], args.timeout, cwd=peers, env=env))
+            return {"sps": res["sps"], "compile_s": res["compile_s"]}
+
+        cases.append(({"impl": "PureJaxRL-style single file", "seeds": seeds, "devices": 1},
+                      lambda peer=peer: peer(sys.executable, "purejax_ppo.py")))
+        if args.rejax_python:
+            cases.append(({"impl": "rejax 0.1.3", "seeds": seeds, "devices": 1},
+                          lambda peer=peer: peer(args.rejax_python, "rejax_ppo.py")))
+        for label, root in ours:
+            for devices in ([1, 2] if seeds > 1 else [1]):
+                def mine(root=root, seeds=seeds, devices=devices):
+                    out = work / f"ours-{seeds}-{devices}.json"
+                    _run([sys.executable, "-m", "experiments.bench_ppo", "--config", "peers", "--runs", str(seeds),
+                          "--devices", str(devices), "--steps", str(args.steps), "--out", str(out)], args.timeout,
+                         cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+                    row = json.loads(out.read_text())["rows"][0]
+                    return {"sps": row["steps_per_s"], "compile_s": row["compile_s"]}
+
+                cases.append(({"impl": label, "seeds": seeds, "devices": devices}, mine))
+    return cases
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--peers-dir", default=str(Path(__file__).resolve().parents[2] / "shared" / "peers"))
     ap.add_argument("--rejax-python", default=None, help="python of a venv with rejax==0.1.3 gymnax==1.0.1")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 32])
+    ap.add_argument("--steps", type=int, default=262_144, help="env steps per seed (the peers' README: 262,144)")
+    ap.add_argument("--repeats", type=int, default=1, help="rounds of every case (median reported)")
+    ap.add_argument("--baseline", default=None, metavar="DIR", help="another eieo-jax checkout to run beside")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per case")
     ap.add_argument("--out", default="bench_results/bench_peers.json")
     args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error("--repeats must be >= 1")
 
     from experiments.benchlib import machine_info, print_table, write_json
 
@@ -53,33 +104,27 @@ def main(argv=None):
     shutil.copytree(args.peers_dir, peers)
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     env.pop("XLA_FLAGS", None)  # the peers run on one XLA device
+    cases = _cases(args, peers, work, env)
+    samples = [[] for _ in cases]
+    for round_ in range(args.repeats):
+        for (labels, run), got in zip(cases, samples):
+            got.append(run())
+            print(f"round {round_ + 1}/{args.repeats}: {json.dumps({**labels, **got[-1]})}", flush=True)
     rows = []
-    for seeds in args.seeds:
-        common = ["--num-envs", "8", "--num-seeds", str(seeds), "--seed", "0"]
-        res = _result_line(_run([sys.executable, "purejax_ppo.py", *common], args.timeout, cwd=peers, env=env))
-        rows.append({"impl": "PureJaxRL-style single file", "seeds": seeds, "devices": 1, "sps": res["sps"],
-                     "compile_s": res["compile_s"]})
-        if args.rejax_python:
-            res = _result_line(_run([args.rejax_python, "rejax_ppo.py", *common], args.timeout, cwd=peers,
-                                    env=env))
-            rows.append({"impl": "rejax 0.1.3", "seeds": seeds, "devices": 1, "sps": res["sps"],
-                         "compile_s": res["compile_s"]})
-        for devices in ([1, 2] if seeds > 1 else [1]):
-            out = work / f"ours-{seeds}-{devices}.json"
-            _run([sys.executable, "-m", "experiments.bench_ppo", "--config", "peers", "--runs", str(seeds),
-                  "--devices", str(devices), "--out", str(out)], args.timeout)
-            row = json.loads(out.read_text())["rows"][0]
-            rows.append({"impl": "eieo-jax (bench_ppo --config peers)", "seeds": seeds, "devices": row["devices"],
-                         "sps": row["steps_per_s"], "compile_s": row["compile_s"]})
-        print(json.dumps(rows[-1]), flush=True)
+    for (labels, _), got in zip(cases, samples):
+        sps = [g["sps"] for g in got]
+        rows.append({**labels, "sps": statistics.median(sps), "sps_min": min(sps), "sps_max": max(sps),
+                     "compile_s": statistics.median(g["compile_s"] for g in got), "samples": got})
     for r in rows:
-        same = [p for p in rows if p["seeds"] == r["seeds"] and not p["impl"].startswith("eieo")]
-        for p in same:
+        for p in (p for p in rows if p["seeds"] == r["seeds"] and not p["impl"].startswith("eieo")):
             key = "vs_rejax" if p["impl"].startswith("rejax") else "vs_purejax"
             r[key] = r["sps"] / p["sps"]
+            r[key.replace("vs_", "compile_vs_")] = r["compile_s"] / p["compile_s"]
     table = print_table(rows, [("impl", "implementation", "s"), ("seeds", "seeds", "d"), ("devices", "devices", "d"),
-                               ("sps", "env steps/s", ",.0f"), ("compile_s", "compile (s)", ".1f"),
-                               ("vs_purejax", "× PureJaxRL-style", ".2f"), ("vs_rejax", "× rejax", ".2f")])
+                               ("sps", "env steps/s (median)", ",.0f"), ("sps_min", "min", ",.0f"),
+                               ("sps_max", "max", ",.0f"), ("compile_s", "compile (s)", ".1f"),
+                               ("vs_purejax", "× PureJaxRL-style", ".2f"), ("vs_rejax", "× rejax", ".2f"),
+                               ("compile_vs_rejax", "compile × rejax", ".2f")])
     write_json(args.out, {"benchmark": "peers", "rows": rows, "table": table, "machine": machine_info(),
                           "argv": vars(args)})
     shutil.rmtree(work, ignore_errors=True)
