@@ -66,6 +66,11 @@ def parse_args(argv):
                     help="env steps per source candidate (nav1: the budget; nav2: 4 × the budget)")
     ap.add_argument("--out", default=None, help="output directory (default results/<table>[-quick])")
     ap.add_argument("--cache-dir", default="results/cache", help="where sources and thresholds are cached")
+    ap.add_argument("--xla-cache", default=None, metavar="DIR",
+                    help="JAX's persistent compilation cache: a rerun or a resumed sweep loads its compiled programs "
+                         "instead of compiling them again (from the command line: <cache-dir>/xla unless "
+                         "--no-xla-cache; main(argv) from Python leaves JAX's global config alone unless given)")
+    ap.add_argument("--no-xla-cache", action="store_true", help="compile every program afresh")
     ap.add_argument("--paper-thresholds", action="store_true",
                     help="use the paper's thresholds instead of calibrating them (nav2 always does)")
     ap.add_argument("--protocol", choices=PROTOCOLS, default="online",
@@ -191,6 +196,7 @@ def _columns(tdef, given) -> list:
 
 
 def main(argv=None) -> dict:
+    from_command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv) or DEFAULT_ARGS
     if argv[0] == "regularisers":  # a composite of two tables
         from experiments import regularisers
@@ -201,7 +207,20 @@ def main(argv=None) -> dict:
     from experiments.hostdevices import init_distributed
 
     init_distributed(args.distributed)
+    xla_cache = args.xla_cache or (str(Path(args.cache_dir) / "xla") if from_command_line else None)
+    if xla_cache and not args.no_xla_cache:
+        use_compilation_cache(xla_cache)
     return run_table(args, table_def(args.table))
+
+
+def use_compilation_cache(directory: str) -> None:
+    """Turn on JAX's persistent compilation cache in ``directory`` for this process (programs that took at least
+    a second to compile). A cached program is the same executable, so results do not change."""
+    import jax
+
+    Path(directory).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _key(text: str):
