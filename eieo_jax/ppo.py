@@ -341,10 +341,14 @@ class Trainer:
 
     def period(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
         """``eval_every`` training updates, then one evaluation and the stage rule (loss terms: their mean)."""
+        state, eval_key, terms = self._train_period(state, run)
+        return self._evaluate_and_advance(state, run, eval_key, terms, may_advance=True)
+
+    def _train_period(self, state: TrainState, run: Run) -> tuple[TrainState, jax.Array, losses.LossTerms]:
+        """``eval_every`` training updates: the state, the key of the evaluation that follows, the mean loss terms."""
         state, (terms, eval_keys) = jax.lax.scan(lambda s, _: self._train_step(s, run), state, None,
                                                  length=self.config.eval_every)
-        return self._evaluate_and_advance(state, run, eval_keys[-1], jax.tree.map(jnp.mean, terms),
-                                          may_advance=True)
+        return state, eval_keys[-1], jax.tree.map(jnp.mean, terms)
 
     def train(self, key: jax.Array, run: Run) -> TrainOutput:
         """The whole budget: ``init`` then ``updates(…, n_updates)``, with the same keys and results, written as
@@ -358,13 +362,8 @@ class Trainer:
         def step(carry, i):
             state, eval_key, terms = carry
             state, record = self._evaluate_and_advance(state, run, eval_key, terms, may_advance=i > 0)
-
-            def period(state):
-                state, (terms, eval_keys) = jax.lax.scan(lambda s, _: self._train_step(s, run), state, None,
-                                                         length=cfg.eval_every)
-                return state, eval_keys[-1], jax.tree.map(jnp.mean, terms)
-
-            carry = jax.lax.cond(i < cfg.n_evals, period, lambda s: (s, eval_key, terms), state)
+            carry = jax.lax.cond(i < cfg.n_evals, lambda s: self._train_period(s, run),
+                                 lambda s: (s, eval_key, terms), state)
             return carry, record
 
         (state, _, _), history = jax.lax.scan(step, (state, eval_key, _no_losses()), jnp.arange(cfg.n_evals + 1))
