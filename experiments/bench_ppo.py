@@ -67,7 +67,8 @@ def main(argv=None):
 
     import eieo_jax as ej
     import envs
-    from experiments.benchlib import Timer, machine_info, matmul_gflops, print_table, watchdog, write_json
+    from experiments.benchlib import (Timer, machine_info, matmul_gflops, mlp_matmul_gflops, print_table, watchdog,
+                                      write_json)
     from experiments.hostdevices import init_distributed
     from experiments.runner import fetch, per_device, put, run_mesh
 
@@ -125,16 +126,27 @@ def main(argv=None):
               f"run {tr.seconds:.1f}s, solved {rows[-1]['solved']}/{n_runs}", flush=True)
     flops = ppo_flops_per_env_step(trainer)
     peak = matmul_gflops()
+    # the same FLOPs as small matmuls at a minibatch step's shapes, vmapped over a device's runs, in a scan
+    widths = (env.obs_size, *config.network.hidden)
+    towers = [(*widths, trainer.network.action_size), (*widths, 1)]
+    shaped = {n: mlp_matmul_gflops(towers, config.minibatch_size, n, steps=config.n_epochs * config.n_minibatches)
+              for n in sorted({r["runs"] // r["devices"] for r in rows})}
     for r in rows:
         r["gflops"] = flops * r["steps_per_s"] / 1e9
         r["of_matmul"] = r["gflops"] / (peak * r["devices"])
+        r["shaped_gflops"] = shaped[r["runs"] // r["devices"]]
+        r["of_shaped"] = r["gflops"] / (r["shaped_gflops"] * r["devices"])
     print(f"model FLOPs per training env step: {flops:,.0f} (rollout, {config.n_epochs} epochs of forward+backward, "
-          f"evaluation); dense f32 matmul on this CPU: {peak:.1f} GFLOP/s per device", flush=True)
+          f"evaluation); dense f32 matmul on this CPU: {peak:.1f} GFLOP/s per device ({1024}² · {1024}²); at a "
+          f"minibatch step's shapes ({config.minibatch_size} samples through {towers}, the row's runs per device "
+          f"vmapped, a scan of {config.n_epochs * config.n_minibatches} steps, linear towers): "
+          + ", ".join(f"{g:.1f} GFLOP/s for {n} run(s)" for n, g in shaped.items()), flush=True)
     table = print_table(rows, [
         ("runs", "runs", "d"), ("processes", "processes", "d"), ("devices", "devices", "d"), ("steps_per_run", "steps/run", ",d"),
         ("compile_s", "compile (s)", ".1f"), ("run_s", "run (s)", ".1f"), ("steps_per_s", "env steps/s", ",.0f"),
         ("temp_mib", "XLA temp (MiB)", ".1f"), ("peak_rss_mib", "peak RSS (MiB)", ".0f"),
-        ("solved", f"runs ≥ {threshold:g}", "d"), ("gflops", "GFLOP/s", ".2f"), ("of_matmul", "of matmul", ".1%")])
+        ("solved", f"runs ≥ {threshold:g}", "d"), ("gflops", "GFLOP/s", ".2f"), ("of_matmul", "of matmul", ".1%"),
+        ("shaped_gflops", "matmul at its shapes", ".1f"), ("of_shaped", "of that", ".1%")])
     if process != 0:  # one process writes
         return
     payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "hp": hp, "rows": rows, "table": table,

@@ -60,6 +60,48 @@ def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
     return 2 * n**3 / best / 1e9
 
 
+def mlp_matmul_gflops(towers: list[tuple[int, ...]], batch: int, runs: int, steps: int = 160,
+                      repeats: int = 3) -> float:
+    """Dense f32 matmul throughput at a PPO minibatch step's own shapes, on one device (GFLOP/s, best of
+    ``repeats``): the ceiling for dense-layer FLOPs that small matmuls in a sequential loop allow here.
+
+    ``towers``: the layer widths of each tower, e.g. ``[(7, 64, 64, 1), (7, 64, 64, 1)]``. The program is a
+    ``scan`` of ``steps`` SGD steps on ``runs`` vmapped **linear** towers (no activation, loss = the sum of the
+    outputs) over a ``[batch, in]`` input, each step the forward pass and the gradients with respect to the
+    weights and the input: 3 × the forward pass's ``2·batch·Σ a·b`` FLOPs, as
+    ``experiments.bench_ppo.ppo_flops_per_env_step`` counts a minibatch step, and nothing else but the
+    ``w − 1e-6·g`` updates that chain the steps."""
+    import jax
+    import jax.numpy as jnp
+
+    def weights(key):
+        keys = jax.random.split(key, len(towers))
+        return [[0.1 * jax.random.normal(k, (a, b)) for k, a, b in zip(jax.random.split(kt, len(w) - 1), w[:-1], w[1:])]
+                for kt, w in zip(keys, towers)]
+
+    def loss(params, x):
+        out = 0.0
+        for tower in params:
+            h = x
+            for w in tower:
+                h = h @ w
+            out = out + jnp.sum(h)
+        return out
+
+    def step(carry, _):
+        params, x = carry
+        gp, gx = jax.grad(loss, argnums=(0, 1))(params, x)
+        return (jax.tree.map(lambda p, g: p - 1e-6 * g, params, gp), x - 1e-6 * gx), None
+
+    prog = jax.jit(jax.vmap(lambda p, x: jax.lax.scan(step, (p, x), None, length=steps)[0]))
+    keys = jax.random.split(jax.random.key(0), runs)
+    params = jax.device_put(jax.vmap(weights)(keys), jax.devices()[0])
+    x = jax.device_put(jnp.ones((runs, batch, towers[0][0]), jnp.float32), jax.devices()[0])
+    _, best = compile_and_time(prog, params, x, repeats=repeats)
+    forward = 2 * batch * sum(a * b for w in towers for a, b in zip(w[:-1], w[1:]))
+    return 3 * forward * steps * runs / best / 1e9
+
+
 def machine_info() -> dict:
     import jax
 
