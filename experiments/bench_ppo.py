@@ -104,6 +104,18 @@ def main(argv=None):
     # per device (experiments.runner.per_device, as the sweep) when the runs divide over the devices
     sharded = per_device(lambda k, r: summarise(trainer.train(k, r)))
     replicated = jax.jit(lambda k, r: summarise(jax.vmap(trainer.train)(k, r)))
+    # the ceiling beside each row, measured right after it (this machine's speed drifts): the same FLOPs as small
+    # matmuls at a minibatch step's shapes, the row's runs vmapped on its devices, in a scan
+    widths = (env.obs_size, *config.network.hidden)
+    towers = [(*widths, trainer.network.action_size), (*widths, 1)]
+    probe_steps = max(160, config.n_epochs * config.n_minibatches)
+
+    def shaped_probe(n_runs, used):
+        if used == n_dev:
+            return mlp_matmul_gflops(towers, config.minibatch_size, n_runs, probe_steps, 5, per_device,
+                                     lambda tree: put(tree, NamedSharding(mesh, P("runs"))))
+        return mlp_matmul_gflops(towers, config.minibatch_size, n_runs, probe_steps, 5)
+
     rows = []
     for n_runs in args.runs:
         (keys, runs), used = batch(n_runs)
@@ -121,36 +133,35 @@ def main(argv=None):
             "temp_mib": getattr(mem, "temp_size_in_bytes", 0) / 2**20,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "solved": int((solved_at >= 0).sum()),
+            "shaped_gflops": shaped_probe(n_runs, used),
         })
         print(f"runs={n_runs}: {rows[-1]['steps_per_s']:,.0f} env steps/s, compile {tc.seconds:.1f}s, "
               f"run {tr.seconds:.1f}s, solved {rows[-1]['solved']}/{n_runs}", flush=True)
     flops = ppo_flops_per_env_step(trainer)
     peak = matmul_gflops()
-    # the same FLOPs as small matmuls at a minibatch step's shapes, vmapped over a device's runs, in a scan
-    widths = (env.obs_size, *config.network.hidden)
-    towers = [(*widths, trainer.network.action_size), (*widths, 1)]
-    shaped = {n: mlp_matmul_gflops(towers, config.minibatch_size, n, steps=config.n_epochs * config.n_minibatches)
-              for n in sorted({r["runs"] // r["devices"] for r in rows})}
+    shaped = {(r["runs"], r["devices"]): r["shaped_gflops"] for r in rows}
     for r in rows:
         r["gflops"] = flops * r["steps_per_s"] / 1e9
-        r["of_matmul"] = r["gflops"] / (peak * r["devices"])
-        r["shaped_gflops"] = shaped[r["runs"] // r["devices"]]
-        r["of_shaped"] = r["gflops"] / (r["shaped_gflops"] * r["devices"])
+        r["of_matmul"] = r["gflops"] / peak  # the probe's one matmul already spreads over every core
+        r["shaped_gflops"] = shaped[r["runs"], r["devices"]]
+        r["of_shaped"] = r["gflops"] / r["shaped_gflops"]
     print(f"model FLOPs per training env step: {flops:,.0f} (rollout, {config.n_epochs} epochs of forward+backward, "
-          f"evaluation); dense f32 matmul on this CPU: {peak:.1f} GFLOP/s per device ({1024}² · {1024}²); at a "
-          f"minibatch step's shapes ({config.minibatch_size} samples through {towers}, the row's runs per device "
-          f"vmapped, a scan of {config.n_epochs * config.n_minibatches} steps, linear towers): "
-          + ", ".join(f"{g:.1f} GFLOP/s for {n} run(s)" for n, g in shaped.items()), flush=True)
+          f"evaluation); dense f32 matmul on this CPU: {peak:.1f} GFLOP/s (one {1024}² · {1024}² product, which XLA "
+          f"spreads over every core, so it is the machine's, whatever the row's devices); at a "
+          f"minibatch step's shapes ({config.minibatch_size} samples through {towers}, the row's runs vmapped on "
+          f"its devices, a scan of {probe_steps} steps, linear towers): "
+          + ", ".join(f"{g:.1f} GFLOP/s for {n} run(s) on {d} device(s)" for (n, d), g in shaped.items()),
+          flush=True)
     table = print_table(rows, [
         ("runs", "runs", "d"), ("processes", "processes", "d"), ("devices", "devices", "d"), ("steps_per_run", "steps/run", ",d"),
         ("compile_s", "compile (s)", ".1f"), ("run_s", "run (s)", ".1f"), ("steps_per_s", "env steps/s", ",.0f"),
         ("temp_mib", "XLA temp (MiB)", ".1f"), ("peak_rss_mib", "peak RSS (MiB)", ".0f"),
         ("solved", f"runs ≥ {threshold:g}", "d"), ("gflops", "GFLOP/s", ".2f"), ("of_matmul", "of matmul", ".1%"),
-        ("shaped_gflops", "matmul at its shapes", ".1f"), ("of_shaped", "of that", ".1%")])
+        ("shaped_gflops", "matmul at its shapes (GFLOP/s)", ".1f"), ("of_shaped", "of that", ".1%")])
     if process != 0:  # one process writes
         return
     payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "hp": hp, "rows": rows, "table": table,
-               "flops_per_env_step": flops, "matmul_gflops_per_device": peak,
+               "flops_per_env_step": flops, "matmul_gflops": peak, "matmul_at_shapes_gflops": {f"{n} runs, {d} devices": g for (n, d), g in shaped.items()},
                "machine": machine_info(), "argv": vars(args)}
     if args.profile:
         with watchdog(args.timeout, "bench_ppo profile"):

@@ -51,7 +51,9 @@ def compile_and_time(fn, *args, repeats: int = 3) -> tuple[float, float]:
 
 
 def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
-    """Measured dense f32 ``n × n`` matmul throughput of one device (GFLOP/s, best of ``repeats``)."""
+    """Measured dense f32 ``n × n`` matmul throughput (GFLOP/s, best of ``repeats``) on the first device: XLA
+    spreads one such product over every core (1.95 cores busy on the 2-core machine), so this is the machine's
+    throughput, not one core's."""
     import jax
     import jax.numpy as jnp
 
@@ -60,10 +62,13 @@ def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
     return 2 * n**3 / best / 1e9
 
 
-def mlp_matmul_gflops(towers: list[tuple[int, ...]], batch: int, runs: int, steps: int = 160,
-                      repeats: int = 3) -> float:
-    """Dense f32 matmul throughput at a PPO minibatch step's own shapes, on one device (GFLOP/s, best of
+def mlp_matmul_gflops(towers: list[tuple[int, ...]], batch: int, runs: int, steps: int = 160, repeats: int = 3,
+                      batched=None, place=None) -> float:
+    """Dense f32 matmul throughput at a PPO minibatch step's own shapes (GFLOP/s of the whole program, best of
     ``repeats``): the ceiling for dense-layer FLOPs that small matmuls in a sequential loop allow here.
+    ``batched(fn)``: how the per-run program is batched and jitted (default ``jit(vmap(fn))`` on one device;
+    the benchmarks pass :func:`experiments.runner.per_device` to spread the runs over the host devices as the
+    trainer does) and ``place(tree)``: where its inputs go (default: the first device).
 
     ``towers``: the layer widths of each tower, e.g. ``[(7, 64, 64, 1), (7, 64, 64, 1)]``. The program is a
     ``scan`` of ``steps`` SGD steps on ``runs`` vmapped **linear** towers (no activation, loss = the sum of the
@@ -93,10 +98,11 @@ def mlp_matmul_gflops(towers: list[tuple[int, ...]], batch: int, runs: int, step
         gp, gx = jax.grad(loss, argnums=(0, 1))(params, x)
         return (jax.tree.map(lambda p, g: p - 1e-6 * g, params, gp), x - 1e-6 * gx), None
 
-    prog = jax.jit(jax.vmap(lambda p, x: jax.lax.scan(step, (p, x), None, length=steps)[0]))
-    keys = jax.random.split(jax.random.key(0), runs)
-    params = jax.device_put(jax.vmap(weights)(keys), jax.devices()[0])
-    x = jax.device_put(jnp.ones((runs, batch, towers[0][0]), jnp.float32), jax.devices()[0])
+    batched = batched or (lambda fn: jax.jit(jax.vmap(fn)))
+    place = place or (lambda tree: jax.device_put(tree, jax.devices()[0]))
+    prog = batched(lambda p, x: jax.lax.scan(step, (p, x), None, length=steps)[0])
+    params = jax.vmap(weights)(jax.random.split(jax.random.key(0), runs))
+    params, x = place((params, jnp.ones((runs, batch, towers[0][0]), jnp.float32)))
     _, best = compile_and_time(prog, params, x, repeats=repeats)
     forward = 2 * batch * sum(a * b for w in towers for a, b in zip(w[:-1], w[1:]))
     return 3 * forward * steps * runs / best / 1e9
