@@ -48,7 +48,7 @@ import optax
 from flax import struct
 
 from eieo_jax import distributions, losses
-from eieo_jax.batching import cond_any
+from eieo_jax.batching import batched_like, cond_any
 from eieo_jax.curriculum import (END_NONE, Curriculum, StageProgress, StageRule, advance, insert_midpoint)
 from eieo_jax.networks import Network, NetworkConfig, make_network
 from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode
@@ -330,7 +330,7 @@ class Trainer:
             inserted=jnp.zeros((), jnp.int32),
             rollbacks=jnp.zeros((), jnp.int32),
         )
-        return state, eval_key
+        return batched_like(state, key), eval_key
 
     def updates(self, state: TrainState, run: Run, n: int) -> tuple[TrainState, UpdateRecord]:
         """``n`` (static, a multiple of ``eval_every``) PPO updates; one record per evaluation, ``[n // E]``."""
@@ -366,7 +366,8 @@ class Trainer:
                                  lambda s: (s, eval_key, terms), state)
             return carry, record
 
-        (state, _, _), history = jax.lax.scan(step, (state, eval_key, _no_losses()), jnp.arange(cfg.n_evals + 1))
+        (state, _, _), history = jax.lax.scan(step, (state, eval_key, batched_like(_no_losses(), key)),
+                                               jnp.arange(cfg.n_evals + 1))
         return TrainOutput(history=history, final=state)
 
     def update(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
@@ -484,7 +485,8 @@ class Trainer:
             return jax.lax.scan(minibatch_step, carry, (shuffled, jax.random.split(mb_key, cfg.n_minibatches)))
 
         (params, opt_state, bad), terms = jax.lax.scan(
-            epoch, (params, opt_state, jnp.zeros((), bool)), jax.random.split(key, cfg.n_epochs))
+            epoch, (params, opt_state, batched_like(jnp.zeros((), bool), key)),
+            jax.random.split(key, cfg.n_epochs))
         return params, opt_state, jax.tree.map(jnp.mean, terms), bad
 
     def deterministic_policy(self, params):

@@ -4,8 +4,9 @@ eager and jitted sampling can differ in the last bit.)"""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from eieo_jax.batching import cond_any
+from eieo_jax.batching import batched_like, cond_any
 
 
 def rare(key, x, y):
@@ -65,3 +66,19 @@ def test_a_batched_predicate_keeps_the_branch():
     branches = lambda f: jax.jit(jax.vmap(f, in_axes=LANES)).lower(pred, KEYS, X, Y).as_text().count("stablehlo.case")  # noqa: E731
     assert branches(plain) == 0  # lax.cond under vmap is a select: both branches always run
     assert branches(ours) >= 1
+
+
+def test_batched_like_is_the_identity_and_batches_every_leaf_under_vmap():
+    tree = {"zeros": jnp.zeros(3), "count": jnp.asarray(7, jnp.int32), "flag": jnp.asarray(False)}
+    key = jax.random.key(0)
+    same = batched_like(tree, key)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)) and a.dtype == b.dtype, same, tree))
+    keys = jax.random.split(key, 4)
+    # inside vmap the leaves come out batched: a scan carry started from them needs no second fixpoint pass, and
+    # out_axes=None (an unbatched output) is refused for them
+    out = jax.vmap(lambda k: batched_like(tree, k))(keys)
+    assert out["zeros"].shape == (4, 3) and out["count"].shape == (4,) and out["flag"].dtype == jnp.bool_
+    assert np.all(np.asarray(out["count"]) == 7)
+    with pytest.raises(ValueError):
+        jax.vmap(lambda k: batched_like(tree, k)["count"], out_axes=None)(keys)
+    jax.vmap(lambda k: tree["count"], out_axes=None)(keys)  # the same leaf without it stays unbatched

@@ -34,8 +34,9 @@ def cache(tmp_path_factory):
 
 #: the default suite's end-to-end sweep: every method whose network is the source's 64×64 MLP (one source phase);
 #: the deeper and dropout networks need their own sources (two more phases and programs, ~1.5 min of compiles on
-#: 2 cores), so the sweep runs them only in the slow test below; their trainer-level smoke tests are in test_ppo
-FAST_METHODS = [m for m in ALL_METHODS if m not in ("deeper", "dropout")]
+#: 2 cores), so the sweep runs them only in the slow test below; their trainer-level smoke tests are in test_ppo.
+#: PNN's program (~20 s of compile) runs end to end in the resume test below, through a crash and a resume
+FAST_METHODS = [m for m in ALL_METHODS if m not in ("deeper", "dropout", "pnn")]
 
 
 def _check_quick_sweep(tmp_path, cache, methods, sizes):
