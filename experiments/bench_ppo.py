@@ -143,7 +143,6 @@ def main(argv=None):
     for r in rows:
         r["gflops"] = flops * r["steps_per_s"] / 1e9
         r["of_matmul"] = r["gflops"] / peak  # the probe's one matmul already spreads over every core
-        r["shaped_gflops"] = shaped[r["runs"], r["devices"]]
         r["of_shaped"] = r["gflops"] / r["shaped_gflops"]
     print(f"model FLOPs per training env step: {flops:,.0f} (rollout, {config.n_epochs} epochs of forward+backward, "
           f"evaluation); dense f32 matmul on this CPU: {peak:.1f} GFLOP/s (one {1024}² · {1024}² product, which XLA "
@@ -161,7 +160,8 @@ def main(argv=None):
     if process != 0:  # one process writes
         return
     payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "hp": hp, "rows": rows, "table": table,
-               "flops_per_env_step": flops, "matmul_gflops": peak, "matmul_at_shapes_gflops": {f"{n} runs, {d} devices": g for (n, d), g in shaped.items()},
+               "flops_per_env_step": flops, "matmul_gflops": peak,
+               "matmul_at_shapes_gflops": {f"{n} runs, {d} devices": g for (n, d), g in shaped.items()},
                "machine": machine_info(), "argv": vars(args)}
     if args.profile:
         with watchdog(args.timeout, "bench_ppo profile"):
