@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eieo_jax.networks import trainable
+from eieo_jax.networks import OBS_NORM, trainable
 
 # ---- advantages -------------------------------------------------------------------------------------------
 
@@ -111,6 +111,20 @@ def l2sp_penalty(params: Any, anchor: Any, alpha: jax.Array, beta: jax.Array) ->
     dist = sum(jnp.mean((p - a) ** 2) for p, a in zip(jax.tree.leaves(params), jax.tree.leaves(anchor)))
     decay = sum(jnp.mean(p**2) for p in jax.tree.leaves(params))
     return alpha * dist + beta * decay
+
+
+def l2sp_grad(params: Any, anchor: Any, alpha: jax.Array, beta: jax.Array) -> Any:
+    """The gradient of :func:`l2sp_penalty` in closed form: ``(2/n_v)·(α·(θ_v − θ⁰_v) + β·θ_v)`` for each
+    parameter tensor ``v`` of ``n_v`` entries, zeros for the observation statistics; the structure of ``params``.
+
+    The trainer adds it to the PPO loss's gradient instead of differentiating the penalty: the per-tensor sums of
+    squares of the forward value then stay out of every minibatch step (two reductions per tensor, about a tenth
+    of a 1-run step on CPU)."""
+    grads = jax.tree.map(lambda p, a: (2.0 / p.size) * (alpha * (p - a) + beta * p), trainable(params),
+                         trainable(anchor))
+    if isinstance(params, dict) and OBS_NORM in params:
+        grads = {**grads, OBS_NORM: jax.tree.map(jnp.zeros_like, params[OBS_NORM])}
+    return grads
 
 
 def smallest_singular_values_sq(features: jax.Array, k: int = 1) -> jax.Array:

@@ -452,23 +452,30 @@ class Trainer:
         policy, value, approx_kl, clip_frac = losses.ppo_terms(
             dist.log_prob(out.pi, out.log_std, batch.action), out.value, batch, hp.clip_eps, hp.vf_clip)
         entropy = jnp.mean(dist.entropy(out.pi, out.log_std))
-        l2sp = losses.l2sp_penalty(params, run.anchor_params, hp.l2sp_alpha, hp.l2sp_beta)
         bss = (losses.bss_penalty(out.features, hp.bss_eta, self.config.bss_k)
                if self.config.with_bss else jnp.zeros((), jnp.float32))
-        total = policy - hp.ent_coef * entropy + hp.vf_coef * value + l2sp + bss
-        return total, losses.LossTerms(total=total, policy=policy, value=value, entropy=entropy, l2sp=l2sp,
-                                       bss=bss, approx_kl=approx_kl, clip_frac=clip_frac)
+        # L²-SP is not differentiated here: _optimise adds its closed-form gradient (losses.l2sp_grad)
+        total = policy - hp.ent_coef * entropy + hp.vf_coef * value + bss
+        return total, losses.LossTerms(total=total, policy=policy, value=value, entropy=entropy,
+                                       l2sp=jnp.zeros((), jnp.float32), bss=bss, approx_kl=approx_kl,
+                                       clip_frac=clip_frac)
 
     def _optimise(self, params, opt_state, batch: losses.PPOBatch, run: Run, key):
-        """``n_epochs`` × ``n_minibatches`` Adam steps. Returns (params, opt_state, mean terms, non-finite?)."""
-        cfg = self.config
-        optimizer = self._optimizer(run.hp)
+        """``n_epochs`` × ``n_minibatches`` Adam steps. Returns (params, opt_state, mean terms, non-finite?).
+
+        Each step's gradient is the PPO loss's plus L²-SP's in closed form (:func:`losses.l2sp_grad`, at the
+        step's own parameters). The reported ``l2sp`` term (and its share of ``total``) is the penalty at the
+        parameters the update started from, evaluated once, not the mean over the minibatches' parameters."""
+        cfg, hp = self.config, run.hp
+        optimizer = self._optimizer(hp)
         grad_fn = jax.grad(self._loss, has_aux=True)
 
         def minibatch_step(carry, xs):
             params, opt_state, bad = carry
             mb, mb_key = xs
             grads, terms = grad_fn(params, mb, run, mb_key)
+            grads = jax.tree.map(jnp.add, grads,
+                                 losses.l2sp_grad(params, run.anchor_params, hp.l2sp_alpha, hp.l2sp_beta))
             updates, opt_state = optimizer.update(grads, opt_state, params)
             # A non-finite loss or gradient marks the update bad. Nothing is undone here: the caller keeps the
             # pre-update params and optimiser state of a bad update and marks the run failed, so the later
@@ -484,10 +491,12 @@ class Trainer:
                 lambda x: x[perm].reshape((cfg.n_minibatches, cfg.minibatch_size) + x.shape[1:]), batch)
             return jax.lax.scan(minibatch_step, carry, (shuffled, jax.random.split(mb_key, cfg.n_minibatches)))
 
+        l2sp = losses.l2sp_penalty(params, run.anchor_params, hp.l2sp_alpha, hp.l2sp_beta)
         (params, opt_state, bad), terms = jax.lax.scan(
             epoch, (params, opt_state, batched_like(jnp.zeros((), bool), key)),
             jax.random.split(key, cfg.n_epochs))
-        return params, opt_state, jax.tree.map(jnp.mean, terms), bad
+        terms = jax.tree.map(jnp.mean, terms)
+        return params, opt_state, terms.replace(l2sp=l2sp, total=terms.total + l2sp), bad
 
     def deterministic_policy(self, params):
         """``policy(obs, key) -> mode``: the reference's deterministic ``predict`` (evaluation mode): the clipped

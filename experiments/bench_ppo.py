@@ -13,7 +13,7 @@ and 1), with one deterministic evaluation every 16 updates (the peers evaluate o
 For each number of vmapped runs: compile time (apart), wall time of the whole budget, env steps/s of training
 (PPO updates and the per-update evaluation included; evaluation steps not counted as throughput), and peak
 memory (XLA's temp allocation for the program and the process's peak RSS). The run axis is sharded over
-``--devices`` forced CPU host devices (default: one per core). ``--bss`` compiles the BSS term in (the mixed
+``--devices`` forced CPU host devices (default: one per core); one run is ``train`` unvmapped, on one device. ``--bss`` compiles the BSS term in (the mixed
 program of Fine-tune/L²-SP/BSS/entropy); ``--profile`` times rollout, optimisation and evaluation of one update
 apart. Prints a Markdown table and writes JSON. Each case runs under a watchdog (``--timeout``)."""
 
@@ -104,6 +104,9 @@ def main(argv=None):
     # per device (experiments.runner.per_device, as the sweep) when the runs divide over the devices
     sharded = per_device(lambda k, r: summarise(trainer.train(k, r)))
     replicated = jax.jit(lambda k, r: summarise(jax.vmap(trainer.train)(k, r)))
+    # one run: ``train`` unvmapped, as a notebook would call it (and rejax's script at one seed)
+    single = jax.jit(lambda k, r: jax.tree.map(lambda x: x[None], summarise(
+        trainer.train(k[0], jax.tree.map(lambda x: x[0], r)))))
     # the ceiling beside each row, measured right after it (this machine's speed drifts): the same FLOPs as small
     # matmuls at a minibatch step's shapes, the row's runs vmapped on its devices, in a scan
     widths = (env.obs_size, *config.network.hidden)
@@ -119,7 +122,7 @@ def main(argv=None):
     rows = []
     for n_runs in args.runs:
         (keys, runs), used = batch(n_runs)
-        train = sharded if used == n_dev else replicated
+        train = single if n_runs == 1 else (sharded if used == n_dev else replicated)
         with watchdog(args.timeout, f"bench_ppo runs={n_runs}"):
             with Timer() as tc:
                 compiled = train.lower(keys, runs).compile()

@@ -82,3 +82,16 @@ def test_bss_gradient_finite_for_repeated_singular_values():
     f = _with_singular_values(np.ones(32), 32, 64, jax.random.key(2))
     g = jax.grad(lambda x: losses.bss_penalty((x,), 1e-3))(f)
     assert bool(jnp.all(jnp.isfinite(g)))
+
+
+def test_l2sp_grad_is_the_penalty_gradient_and_skips_the_statistics():
+    keys = jax.random.split(jax.random.key(3), 4)
+    params = {"pi": {"w": jax.random.normal(keys[0], (7, 5)), "b": jax.random.normal(keys[1], (5,))},
+              "obs_norm": {"mean": jnp.ones(7), "var": jnp.full(7, 2.0), "count": jnp.asarray(3.0)}}
+    anchor = jax.tree.map(lambda x: x + jax.random.normal(keys[2], x.shape), params)
+    want = jax.grad(losses.l2sp_penalty)(params, anchor, 0.3, 0.02)
+    got = losses.l2sp_grad(params, anchor, 0.3, 0.02)
+    assert jax.tree.structure(got) == jax.tree.structure(params)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-7)
+    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree.leaves(got["obs_norm"]))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import eieo_jax as ej
+from eieo_jax import losses, networks
 import envs
 from eieo_jax.curriculum import Curriculum, StageRule
 
@@ -351,3 +352,36 @@ def test_default_rule_trains_the_relaxed_stage_to_a_gated_plateau(mixed):
     wrong = envs.LEFT if cls != envs.LEFT else envs.RIGHT
     stuck = train(keys, runs.replace(rule=default, target_class=jnp.full((n, 1), wrong, jnp.int32)))
     assert not np.asarray(stuck.history.stage[ours]).any()
+
+
+def test_l2sp_gradient_reaches_the_update():
+    """A dominating L²-SP pull towards an anchor one unit above every parameter moves every parameter up (Adam's
+    first steps are ``lr·sign``); without it the PPO gradient alone does not. The reported term is the penalty at
+    the update's starting parameters."""
+    trainer = ej.make_train(ENV, SMOKE)
+    key = jax.random.key(5)
+    params = trainer.network.init(key, ENV.obs_size)
+    run = ej.make_run(trainer, key, "l2sp", _target(), target_threshold=-1e9, source_params=params)
+    anchor = jax.tree.map(lambda x: x + 1.0, params)
+    n = SMOKE.batch_size
+    ks = jax.random.split(key, 4)
+    batch = losses.PPOBatch(
+        obs=jax.random.normal(ks[0], (n, ENV.obs_size)), action=jax.random.normal(ks[1], (n, 1)),
+        log_prob=jnp.zeros(n), value=jnp.zeros(n), advantage=jax.random.normal(ks[2], (n,)),
+        ret=jax.random.normal(ks[3], (n,)))
+
+    @jax.jit
+    def optimise(alpha):
+        r = run.replace(anchor_params=anchor, hp=run.hp.replace(l2sp_alpha=alpha, l2sp_beta=jnp.zeros(())))
+        new, _, terms, bad = trainer._optimise(params, trainer._optimizer(r.hp).init(params), batch, r, key)
+        return new, terms, bad
+
+    def moved_up(new):
+        return all(bool(jnp.all(b > a)) for a, b in zip(jax.tree.leaves(networks.trainable(params)),
+                                                      jax.tree.leaves(networks.trainable(new))))
+
+    pulled, terms, bad = optimise(jnp.asarray(1e6, jnp.float32))
+    free, _, _ = optimise(jnp.asarray(0.0, jnp.float32))
+    assert not bool(bad)
+    assert moved_up(pulled) and not moved_up(free)
+    assert float(terms.l2sp) == pytest.approx(float(losses.l2sp_penalty(params, anchor, 1e6, 0.0)), rel=1e-6)
