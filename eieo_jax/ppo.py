@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from eieo_jax import distributions, losses
+from eieo_jax import distributions, losses, shuffle
 from eieo_jax.batching import batched_like, cond_any
 from eieo_jax.curriculum import (END_NONE, Curriculum, StageProgress, StageRule, advance, insert_midpoint)
 from eieo_jax.networks import Network, NetworkConfig, make_network
@@ -486,7 +486,7 @@ class Trainer:
 
         def epoch(carry, epoch_key):
             perm_key, mb_key = jax.random.split(epoch_key)
-            perm = jax.random.permutation(perm_key, cfg.batch_size)
+            perm = shuffle.permutation(perm_key, cfg.batch_size)  # = jax.random.permutation, faster on CPU
             shuffled = jax.tree.map(
                 lambda x: x[perm].reshape((cfg.n_minibatches, cfg.minibatch_size) + x.shape[1:]), batch)
             return jax.lax.scan(minibatch_step, carry, (shuffled, jax.random.split(mb_key, cfg.n_minibatches)))
