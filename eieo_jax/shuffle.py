@@ -57,8 +57,9 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
     if n > MAX_PACKED:
         return jax.random.permutation(key, n)
     rounds = int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))  # JAX's static rule
-    x = jnp.arange(n)
+    x = None  # jnp.arange(n): the first round's result is its order itself
     for _ in range(rounds):
         key, subkey = jax.random.split(key)
-        x = x[stable_argsort(jax.random.bits(subkey, (n,), jnp.uint32))]
-    return x
+        order = stable_argsort(jax.random.bits(subkey, (n,), jnp.uint32))
+        x = order if x is None else x[order]
+    return jnp.arange(n) if x is None else x
