@@ -13,9 +13,9 @@ and 1), with one deterministic evaluation every 16 updates (the peers evaluate o
 For each number of vmapped runs: compile time (apart), wall time of the whole budget, env steps/s of training
 (PPO updates and the per-update evaluation included; evaluation steps not counted as throughput), and peak
 memory (XLA's temp allocation for the program and the process's peak RSS). The run axis is sharded over
-``--devices`` forced CPU host devices (default: one per core); one run is ``train`` unvmapped, on one device. ``--bss`` compiles the BSS term in (the mixed
-program of Fine-tune/L²-SP/BSS/entropy); ``--profile`` times rollout, optimisation and evaluation of one update
-apart. Prints a Markdown table and writes JSON. Each case runs under a watchdog (``--timeout``)."""
+``--devices`` forced CPU host devices (default: one per core); one run is ``train`` unvmapped, on one device.
+``--bss`` compiles the BSS term in (the mixed program of Fine-tune/L²-SP/BSS/entropy); ``--profile`` times
+rollout, optimisation and evaluation of one update apart. Prints a Markdown table and writes JSON. Each case runs under a watchdog (``--timeout``)."""
 
 from __future__ import annotations
 
@@ -95,6 +95,8 @@ def main(argv=None):
     def batch(n_runs):
         keys = jax.random.split(jax.random.key(0), n_runs)
         runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, threshold, base_hp=hp) for k in keys])
+        if n_runs == 1 and n_processes == 1:  # one device, not a copy of the run on each
+            return jax.device_put((keys, runs), jax.devices()[0]), 1
         spec = P("runs") if n_runs % n_dev == 0 else P()
         return put((keys, runs), NamedSharding(mesh, spec)), (n_dev if spec == P("runs") else 1)
 
