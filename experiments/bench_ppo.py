@@ -15,7 +15,8 @@ For each number of vmapped runs: compile time (apart), wall time of the whole bu
 memory (XLA's temp allocation for the program and the process's peak RSS). The run axis is sharded over
 ``--devices`` forced CPU host devices (default: one per core); one run is ``train`` unvmapped, on one device.
 ``--bss`` compiles the BSS term in (the mixed program of Fine-tune/L²-SP/BSS/entropy); ``--profile`` times
-rollout, optimisation and evaluation of one update apart. Prints a Markdown table and writes JSON. Each case runs under a watchdog (``--timeout``)."""
+rollout, optimisation and evaluation of one update apart. Prints a Markdown table and writes JSON. Each case runs
+under a watchdog (``--timeout``)."""
 
 from __future__ import annotations
 
