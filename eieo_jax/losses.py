@@ -12,6 +12,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.scipy.linalg import eigh_tridiagonal, lu_factor, lu_solve
 
 from eieo_jax.networks import OBS_NORM, trainable
 
@@ -131,14 +132,45 @@ def smallest_singular_values_sq(features: jax.Array, k: int = 1) -> jax.Array:
     """The squares of the ``k`` smallest of the ``min(N, H)`` singular values of ``features: f[N, H]``
     (``f[k]``, ascending).
 
-    Computed as the smallest eigenvalues ``uᵀ G u`` of the smaller Gram matrix (``F Fᵀ`` or ``Fᵀ F``) with the
-    eigenvectors ``u`` held constant: by the envelope theorem that has exactly the gradient of ``σ²``, stays
-    finite for repeated singular values, and ``eigh`` of a Gram matrix is about 2× cheaper on CPU than an SVD."""
+    Both paths compute ``σ² = uᵀ G u = ‖M u‖²`` for the smaller Gram matrix ``G = Mᵀ M`` (``M = Fᵀ`` or ``F``)
+    with the eigenvector ``u`` held constant: by the envelope theorem that has exactly the gradient of ``σ²``
+    and stays finite for repeated singular values. They differ in how ``u`` is found:
+
+    * ``k = 1`` (BSS as the paper and the reference use it): ``λ_min`` of ``G / tr G`` by Householder
+      tridiagonalisation and bisection (:func:`jax.scipy.linalg.eigh_tridiagonal`), then three steps of inverse
+      iteration with ``G − (λ_min − ε)·I`` (one LU), from a fixed start vector. With the shift that close to
+      ``λ_min`` each step shrinks the other eigen-components by ``ε / gap``, so ``σ²`` agrees with a float64 SVD
+      as closely as a full float32 ``eigh`` does (and better for rank-deficient features); on CPU it is about
+      2.5× cheaper than ``eigh`` for a 32×32 or 64×64 Gram matrix (``eigh`` was most of a BSS step). Should
+      the solve not be finite (an exactly singular shifted matrix), ``u`` is the start vector: ``σ²`` is then
+      over-estimated, never non-finite.
+    * ``k > 1``: a full ``eigh`` of ``G``."""
     wide = features.shape[0] <= features.shape[1]  # static
     mat = features.T if wide else features  # σ² are the eigenvalues of matᵀ mat
-    _, vecs = jnp.linalg.eigh(mat.T @ mat)  # ascending eigenvalues
-    u = jax.lax.stop_gradient(vecs[:, :k])
+    if k == 1:
+        u = _smallest_eigenvector(jax.lax.stop_gradient(mat.T @ mat))[:, None]
+    else:
+        _, vecs = jnp.linalg.eigh(mat.T @ mat)  # ascending eigenvalues
+        u = jax.lax.stop_gradient(vecs[:, :k])
     return jnp.sum((mat @ u) ** 2, axis=0)
+
+
+def _smallest_eigenvector(gram: jax.Array, steps: int = 3) -> jax.Array:
+    """A unit eigenvector ``f[n]`` of the smallest eigenvalue of the symmetric PSD ``gram: f[n, n]`` (no
+    gradient), by shifted inverse iteration (see :func:`smallest_singular_values_sq`)."""
+    n = gram.shape[-1]
+    eps = jnp.finfo(gram.dtype).eps
+    g = gram / (jnp.trace(gram) + jnp.finfo(gram.dtype).tiny)  # eigenvalues in [0, 1]
+    _, diag, off, _ = jax.lax.linalg.tridiagonal(g)
+    lam = eigh_tridiagonal(diag, off, eigvals_only=True, select="i", select_range=(0, 0))[0]
+    lu = lu_factor(g - (lam - eps) * jnp.eye(n, dtype=g.dtype))
+    start = jnp.cos(2.0 * jnp.arange(n, dtype=g.dtype) + 0.5)
+    start = start / jnp.linalg.norm(start)
+    x = start
+    for _ in range(steps):  # static: a few solves against one factorisation
+        x = lu_solve(lu, x)
+        x = x / jnp.linalg.norm(x)
+    return jnp.where(jnp.all(jnp.isfinite(x)), x, start)
 
 
 def bss_penalty(features: tuple[jax.Array, ...], eta: jax.Array, k: int = 1) -> jax.Array:

@@ -78,6 +78,27 @@ def test_bss_known_singular_values(n, h):
     np.testing.assert_allclose(g, g_svd, atol=1e-4)
 
 
+def test_bss_smallest_singular_value_against_float64_svd():
+    """The k = 1 path (tridiagonal bisection + inverse iteration) on feature-like matrices: well conditioned,
+    tall, and rank-deficient (duplicate rows, as states repeated in a minibatch), all vmapped at once."""
+    rng = np.random.default_rng(0)
+    cases = {"wide": np.tanh(rng.normal(size=(64, 32, 64))), "tall": np.tanh(rng.normal(size=(16, 128, 64)))}
+    dup = np.tanh(rng.normal(size=(64, 32, 64)))
+    dup[:, 16:] = dup[:, :16]
+    cases["duplicate rows"] = dup
+    for name, m in cases.items():
+        s = np.linalg.svd(m, compute_uv=False)
+        got = np.asarray(jax.jit(jax.vmap(lambda f: losses.smallest_singular_values_sq(f, 1)))(
+            jnp.asarray(m, jnp.float32)))[:, 0]
+        # absolute error at the float32 Gram matrix's rounding (~ε·λ_max), like a float32 eigh
+        np.testing.assert_array_less(np.abs(got - s[:, -1] ** 2), 1e-6 * s[:, 0] ** 2, err_msg=name)
+        if name != "duplicate rows":
+            np.testing.assert_allclose(got, s[:, -1] ** 2, rtol=2e-5, err_msg=name)
+    zero = jnp.zeros((32, 64))
+    assert float(losses.smallest_singular_values_sq(zero, 1)[0]) == 0.0
+    assert bool(jnp.all(jnp.isfinite(jax.grad(lambda x: losses.bss_penalty((x,), 1e-3))(zero))))
+
+
 def test_bss_gradient_finite_for_repeated_singular_values():
     f = _with_singular_values(np.ones(32), 32, 64, jax.random.key(2))
     g = jax.grad(lambda x: losses.bss_penalty((x,), 1e-3))(f)
