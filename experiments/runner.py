@@ -156,10 +156,13 @@ def run_group(
     record_trajectories: bool = True,
     crash_after_chunks: dict | None = None,
     pad_to: int | None = None,
+    ckpt_every_s: float = 0.0,
 ) -> GroupResult:
     """Train every run of ``group``; see the module docstring. ``ckpt_dir``: where chunk checkpoints go
-    (``None``: no checkpoints). ``pad_to``: pad the run axis to at least this many runs (so batches of one
-    group share a compiled program). Returns the final states and per-run records.
+    (``None``: no checkpoints); ``ckpt_every_s``: write one after a chunk only when at least this many seconds
+    have passed since the last (0: after every chunk; a crash then loses at most that much training, and an
+    orbax save costs ~0.2 s + 4 ms per MB here). ``pad_to``: pad the run axis to at least this many runs (so
+    batches of one group share a compiled program). Returns the final states and per-run records.
 
     ``crash_after_chunks``: test hook, ``{"left": n}`` raises :class:`Interrupted` after ``n`` more chunks
     (counted across calls sharing the dict), right after a checkpoint was written."""
@@ -199,13 +202,14 @@ def run_group(
 
     log(f"[{group.name}] {n_runs} runs (padded to {padded} over {n_dev} device(s)), {cfg.n_updates} updates of "
         f"{cfg.batch_size} steps, chunks of {chunk * every}, evaluation every {every}")
-    t_start = time.perf_counter()
+    t_start = last_save = time.perf_counter()
     for c in range(done_chunks, n_chunks):
         state, recs = updates(state, runs)
         history.append(jax.tree.map(np.asarray, fetch(recs)))
         done = (c + 1) * chunk * every
-        if ckpt is not None and c + 1 < n_chunks:
+        if ckpt is not None and c + 1 < n_chunks and time.perf_counter() - last_save >= ckpt_every_s:
             ckpt.save(c + 1, (state, _stack_history(history, n_chunks * chunk + 1)))
+            last_save = time.perf_counter()
         if crash_after_chunks and crash_after_chunks.get("left") is not None:
             crash_after_chunks["left"] -= 1
             if crash_after_chunks["left"] < 0:
@@ -327,6 +331,7 @@ def run_pool(
     on_record: Callable[[dict], None] | None = None,
     skip: Collection[str] = (),
     shrink: str = "auto",
+    ckpt_every_s: float = 0.0,
 ) -> GroupResult:
     """Train every run of ``group`` (except the run ids in ``skip``: already recorded) in a pool of ``slots``
     vmapped slots (default: all runs to train, padded to the device count) with **early stop**: between chunks a
@@ -350,7 +355,12 @@ def run_pool(
 
     Resuming a killed sweep: pass the *whole* program as ``group`` and its recorded run ids as ``skip``. The
     checkpoint is named by the whole program's digest and remembers its slot count, so the pool picks up its
-    in-progress runs where they were; records come back only for the runs not skipped."""
+    in-progress runs where they were; records come back only for the runs not skipped.
+
+    ``ckpt_every_s``: checkpoint after a chunk only when at least this many seconds have passed since the last
+    save (0: after every chunk). A pool resumed from an older checkpoint would hand over again the records of
+    runs that left after it, so with a positive interval pass the recorded run ids as ``skip`` on resume (the
+    sweep does: its records are in its store)."""
     if multi_process():
         raise ValueError("run pools (--stop-at-success) need one process: their slots are refilled on one host; "
                          "drop --stop-at-success or --distributed")
@@ -428,6 +438,7 @@ def run_pool(
         f"of {cfg.batch_size} steps per run at most, chunks of {chunk * every}, evaluation every {every}")
 
     t_start, chunks_run, records = time.perf_counter(), (ckpt.latest_step() or 0) if resumed else 0, {}
+    last_save = t_start
     chunks_here, chunk_s, compile_s = 0, [], None
     _, runs_dev = on_device(slot_keys, slot_runs)
     program = {}  # slot count -> compiled chunk program
@@ -497,8 +508,10 @@ def run_pool(
                 if ckpt is not None:
                     sizes[str(chunks_run)] = size
                     size_file.write_text(json.dumps({"slots_from_step": sizes}))
-        if ckpt is not None and np.any(book["slot_run"] >= 0):
+        if (ckpt is not None and np.any(book["slot_run"] >= 0)
+                and time.perf_counter() - last_save >= ckpt_every_s):
             ckpt.save(chunks_run, (state, book))
+            last_save = time.perf_counter()
         if crash_after_chunks and crash_after_chunks.get("left") is not None:
             crash_after_chunks["left"] -= 1
             if crash_after_chunks["left"] < 0:

@@ -119,6 +119,10 @@ def parse_args(argv):
     ap.add_argument("--reuse", nargs="+", default=[],
                     help="result directories whose records of identical runs (same run id: table, column, method, "
                          "seed, budget, config, source, stage settings) are copied instead of rerun")
+    ap.add_argument("--checkpoint-every", type=float, default=30.0, metavar="SECONDS",
+                    help="write a group's or pool's checkpoint after a chunk only when this many seconds have passed "
+                         "since the last (30; 0: after every chunk): a crash loses at most that much training, and "
+                         "each orbax save costs ~0.2-0.5 s")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--crash-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -319,6 +323,7 @@ class Settings:
     stop_at_success: bool
     quick: bool
     plots: bool
+    ckpt_every: float = 0.0
 
 
 def resolve(args, tdef) -> Settings:
@@ -346,7 +351,9 @@ def resolve(args, tdef) -> Settings:
                  f"{'-quick' if quick else ''}"),
         cache=Path(args.cache_dir), protocol=args.protocol, return_only=args.return_only, rule=rule,
         stage_cap=args.stage_cap, max_batch=args.max_batch, stop_at_success=args.stop_at_success, quick=quick,
-        plots=not args.no_plots)
+        plots=not args.no_plots,
+        # the crash hook (tests) counts chunks after a checkpoint: keep one per chunk there
+        ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every)
 
 
 @dataclasses.dataclass
@@ -468,7 +475,8 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
             continue
         trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
         result = run_group(Group(f"phase1-{_arch_tag(net)}", trainer, specs), ckpt_dir=s.out / "checkpoints",
-                           chunk_updates=s.chunk, log=log, crash_after_chunks=crash, record_trajectories=False)
+                           chunk_updates=s.chunk, log=log, crash_after_chunks=crash, record_trajectories=False,
+                           ckpt_every_s=s.ckpt_every)
         by_digest = {}
         for i, spec in enumerate(specs):
             if spec.meta["kind"] == "source":
@@ -663,7 +671,7 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
             if any(sp.run_id not in finished for sp in specs):
                 run_pool(Group(gname, trainer, specs), slots=s.max_batch, ckpt_dir=s.out / "checkpoints",
                          chunk_updates=s.chunk, log=log, crash_after_chunks=crash,
-                         on_record=lambda r: store.append([r]), skip=finished)
+                         on_record=lambda r: store.append([r]), skip=finished, ckpt_every_s=s.ckpt_every)
             continue
         # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
         # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
@@ -673,7 +681,7 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
                 continue
             name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
             records = run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
-                                log=log, crash_after_chunks=crash, pad_to=size).records
+                                log=log, crash_after_chunks=crash, pad_to=size, ckpt_every_s=s.ckpt_every).records
             store.append([r for r in records if r["run_id"] not in finished])
     if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
         records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)

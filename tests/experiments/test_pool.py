@@ -95,6 +95,24 @@ def test_the_sweeps_resume_skips_recorded_runs_and_picks_up_the_rest(group, plai
         run_pool(group, slots=2, shrink="never", log=lambda s: None, skip={s.run_id for s in group.specs})
 
 
+def test_a_checkpoint_interval_skips_saves_and_a_resume_with_skip_loses_nothing(group, plain, tmp_path):
+    """``ckpt_every_s``: no save until the interval has passed (here: never), so a killed pool restarts from
+    scratch; with the recorded runs skipped (as the sweep does) every run is still recorded exactly once."""
+    seen = []
+    with pytest.raises(Interrupted):
+        run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None,
+                 record_trajectories=False, crash_after_chunks={"left": 2}, on_record=seen.append, ckpt_every_s=1e9)
+    assert seen and not [p for p in tmp_path.iterdir() if p.is_dir()]  # records out, no checkpoint written
+    logs = []
+    run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=logs.append,
+             record_trajectories=False, on_record=seen.append, skip={r["run_id"] for r in seen}, ckpt_every_s=1e9)
+    assert not any("resumed pool" in line for line in logs)
+    assert sorted(r["run_id"] for r in seen) == [s.run_id for s in group.specs]
+    by_id = {r["run_id"]: r for r in plain.records}
+    for r in seen:
+        assert r["solved_at"] == by_id[r["run_id"]]["solved_at"]
+
+
 def test_a_pool_shrinks_when_half_its_slots_are_free_and_resumes_at_the_smaller_size(tmp_path):
     """Three of five slots leave after the first chunk: two busy of five, so the pool moves them into two slots
     (five slots: the plain runner's batch, so no extra compile). Results equal the plain runner's; a pool killed
