@@ -529,12 +529,14 @@ class Trainer:
 
     def _evaluate_and_advance(self, state: TrainState, run: Run, key, terms, may_advance: bool):
         """Evaluate on the target (and the current stage), record, then apply the stage rule."""
-        target_key, stage_key, reset_key = jax.random.split(key, 3)
-        target = self.evaluate(state.params, run.target, target_key)
-        if self.config.n_stages > 1:
-            stage_eval = self.evaluate(state.params, state.curriculum.row(state.stage), stage_key)
+        keys = jax.random.split(key, 3)  # target, stage, reset
+        reset_key = keys[2]
+        if self.config.n_stages > 1:  # both tasks in one vmapped episode: one scan of the policy, not two
+            tasks = jax.tree.map(lambda a, b: jnp.stack([a, b]), run.target, state.curriculum.row(state.stage))
+            both = jax.vmap(self.evaluate, in_axes=(None, 0, 0))(state.params, tasks, keys[:2])
+            target, stage_eval = (jax.tree.map(lambda x, i=i: x[i], both) for i in (0, 1))
         else:
-            stage_eval = target
+            target = stage_eval = self.evaluate(state.params, run.target, keys[0])
         state = self._track_target(state, run, target)
         state, decision = self._stage_rule(state, run, stage_eval, target.ret, reset_key, may_advance)
         record = UpdateRecord(
