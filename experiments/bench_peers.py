@@ -69,17 +69,19 @@ def _cases(args, peers: Path, work: Path, env: dict) -> list[tuple[dict, callabl
         if args.rejax_python:
             cases.append(({"impl": "rejax 0.1.3", "seeds": seeds, "devices": 1},
                           lambda peer=peer: peer(args.rejax_python, "rejax_ppo.py")))
-        for label, root in ours:
+        for (label, root), every in ((o, e) for o in ours for e in args.ours_eval_every):
             for devices in ([1, 2] if seeds > 1 else [1]):
-                def mine(root=root, seeds=seeds, devices=devices):
-                    out = work / f"ours-{seeds}-{devices}.json"
+                def mine(root=root, seeds=seeds, devices=devices, every=every):
+                    out = work / f"ours-{seeds}-{devices}-{every}.json"
                     _run([sys.executable, "-m", "experiments.bench_ppo", "--config", "peers", "--runs", str(seeds),
-                          "--devices", str(devices), "--steps", str(args.steps), "--out", str(out)], args.timeout,
+                          "--devices", str(devices), "--steps", str(args.steps), "--out", str(out)]
+                         + ([] if every == "16" else ["--eval-every", every]), args.timeout,
                          cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
                     row = json.loads(out.read_text())["rows"][0]
                     return {"sps": row["steps_per_s"], "compile_s": row["compile_s"]}
 
-                cases.append(({"impl": label, "seeds": seeds, "devices": devices}, mine))
+                tag = "" if every == "16" else f" (eval every {every})"
+                cases.append(({"impl": label + tag, "seeds": seeds, "devices": devices}, mine))
     return cases
 
 
@@ -91,6 +93,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=262_144, help="env steps per seed (the peers' README: 262,144)")
     ap.add_argument("--repeats", type=int, default=1, help="rounds of every case (median reported)")
     ap.add_argument("--baseline", default=None, metavar="DIR", help="another eieo-jax checkout to run beside")
+    ap.add_argument("--ours-eval-every", nargs="+", default=["16"], metavar="N|end",
+                    help="our evaluation period(s), one case each (bench_ppo --eval-every; 16 = the peers config's, "
+                         "'end' = once after the last update, as rejax's script evaluates)")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per case")
     ap.add_argument("--out", default="bench_results/bench_peers.json")
     args = ap.parse_args(argv)

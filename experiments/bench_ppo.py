@@ -46,6 +46,9 @@ def main(argv=None):
     ap.add_argument("--bss", action="store_true", help="compile the BSS term into the program")
     ap.add_argument("--stages", type=int, default=1,
                     help="curriculum table rows K (K > 1 adds the per-update stage evaluation, as the sweep's mlp group)")
+    ap.add_argument("--eval-every", default=None, metavar="N|end",
+                    help="updates between evaluations (default: the config's; 'end': one evaluation after the last "
+                         "update, as the peers' scripts evaluate)")
     ap.add_argument("--profile", action="store_true", help="also time rollout / optimise / eval of one update")
     ap.add_argument("--profile-runs", type=int, default=32)
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per case before aborting")
@@ -89,6 +92,10 @@ def main(argv=None):
         target = env.make_params(barrier_size=1.0, homotopy="left")
         if args.config == "peers":
             options, hp = PEERS_OPTIONS, PEERS_HP
+    if args.eval_every is not None:
+        batch_size = options.get("n_envs", 1) * options.get("n_steps", 128)
+        every = args.steps // batch_size if args.eval_every == "end" else int(args.eval_every)
+        options = {**options, "eval_every": every}
     config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages, **options)
     trainer = ej.make_train(env, config)
     mesh = run_mesh()

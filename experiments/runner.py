@@ -239,6 +239,22 @@ def _programs(trainer: Trainer, chunk: int):
     return per_device(trainer.init), per_device(lambda s, r: trainer.updates(s, r, chunk))
 
 
+def _with_fallback(compiled_fn: Callable, jitted: Callable) -> Callable:
+    """``compiled_fn``, or ``jitted`` for arguments the compiled program refuses (other shardings or layouts);
+    ``call.fell_back`` counts those calls."""
+
+    def call(*args):
+        try:
+            return compiled_fn(*args)
+        except (TypeError, ValueError):
+            call.fell_back += 1
+            return jitted(*args)
+
+    call.fell_back = 0
+
+    return call
+
+
 @functools.lru_cache(maxsize=32)
 def _trajectory_program(trainer: Trainer):
     def traj(params, env_params):
@@ -320,6 +336,42 @@ def _finite(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
+@dataclasses.dataclass(frozen=True)
+class PoolPrograms:
+    """A pool's chunk programs compiled ahead for one slot count (:func:`compile_pool_programs`)."""
+
+    size: int
+    init: Any  # jax.stages.Compiled: (keys, runs) -> (state, first record)
+    updates: Any  # jax.stages.Compiled: (state, runs) -> (state, records)
+    seconds: float
+
+
+def pool_size(group: Group, slots: int | None, skip: Collection[str] = ()) -> int:
+    """The slot count :func:`run_pool` starts a fresh pool of ``group`` with."""
+    n_todo = sum(spec.run_id not in set(skip) for spec in group.specs)
+    n_dev = jax.device_count()
+    return -(-min(max(1, slots or n_todo), max(1, n_todo)) // n_dev) * n_dev
+
+
+def compile_pool_programs(group: Group, size: int, chunk_updates: int = 100) -> PoolPrograms:
+    """Lower and compile ``group``'s pool programs (``init`` and one chunk of ``updates``) for ``size`` slots from
+    abstract shapes, without running anything: the sweep does this for the next program in a background thread
+    while the current one trains, since an XLA compile keeps one core busy and the other idle."""
+    trainer, cfg = group.trainer, group.trainer.config
+    every = cfg.eval_every
+    chunk = _chunk_size(cfg.n_evals, max(1, chunk_updates // every))
+    init, updates = _programs(trainer, chunk * every)
+    sharding = NamedSharding(run_mesh(), P("runs"))
+    batched = lambda x: jax.ShapeDtypeStruct((size,) + tuple(np.shape(x)), x.dtype, sharding=sharding)  # noqa: E731
+    keys, runs = batched(group.specs[0].key), jax.tree.map(batched, group.specs[0].run)
+    with Timer() as t:
+        init_c = init.lower(keys, runs).compile()
+        state, _ = jax.eval_shape(init, keys, runs)
+        state = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), state)
+        updates_c = updates.lower(state, runs).compile()
+    return PoolPrograms(size, init_c, updates_c, t.seconds)
+
+
 def run_pool(
     group: Group,
     slots: int | None = None,
@@ -332,6 +384,7 @@ def run_pool(
     skip: Collection[str] = (),
     shrink: str = "auto",
     ckpt_every_s: float = 0.0,
+    compiled: PoolPrograms | None = None,
 ) -> GroupResult:
     """Train every run of ``group`` (except the run ids in ``skip``: already recorded) in a pool of ``slots``
     vmapped slots (default: all runs to train, padded to the device count) with **early stop**: between chunks a
@@ -360,7 +413,10 @@ def run_pool(
     ``ckpt_every_s``: checkpoint after a chunk only when at least this many seconds have passed since the last
     save (0: after every chunk). A pool resumed from an older checkpoint would hand over again the records of
     runs that left after it, so with a positive interval pass the recorded run ids as ``skip`` on resume (the
-    sweep does: its records are in its store)."""
+    sweep does: its records are in its store).
+
+    ``compiled``: programs from :func:`compile_pool_programs`, used when their slot count is the pool's (else,
+    or should they refuse the arguments, the pool compiles its own)."""
     if multi_process():
         raise ValueError("run pools (--stop-at-success) need one process: their slots are refilled on one host; "
                          "drop --stop-at-success or --distributed")
@@ -399,6 +455,11 @@ def run_pool(
     n_chunks = cfg.n_evals // chunk
     length = n_chunks * chunk + 1
     init, updates = _programs(trainer, chunk * every)
+    program = {}  # slot count -> compiled chunk program
+    if compiled is not None and compiled.size == size:
+        program[size] = compiled.updates
+        init = _with_fallback(compiled.init, init)
+        log(f"[{group.name}] programs for {size} slots compiled ahead ({compiled.seconds:.0f}s, in the background)")
 
     # slot batch: keys and runs on the host (raw: key data), refilled in place
     slot_keys = to_raw(_pad(all_keys[np.asarray(first_runs)], size))
@@ -439,16 +500,21 @@ def run_pool(
 
     t_start, chunks_run, records = time.perf_counter(), (ckpt.latest_step() or 0) if resumed else 0, {}
     last_save = t_start
-    chunks_here, chunk_s, compile_s = 0, [], None
+    chunks_here, chunk_s, compile_s = 0, [], (compiled.seconds if size in program else None)
     _, runs_dev = on_device(slot_keys, slot_runs)
-    program = {}  # slot count -> compiled chunk program
     while np.any(book["slot_run"] >= 0):
         if size not in program:
             with Timer() as tc:
                 program[size] = updates.lower(state, runs_dev).compile()
             compile_s = tc.seconds
         with Timer() as tk:
-            state, recs = program[size](state, runs_dev)
+            try:
+                state, recs = program[size](state, runs_dev)
+            except (TypeError, ValueError) as e:  # a program compiled ahead for other shardings or layouts
+                log(f"[{group.name}] the program compiled ahead refused its arguments ({type(e).__name__}); "
+                    f"compiling in place")
+                program[size] = updates.lower(state, runs_dev).compile()
+                state, recs = program[size](state, runs_dev)
             recs = jax.tree.map(np.asarray, recs)
         chunk_s.append(tk.seconds)
         chunks_run += 1
@@ -522,6 +588,8 @@ def run_pool(
         log(f"[{group.name}] pool chunk {chunks_run}  done {done}/{n_runs}  active {int(np.sum(book['slot_run'] >= 0))}"
             f"  queued {queued}  elapsed {time.perf_counter() - t0:.0f}s  "
             f"ETA ≤ {left / max(1, size) / rate:.0f}s")
+    if getattr(init, "fell_back", 0):
+        log(f"[{group.name}] the init program compiled ahead refused its arguments {init.fell_back} time(s)")
     final = jax.tree.map(jnp.asarray, from_raw(book["finals"], state))
     # runs that left before a resume were recorded (and handed to ``on_record``) by the earlier process
     out = [records.get(i) or _pool_record(group, i, book, 0.0, state, all_runs, False) for i in queue]

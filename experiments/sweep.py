@@ -665,13 +665,16 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
     if skipped:
         log(f"resuming: {skipped} of {len(plan.wanted)} runs already recorded in {store.path}")
     n_dev = jax.device_count()
+    if s.stop_at_success:  # one pool per program: each record is stored as its run leaves
+        # the whole program with its recorded runs skipped, so a killed pool resumes its in-progress runs
+        pools = [Group(gname, trainer, specs) for gname, (trainer, specs) in plan.groups.items()
+                 if any(sp.run_id not in finished for sp in specs)]
+        for group, compiled in _compiled_ahead(pools, s, finished, log):
+            run_pool(group, slots=s.max_batch, ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk, log=log,
+                     crash_after_chunks=crash, on_record=lambda r: store.append([r]), skip=finished,
+                     ckpt_every_s=s.ckpt_every, compiled=compiled)
     for gname, (trainer, specs) in plan.groups.items():
-        if s.stop_at_success:  # one pool per program: each record is stored as its run leaves
-            # the whole program with its recorded runs skipped, so a killed pool resumes its in-progress runs
-            if any(sp.run_id not in finished for sp in specs):
-                run_pool(Group(gname, trainer, specs), slots=s.max_batch, ckpt_dir=s.out / "checkpoints",
-                         chunk_updates=s.chunk, log=log, crash_after_chunks=crash,
-                         on_record=lambda r: store.append([r]), skip=finished, ckpt_every_s=s.ckpt_every)
+        if s.stop_at_success:
             continue
         # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
         # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
@@ -686,6 +689,31 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
     if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
         records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
         store.append([r for r in records if r["run_id"] not in finished])
+
+
+def _compiled_ahead(pools: list, s: Settings, finished, log):
+    """Yield ``(group, PoolPrograms or None)`` for each pool in turn, compiling the *next* pool's programs in a
+    background thread while the current one trains (an XLA compile keeps one of the cores busy; a pool's compute
+    both). A failed background compile is logged and the pool compiles its own."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from experiments.runner import compile_pool_programs, pool_size
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile-ahead") as ex:
+        def submit(k):
+            return ex.submit(compile_pool_programs, pools[k], pool_size(pools[k], s.max_batch, finished), s.chunk)
+
+        ahead = {1: submit(1)} if len(pools) > 1 else {}  # beside the first pool's own compile
+        for k, group in enumerate(pools):
+            compiled = None
+            if k in ahead:
+                try:
+                    compiled = ahead.pop(k).result()
+                except Exception as e:  # noqa: BLE001  the pool compiles its own
+                    log(f"[{group.name}] compiling ahead failed ({type(e).__name__}: {e}); compiling in place")
+            if k + 1 < len(pools) and k + 1 not in ahead:
+                ahead[k + 1] = submit(k + 1)
+            yield group, compiled
 
 
 def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict) -> dict:

@@ -7,7 +7,7 @@ import pytest
 
 import eieo_jax as ej
 import envs
-from experiments.runner import Group, Interrupted, RunSpec, run_group, run_pool
+from experiments.runner import Group, Interrupted, RunSpec, compile_pool_programs, pool_size, run_group, run_pool
 
 ENV = envs.Navigation1()
 CFG = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=32 * 8, with_bss=False)
@@ -111,6 +111,30 @@ def test_a_checkpoint_interval_skips_saves_and_a_resume_with_skip_loses_nothing(
     by_id = {r["run_id"]: r for r in plain.records}
     for r in seen:
         assert r["solved_at"] == by_id[r["run_id"]]["solved_at"]
+
+
+def test_programs_compiled_ahead_are_used_and_give_the_same_records(group, plain):
+    """What the sweep compiles in a background thread for its next pool: the pool takes those programs (no compile
+    of its own, no fallback) and its records equal the plain runner's."""
+    size = pool_size(group, 2)
+    compiled = compile_pool_programs(group, size, chunk_updates=2)
+    assert compiled.size == size == 2
+    logs = []
+    pooled = run_pool(group, slots=2, shrink="never", chunk_updates=2, log=logs.append, record_trajectories=False,
+                      compiled=compiled)
+    assert any("compiled ahead" in line for line in logs)
+    assert not any("refused" in line for line in logs)
+    by_id = {r["run_id"]: r for r in plain.records}
+    for r in pooled.records:
+        n = len(r["history"]["steps"])
+        assert r["solved_at"] == by_id[r["run_id"]]["solved_at"]
+        np.testing.assert_allclose(r["history"]["target_return"], by_id[r["run_id"]]["history"]["target_return"][:n],
+                                   rtol=1e-5)
+    # programs for another slot count are not used
+    logs = []
+    run_pool(group, slots=4, shrink="never", chunk_updates=2, log=logs.append, record_trajectories=False,
+             compiled=compiled)
+    assert not any("compiled ahead" in line for line in logs)
 
 
 def test_a_pool_shrinks_when_half_its_slots_are_free_and_resumes_at_the_smaller_size(tmp_path):
