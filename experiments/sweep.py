@@ -123,6 +123,11 @@ def parse_args(argv):
                     help="write a group's or pool's checkpoint after a chunk only when this many seconds have passed "
                          "since the last (30; 0: after every chunk): a crash loses at most that much training, and "
                          "each orbax save costs ~0.2-0.5 s")
+    ap.add_argument("--compile-ahead", choices=["auto", "on", "off"], default="auto",
+                    help="with --stop-at-success, compile the next pool's programs in a background thread while the "
+                         "current pool trains. auto: on unless the backend is a CPU of at most 4 cores (an XLA compile "
+                         "here keeps ~1.5 of 2 cores busy, so overlapping it with training was no faster: Table 2 "
+                         "639 s without, 670 s with)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--crash-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -324,6 +329,17 @@ class Settings:
     quick: bool
     plots: bool
     ckpt_every: float = 0.0
+    compile_ahead: bool = False
+
+
+def _compile_ahead(option: str) -> bool:
+    if option != "auto":
+        return option == "on"
+    import os
+
+    import jax
+
+    return jax.default_backend() != "cpu" or (os.cpu_count() or 1) > 4
 
 
 def resolve(args, tdef) -> Settings:
@@ -353,7 +369,8 @@ def resolve(args, tdef) -> Settings:
         stage_cap=args.stage_cap, max_batch=args.max_batch, stop_at_success=args.stop_at_success, quick=quick,
         plots=not args.no_plots,
         # the crash hook (tests) counts chunks after a checkpoint: keep one per chunk there
-        ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every)
+        ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every,
+        compile_ahead=_compile_ahead(args.compile_ahead))
 
 
 @dataclasses.dataclass
@@ -692,13 +709,17 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
 
 
 def _compiled_ahead(pools: list, s: Settings, finished, log):
-    """Yield ``(group, PoolPrograms or None)`` for each pool in turn, compiling the *next* pool's programs in a
-    background thread while the current one trains (an XLA compile keeps one of the cores busy; a pool's compute
-    both). A failed background compile is logged and the pool compiles its own."""
+    """Yield ``(group, PoolPrograms or None)`` for each pool in turn; with ``s.compile_ahead``, compiling the
+    *next* pool's programs in a background thread while the current one trains (worth it where the compute leaves
+    host cores idle: an accelerator, or many cores; not on this 2-core CPU, where a compile already keeps ~1.5
+    cores busy). A failed background compile is logged and the pool compiles its own."""
     from concurrent.futures import ThreadPoolExecutor
 
     from experiments.runner import compile_pool_programs, pool_size
 
+    if not s.compile_ahead:
+        yield from ((group, None) for group in pools)
+        return
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile-ahead") as ex:
         def submit(k):
             return ex.submit(compile_pool_programs, pools[k], pool_size(pools[k], s.max_batch, finished), s.chunk)
