@@ -355,8 +355,8 @@ def pool_size(group: Group, slots: int | None, skip: Collection[str] = ()) -> in
 
 def compile_pool_programs(group: Group, size: int, chunk_updates: int = 100) -> PoolPrograms:
     """Lower and compile ``group``'s pool programs (``init`` and one chunk of ``updates``) for ``size`` slots from
-    abstract shapes, without running anything: the sweep does this for the next program in a background thread
-    while the current one trains, since an XLA compile keeps one core busy and the other idle."""
+    abstract shapes, without running anything (``sweep --compile-ahead`` does this for the next program in a
+    background thread while the current one trains)."""
     trainer, cfg = group.trainer, group.trainer.config
     every = cfg.eval_every
     chunk = _chunk_size(cfg.n_evals, max(1, chunk_updates // every))
@@ -439,7 +439,7 @@ def run_pool(
         latest = ckpt.latest_step()
         size = int(sizes[max((k for k in sizes if int(k) <= latest), key=int)])
     else:
-        size = -(-min(max(1, slots or n_todo), n_todo) // n_dev) * n_dev
+        size = pool_size(group, slots, skip)
         sizes = {"0": size}
         if ckpt is not None:  # written before the first checkpoint, so a checkpoint never lacks it
             size_file.parent.mkdir(parents=True, exist_ok=True)

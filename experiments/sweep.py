@@ -690,19 +690,18 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
             run_pool(group, slots=s.max_batch, ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk, log=log,
                      crash_after_chunks=crash, on_record=lambda r: store.append([r]), skip=finished,
                      ckpt_every_s=s.ckpt_every, compiled=compiled)
-    for gname, (trainer, specs) in plan.groups.items():
-        if s.stop_at_success:
-            continue
-        # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
-        # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
-        batches, size = split_batches(specs, s.max_batch, n_dev)
-        for i, batch in enumerate(batches):
-            if all(sp.run_id in finished for sp in batch):
-                continue
-            name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
-            records = run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
-                                log=log, crash_after_chunks=crash, pad_to=size, ckpt_every_s=s.ckpt_every).records
-            store.append([r for r in records if r["run_id"] not in finished])
+    else:
+        for gname, (trainer, specs) in plan.groups.items():
+            # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
+            # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
+            batches, size = split_batches(specs, s.max_batch, n_dev)
+            for i, batch in enumerate(batches):
+                if all(sp.run_id in finished for sp in batch):
+                    continue
+                name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
+                records = run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
+                                    log=log, crash_after_chunks=crash, pad_to=size, ckpt_every_s=s.ckpt_every).records
+                store.append([r for r in records if r["run_id"] not in finished])
     if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
         records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
         store.append([r for r in records if r["run_id"] not in finished])
