@@ -21,6 +21,7 @@ under a watchdog (``--timeout``)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import resource
 
 from experiments.hostdevices import use_host_devices
@@ -92,11 +93,10 @@ def main(argv=None):
         target = env.make_params(barrier_size=1.0, homotopy="left")
         if args.config == "peers":
             options, hp = PEERS_OPTIONS, PEERS_HP
-    if args.eval_every is not None:
-        batch_size = options.get("n_envs", 1) * options.get("n_steps", 128)
-        every = args.steps // batch_size if args.eval_every == "end" else int(args.eval_every)
-        options = {**options, "eval_every": every}
     config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages, **options)
+    if args.eval_every is not None:
+        every = config.n_updates if args.eval_every == "end" else int(args.eval_every)
+        config = dataclasses.replace(config, eval_every=every)
     trainer = ej.make_train(env, config)
     mesh = run_mesh()
 
