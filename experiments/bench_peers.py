@@ -12,7 +12,9 @@ an older commit), labelled with its commit, for a before/after in the same run. 
 a timeout; ``--repeats`` rounds run every case once per round, in the same order, so slow phases of a noisy
 machine hit every implementation alike; the table gives the median over rounds (and the range). The peers read a
 copied folder, never the shared one in place (it is read-only). Prints a Markdown table (training env steps/s,
-compile excluded; compile seconds; the ratio to each peer) and writes JSON."""
+compile excluded; compile seconds; the ratio to each peer), then, for each throughput target of issue 12
+(:data:`TARGETS`), the GFLOP/s our loop would need beside what a loop of only its minibatch step's matmuls reaches
+in the same round (:func:`ceiling_rows`), and writes JSON."""
 
 from __future__ import annotations
 
@@ -77,12 +79,42 @@ def _cases(args, peers: Path, work: Path, env: dict) -> list[tuple[dict, callabl
                           "--devices", str(devices), "--steps", str(args.steps), "--out", str(out)]
                          + ([] if every == "16" else ["--eval-every", every]), args.timeout,
                          cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
-                    row = json.loads(out.read_text())["rows"][0]
-                    return {"sps": row["steps_per_s"], "compile_s": row["compile_s"]}
+                    got = json.loads(out.read_text())
+                    row = got["rows"][0]
+                    return {"sps": row["steps_per_s"], "compile_s": row["compile_s"],
+                            "flops_per_env_step": got["flops_per_env_step"], "shaped_gflops": row["shaped_gflops"]}
 
                 tag = "" if every == "16" else f" (eval every {every})"
                 cases.append(({"impl": label + tag, "seeds": seeds, "devices": devices}, mine))
     return cases
+
+
+#: the issue's throughput targets: (peer, factor, seeds (None: any count but 1), devices of our row)
+TARGETS = [("rejax 0.1.3", 1.0, 1, 1), ("rejax 0.1.3", 1.5, None, 2), ("PureJaxRL-style single file", 2.0, None, 2)]
+
+
+def ceiling_rows(rows: list[dict]) -> list[dict]:
+    """For each target ("≥ f × a peer's env steps/s"), the GFLOP/s our loop must then run at (our model FLOPs per
+    env step × f × the peer's median), beside what ours runs at and what a scan of only the minibatch step's dense
+    matmuls reaches for the same runs on the same devices. A target above that matmul-only loop cannot be met by
+    a loop that also does everything else a PPO step does (Adam, the clip, tanh, the loss, the env)."""
+    out = []
+    for peer_name, factor, seeds, devices in TARGETS:
+        for peer in (r for r in rows if r["impl"] == peer_name and (r["seeds"] == seeds or
+                                                                    (seeds is None and r["seeds"] > 1))):
+            ours = [r for r in rows if r["impl"].startswith(OURS) and r["seeds"] == peer["seeds"]
+                    and r["devices"] == devices and "(eval every" not in r["impl"]]
+            if not ours:
+                continue
+            samples = ours[0]["samples"]
+            flops = samples[0]["flops_per_env_step"]
+            shaped = statistics.median(s["shaped_gflops"] for s in samples)
+            needed = factor * peer["sps"]
+            out.append({"target": f"≥ {factor:g}× {peer_name}", "seeds": peer["seeds"], "devices": devices,
+                        "needed_sps": needed, "needed_gflops": needed * flops / 1e9,
+                        "ours_gflops": ours[0]["sps"] * flops / 1e9, "shaped_gflops": shaped,
+                        "needed_of_shaped": needed * flops / 1e9 / shaped})
+    return out
 
 
 def main(argv=None):
@@ -130,8 +162,19 @@ def main(argv=None):
                                ("sps_max", "max", ",.0f"), ("compile_s", "compile (s)", ".1f"),
                                ("vs_purejax", "× PureJaxRL-style", ".2f"), ("vs_rejax", "× rejax", ".2f"),
                                ("compile_vs_rejax", "compile × rejax", ".2f")])
-    write_json(args.out, {"benchmark": "peers", "rows": rows, "table": table, "machine": machine_info(),
-                          "argv": vars(args)})
+    ceiling = ceiling_rows(rows)
+    if ceiling:
+        print("\nWhat each target asks of our loop, against a loop of nothing but its minibatch step's matmuls at "
+              "the same shapes, runs and devices (bench_ppo's probe, measured right after the row; medians):")
+        ceiling_table = print_table(ceiling, [
+            ("target", "target", "s"), ("seeds", "seeds", "d"), ("devices", "devices", "d"),
+            ("needed_sps", "env steps/s needed", ",.0f"), ("needed_gflops", "GFLOP/s needed", ".1f"),
+            ("ours_gflops", "ours (GFLOP/s)", ".1f"), ("shaped_gflops", "matmul-only loop (GFLOP/s)", ".1f"),
+            ("needed_of_shaped", "needed / matmul-only", ".0%")])
+    else:
+        ceiling_table = None
+    write_json(args.out, {"benchmark": "peers", "rows": rows, "table": table, "ceiling": ceiling,
+                          "ceiling_table": ceiling_table, "machine": machine_info(), "argv": vars(args)})
     shutil.rmtree(work, ignore_errors=True)
 
 
