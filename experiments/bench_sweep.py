@@ -5,8 +5,9 @@
 Each case runs ``python -m experiments.sweep <table> --seeds N`` in a fresh process with a fresh cache and
 output directory (so sources and calibration are trained, not loaded), under a timeout. The sweep's log is
 streamed to ``<workdir>/<table>-s<N>/stderr.log`` with each line stamped by its second since the start, and split
-into phases (:func:`phases`): the preparation (sources, calibration, thresholds) up to the first program's line,
-then each program (``[group]`` lines) from the end of the phase before to its last line, compile included.
+into phases (:func:`phases`): the preparation (start-up and planning) up to the first program, then each program
+(its ``[group]`` lines; the sources' training is one, ``phase1-…``) from the end of the phase before to its last
+line, compile included.
 Prints a Markdown table (wall time, the preparation, the programs' sum) and writes JSON (those and each
 program's seconds). Extra arguments after ``--`` are passed to the sweep (e.g. ``-- --sizes 1 7``)."""
 
@@ -14,8 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import re
+import shutil
 import subprocess
 import sys
 import threading
@@ -27,9 +28,9 @@ _GROUP = re.compile(r"^\[([^\]]+)\] ")
 
 def phases(lines: list[tuple[float, str]]) -> dict:
     """``lines``: (seconds since start, log line). Returns ``{"prep_s", "programs": {name: s}, "programs_s"}``.
-    A program's first ``[group]`` line comes after its compile, so each program is timed from the line before
-    its first (the end of whatever ran before it) to its own last line; the preparation is everything before the
-    first program."""
+    Each program is timed from the line before its first ``[group]`` line (the end of whatever ran before it) to
+    its own last line, so its compile counts whether its first line is logged before or after it; the
+    preparation is everything before the first program."""
     spans, prev = {}, 0.0
     for t, line in lines:
         m = _GROUP.match(line)
