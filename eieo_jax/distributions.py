@@ -1,11 +1,34 @@
-"""Policy distributions, chosen statically from the env's action space (in the spirit of Brax's
+"""Policy distributions, chosen statically from the env's action space and a policy name (in the spirit of Brax's
 ``parametric_action_distribution``). The network's policy head emits ``P = param_size`` numbers per state
-(``pi: f[..., P]``) plus a state-independent ``log_std: f[A]`` for the Gaussian; the loss only ever sees
+(``pi: f[..., P]``) plus a state-independent ``log_std: f[A]`` for the Gaussians; the loss only ever sees
 log-probabilities and entropies, so it does not know which distribution it trains.
 
-* :class:`Gaussian` — diagonal, state-independent log-std (SB's PPO2 policy, SPEC §1.1). ``sample`` draws the
-  unclipped action PPO stores; :meth:`Gaussian.to_env` clips it to the box on the way out; ``mode`` is the
-  clipped mean (the reference's deterministic ``predict``).
+Every distribution has the same five functions: ``sample`` (what PPO stores), ``log_prob`` of a stored action,
+``entropy``, ``mode`` (the deterministic action, in the env's units) and ``to_env`` (a stored action to the env's
+units), plus ``saturation`` (how far past the edge of the box the policy's centre sits, for source checks).
+
+Policies for a ``Box`` (``BOX_POLICIES``; :func:`for_space`'s ``policy``):
+
+* ``"gaussian"`` — :class:`Gaussian`, the reference (SB's PPO2, SPEC §1.1): a diagonal Gaussian in the env's
+  units with an unbounded mean, the sample stored unclipped and clipped on the way to the env, the likelihood
+  blind to the clip. Nothing keeps the mean inside the box: a source trained this way drifts far past the bound
+  (measured: Fetch μ_y = 5.9 against a bound of 1; Navigation 1 |μ| = 5.7 against 0.04) and then has no gradient
+  toward the inside, so it cannot be fine-tuned into another class (DESIGN §3). ``--protocol reference`` uses it.
+* ``"tanh"`` — :class:`TanhGaussian` (Brax's ``NormalTanhDistribution``): ``u ~ N(μ, σ)`` in a latent space,
+  action ``c + h·tanh(u)`` (``c``, ``h`` the box's centre and half-width). PPO stores ``u``; the log-det-Jacobian
+  ``Σ log(h(1 − tanh² u))`` is in ``log_prob`` (it cancels in the PPO ratio, which is why storing ``u`` is exact)
+  and, at the mode, in the entropy, so the entropy bonus pulls ``μ`` back from deep saturation.
+* ``"bounded"`` — :class:`BoundedGaussian`: the mean ``tanh(head)`` inside the normalised box ``[−1, 1]``, the
+  sample ``z ~ N(tanh(head), σ)`` stored unclipped and ``c + h·clip(z, −1, 1)`` sent to the env. The mean
+  cannot leave the box, so at least half of the samples of a pinned dimension still fall inside it.
+* ``"capg"`` — :class:`ClippedGaussian`, the clipped-action policy gradient (Fujita & Maeda, 2018): an unbounded
+  mean in normalised units, the *clipped* action stored, and its likelihood the Gaussian's tail mass at a bound
+  (``log Φ``) and the density inside.
+
+The three bounded ones work in the box's normalised units, so ``log_std = 0`` explores half the box on every env
+(the reference's σ = 1 is 25× Navigation 1's steering bound of 0.04). The default (``DEFAULT_BOX_POLICY``) was
+picked by the comparison in the README ("Steerable policies"): see there for its numbers.
+
 * :class:`Categorical` — logits over ``n`` actions; ``mode`` is the argmax (SPEC §1.1, Lunar Lander).
 """
 
@@ -16,20 +39,52 @@ import math
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.special import log_ndtr
 
 from envs.spaces import Box, Discrete
 
 LOG_2PI = math.log(2 * math.pi)
+#: a dimension counts as pinned when its deterministic action is within this fraction of the half-width of a bound
+PIN_MARGIN = 0.02
+
+
+def _normal_log_prob(x: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Elementwise ``log N(x; mean, exp(log_std))``."""
+    z = (x - mean) * jnp.exp(-log_std)
+    return -0.5 * z**2 - log_std - 0.5 * LOG_2PI
+
+
+def _normal_entropy(pi: jax.Array, log_std: jax.Array) -> jax.Array:
+    """``Σ (log σ + ½ ln 2πe)``, broadcast to ``f[...]``."""
+    return jnp.broadcast_to(jnp.sum(log_std + 0.5 * (LOG_2PI + 1.0)), pi.shape[:-1])
+
+
+def _log1m_tanh2(u: jax.Array) -> jax.Array:
+    """``log(1 − tanh² u)`` without cancellation (Brax's form): ``2 (log 2 − u − softplus(−2u))``."""
+    return 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+
+
+@dataclasses.dataclass(frozen=True)
+class Saturation:
+    """How a policy sits against its box, per action dimension (``f[..., A]``).
+
+    pinned: the deterministic action is within ``PIN_MARGIN`` of the half-width of a bound. excess: how many σ
+    the distribution's centre lies past the edge of the box in its own latent space (≤ 0: inside)."""
+
+    pinned: jax.Array
+    excess: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
 class Gaussian:
-    """Diagonal Gaussian over ``f[size]`` with mean ``pi`` and a state-independent ``log_std: f[size]``."""
+    """The reference: diagonal Gaussian over ``f[size]`` in the env's units, mean ``pi`` unbounded, a
+    state-independent ``log_std: f[size]``; samples stored unclipped, clipped by :meth:`to_env`."""
 
     size: int
     low: float
     high: float
     uses_log_std = True
+    name = "gaussian"
 
     @property
     def param_size(self) -> int:
@@ -41,12 +96,10 @@ class Gaussian:
 
     def log_prob(self, pi: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
         """``f[...]``."""
-        z = (action - pi) * jnp.exp(-log_std)
-        return jnp.sum(-0.5 * z**2 - log_std - 0.5 * LOG_2PI, axis=-1)
+        return jnp.sum(_normal_log_prob(action, pi, log_std), axis=-1)
 
     def entropy(self, pi: jax.Array, log_std: jax.Array) -> jax.Array:
-        """``Σ (log σ + ½ ln 2πe)``, broadcast to ``f[...]``."""
-        return jnp.broadcast_to(jnp.sum(log_std + 0.5 * (LOG_2PI + 1.0)), pi.shape[:-1])
+        return _normal_entropy(pi, log_std)
 
     def mode(self, pi: jax.Array) -> jax.Array:
         """The clipped mean, ``f[..., A]``."""
@@ -55,6 +108,134 @@ class Gaussian:
     def to_env(self, action: jax.Array) -> jax.Array:
         return jnp.clip(action, self.low, self.high)
 
+    def saturation(self, pi: jax.Array, log_std: jax.Array) -> Saturation:
+        centre, half = (self.high + self.low) / 2, (self.high - self.low) / 2
+        past = jnp.abs(pi - centre) - half
+        return Saturation(pinned=past > -PIN_MARGIN * half, excess=past * jnp.exp(-log_std))
+
+
+@dataclasses.dataclass(frozen=True)
+class _BoxNormalised:
+    """Shared by the bounded policies: the box ``[low, high]`` mapped to ``[−1, 1]``."""
+
+    size: int
+    low: float
+    high: float
+    uses_log_std = True
+
+    def __post_init__(self):
+        if not (math.isfinite(self.low) and math.isfinite(self.high)):
+            raise ValueError(f"{type(self).__name__} needs a finite box, got [{self.low}, {self.high}]; use the "
+                             f"unbounded 'gaussian' policy for an unbounded action space")
+
+    @property
+    def param_size(self) -> int:
+        return self.size
+
+    @property
+    def _centre(self) -> float:
+        return (self.high + self.low) / 2
+
+    @property
+    def _half(self) -> float:
+        return (self.high - self.low) / 2
+
+    def _scale(self, unit: jax.Array) -> jax.Array:
+        """``[−1, 1]`` to the env's units."""
+        return self._centre + self._half * unit
+
+
+@dataclasses.dataclass(frozen=True)
+class TanhGaussian(_BoxNormalised):
+    """Tanh-squashed diagonal Gaussian (Brax): latent ``u ~ N(pi, σ)``, action ``c + h·tanh(u)``; ``u`` is stored."""
+
+    name = "tanh"
+
+    def sample(self, key: jax.Array, pi: jax.Array, log_std: jax.Array) -> jax.Array:
+        """The latent ``u: f[..., A]``."""
+        return pi + jnp.exp(log_std) * jax.random.normal(key, pi.shape, pi.dtype)
+
+    def log_prob(self, pi: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
+        """Density of the squashed action at the stored latent ``u``: the Gaussian's minus the log-det-Jacobian."""
+        log_det = _log1m_tanh2(action) + math.log(self._half)
+        return jnp.sum(_normal_log_prob(action, pi, log_std) - log_det, axis=-1)
+
+    def entropy(self, pi: jax.Array, log_std: jax.Array) -> jax.Array:
+        """The latent Gaussian's entropy plus the log-det-Jacobian at the mode (Brax takes it at a sample; at the
+        mode it needs no key and, under the entropy bonus, pulls ``pi`` out of deep saturation)."""
+        return _normal_entropy(pi, log_std) + jnp.sum(_log1m_tanh2(pi) + math.log(self._half), axis=-1)
+
+    def mode(self, pi: jax.Array) -> jax.Array:
+        return self._scale(jnp.tanh(pi))
+
+    def to_env(self, action: jax.Array) -> jax.Array:
+        return self._scale(jnp.tanh(action))
+
+    def saturation(self, pi: jax.Array, log_std: jax.Array) -> Saturation:
+        edge = math.atanh(1.0 - PIN_MARGIN)  # the latent value whose action is PIN_MARGIN inside the bound
+        past = jnp.abs(pi) - edge
+        return Saturation(pinned=past > 0, excess=past * jnp.exp(-log_std))
+
+
+@dataclasses.dataclass(frozen=True)
+class BoundedGaussian(_BoxNormalised):
+    """Bounded mean: ``z ~ N(tanh(pi), σ)`` in normalised units, stored unclipped; ``c + h·clip(z, −1, 1)`` to
+    the env."""
+
+    name = "bounded"
+
+    def sample(self, key: jax.Array, pi: jax.Array, log_std: jax.Array) -> jax.Array:
+        return jnp.tanh(pi) + jnp.exp(log_std) * jax.random.normal(key, pi.shape, pi.dtype)
+
+    def log_prob(self, pi: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
+        return jnp.sum(_normal_log_prob(action, jnp.tanh(pi), log_std), axis=-1)
+
+    def entropy(self, pi: jax.Array, log_std: jax.Array) -> jax.Array:
+        return _normal_entropy(pi, log_std)
+
+    def mode(self, pi: jax.Array) -> jax.Array:
+        return self._scale(jnp.tanh(pi))
+
+    def to_env(self, action: jax.Array) -> jax.Array:
+        return self._scale(jnp.clip(action, -1.0, 1.0))
+
+    def saturation(self, pi: jax.Array, log_std: jax.Array) -> Saturation:
+        past = jnp.abs(jnp.tanh(pi)) - 1.0
+        return Saturation(pinned=past > -PIN_MARGIN, excess=past * jnp.exp(-log_std))
+
+
+@dataclasses.dataclass(frozen=True)
+class ClippedGaussian(_BoxNormalised):
+    """Clipped-action likelihood (Fujita & Maeda 2018): ``z ~ N(pi, σ)`` in normalised units, ``clip(z, −1, 1)``
+    stored; its likelihood is ``log Φ((−1 − pi)/σ)`` at −1, ``log Φ((pi − 1)/σ)`` at 1, the density
+    inside."""
+
+    name = "capg"
+
+    def sample(self, key: jax.Array, pi: jax.Array, log_std: jax.Array) -> jax.Array:
+        """The clipped normalised action ``f[..., A]`` in ``[−1, 1]``."""
+        return jnp.clip(pi + jnp.exp(log_std) * jax.random.normal(key, pi.shape, pi.dtype), -1.0, 1.0)
+
+    def log_prob(self, pi: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
+        inv_std = jnp.exp(-log_std)
+        at_low, at_high = action <= -1.0, action >= 1.0
+        tail = log_ndtr(jnp.where(at_low, (-1.0 - pi), (pi - 1.0)) * inv_std)
+        return jnp.sum(jnp.where(at_low | at_high, tail, _normal_log_prob(action, pi, log_std)), axis=-1)
+
+    def entropy(self, pi: jax.Array, log_std: jax.Array) -> jax.Array:
+        """The unclipped Gaussian's (as in Fujita & Maeda's implementation)."""
+        return _normal_entropy(pi, log_std)
+
+    def mode(self, pi: jax.Array) -> jax.Array:
+        return self.to_env(pi)
+
+    def to_env(self, action: jax.Array) -> jax.Array:
+        return self._scale(jnp.clip(action, -1.0, 1.0))
+
+    def saturation(self, pi: jax.Array, log_std: jax.Array) -> Saturation:
+        past = jnp.abs(pi) - 1.0
+        return Saturation(pinned=past > -PIN_MARGIN, excess=past * jnp.exp(-log_std))
+
 
 @dataclasses.dataclass(frozen=True)
 class Categorical:
@@ -62,6 +243,7 @@ class Categorical:
 
     n: int
     uses_log_std = False
+    name = "categorical"
 
     @property
     def param_size(self) -> int:
@@ -85,13 +267,26 @@ class Categorical:
         return action
 
 
-Distribution = Gaussian | Categorical
+BoxDistribution = Gaussian | TanhGaussian | BoundedGaussian | ClippedGaussian
+Distribution = BoxDistribution | Categorical
+
+#: the ``Box`` policies by name (``PPOConfig.policy``)
+BOX_POLICIES = {"gaussian": Gaussian, "tanh": TanhGaussian, "bounded": BoundedGaussian, "capg": ClippedGaussian}
+#: the default ``Box`` policy (chosen by the comparison in the README's "Steerable policies")
+DEFAULT_BOX_POLICY = "tanh"
 
 
-def for_space(space: Box | Discrete) -> Distribution:
-    """The policy distribution of an action space (static)."""
+def for_space(space: Box | Discrete, policy: str = DEFAULT_BOX_POLICY) -> Distribution:
+    """The policy distribution of an action space (static); ``policy`` names a ``Box`` policy (ignored for a
+    ``Discrete`` space)."""
+    if policy not in BOX_POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; the Box policies are {sorted(BOX_POLICIES)}")
     if isinstance(space, Box):
-        return Gaussian(int(space.size), float(space.low), float(space.high))
+        return BOX_POLICIES[policy](int(space.size), float(space.low), float(space.high))
     if isinstance(space, Discrete):
         return Categorical(int(space.n))
     raise TypeError(f"no policy distribution for action space {space!r}")
+
+
+def is_continuous(dist: Distribution) -> bool:
+    return not isinstance(dist, Categorical)

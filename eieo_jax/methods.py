@@ -26,6 +26,9 @@ class Method:
     name: identifier used by the sweep. from_source: start from the source policy (else fresh parameters).
     hp: hyperparameter overrides (:class:`~eieo_jax.ppo.Hyperparams`). network: architecture (a different
     architecture is a different compiled program). curriculum: uses the Ease-In-Ease-Out stage table.
+    reset_head: start from the source with its policy head and log-std re-initialised (the trunks and the value
+    head kept): a saturated source's head points its mean past the action bound, a fresh one starts inside.
+    plan_as: the method whose curriculum (stage table) this one uses ("" = its own).
     """
 
     name: str
@@ -33,6 +36,8 @@ class Method:
     hp: Mapping[str, float] = dataclasses.field(default_factory=dict)
     network: NetworkConfig = NetworkConfig()
     curriculum: bool = False
+    reset_head: bool = False
+    plan_as: str = ""
     description: str = ""
 
 
@@ -45,6 +50,8 @@ METHODS: dict[str, Method] = {m.name: m for m in [
            description="Ours, α = 1 after relaxing; a stuck stage gets a midpoint-α stage inserted (in the jit)"),
     Method("ours-auto-barrier", curriculum=True,
            description="Ours, barrier-set schedule from Algorithm 2 on the source and relaxed trajectories"),
+    Method("ours-head", curriculum=True, reset_head=True, plan_as="ours",
+           description="Ours with the source's policy head and log-std re-initialised (trunks and critic kept)"),
     Method("finetune", description="naive fine-tuning of the source on the target"),
     Method("l2sp", hp=dict(l2sp_alpha=0.01, l2sp_beta=5e-4),
            description="L²-SP: 0.01·Σ mean((θ−θ_src)²) + 5e-4·Σ mean(θ²)"),
@@ -81,7 +88,13 @@ def initial_params(trainer: Trainer, key: jax.Array, method: Method, source_para
             a.shape != b.shape for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves(source_params))):
         raise ValueError(f"source_params do not match the network of method {method.name!r} "
                          f"({trainer.network.config}); train the source with the same architecture")
+    if method.reset_head:
+        return {**source_params, **{k: fresh[k] for k in POLICY_HEAD if k in fresh}}
     return source_params
+
+
+#: the parameters ``Method.reset_head`` re-initialises: the policy head and the state-independent log-std
+POLICY_HEAD = ("pi_head", "log_std")
 
 
 def make_run(

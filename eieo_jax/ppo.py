@@ -17,8 +17,9 @@ Semantics (SPEC §1.1, the reference's stable-baselines PPO2): rollouts of ``n_s
 passes over ``n_minibatches`` shuffled minibatches, per-minibatch advantage normalisation, clipped surrogate and
 clipped value loss, global grad-norm clipping then Adam (eps 1e-5), unclipped sampled actions stored and
 clipped actions sent to the env, episode ends (time limits included) treated as terminal unless
-``bootstrap_truncation``. The policy distribution follows the env's action space (Gaussian for ``Box``,
-categorical for ``Discrete``; :mod:`eieo_jax.distributions`). After every ``eval_every`` updates (static; 1 = every
+``bootstrap_truncation``. The policy distribution follows the env's action space (categorical for ``Discrete``;
+for ``Box`` the static ``PPOConfig.policy``: a tanh-squashed Gaussian by default, the reference's unbounded
+Gaussian as an option; :mod:`eieo_jax.distributions`). After every ``eval_every`` updates (static; 1 = every
 update, the reference), a deterministic evaluation (clipped mean / argmax) under the target task and, when
 ``K > 1``, under the current stage; the run's :class:`~eieo_jax.curriculum.StageRule` decides from the
 stage evaluation (:func:`~eieo_jax.curriculum.advance`: threshold, plateau or step cap) when the stage ends; the
@@ -75,6 +76,10 @@ class PPOConfig:
     adam_eps: Adam epsilon (1e-5).
     normalize_obs: running observation normaliser (:mod:`eieo_jax.networks`; off in the reference's PPO2 runs).
         A trainer-level option, not a method's architecture: every method of a program shares it.
+    policy: the distribution of a ``Box`` action space (:data:`eieo_jax.distributions.BOX_POLICIES`): ``"tanh"``
+        (default, a tanh-squashed Gaussian), ``"bounded"`` (bounded mean, clipped sample), ``"capg"`` (clipped-action
+        likelihood) or ``"gaussian"`` (the reference's unbounded Gaussian; ``--protocol reference``). Ignored for a
+        ``Discrete`` space.
     """
 
     n_envs: int = 1
@@ -91,8 +96,12 @@ class PPOConfig:
     with_bss: bool = True
     adam_eps: float = 1e-5
     normalize_obs: bool = False
+    policy: str = distributions.DEFAULT_BOX_POLICY
 
     def __post_init__(self):
+        if self.policy not in distributions.BOX_POLICIES:
+            raise ValueError(f"PPOConfig.policy must be one of {sorted(distributions.BOX_POLICIES)}, got "
+                             f"{self.policy!r}")
         for name in ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "eval_every",
                      "bss_k"):
             if int(getattr(self, name)) < 1:
@@ -436,7 +445,7 @@ class Trainer:
         def body(env_state, step_key):
             net_key, noise_key = jax.random.split(step_key)
             out = self.network.apply(params, env_state.obs, net_key, train=True)
-            action = dist.sample(noise_key, out.pi, out.log_std)  # a Gaussian's is stored unclipped
+            action = dist.sample(noise_key, out.pi, out.log_std)  # stored as sampled (a Gaussian's unclipped)
             log_prob = dist.log_prob(out.pi, out.log_std, action)
             nxt = step(env_state, self._to_env(dist.to_env(action), env_state.obs.dtype), env_params)
             return nxt, Transition(obs=env_state.obs, action=action, log_prob=log_prob, value=out.value,
@@ -510,7 +519,7 @@ class Trainer:
 
     def _to_env(self, action: jax.Array, obs_dtype) -> jax.Array:
         """Continuous actions in the env's float dtype; discrete ones stay integers."""
-        return action.astype(obs_dtype) if isinstance(self.distribution, distributions.Gaussian) else action
+        return action.astype(obs_dtype) if distributions.is_continuous(self.distribution) else action
 
     def evaluate(self, params, env_params, key) -> EpisodeSummary:
         """Deterministic evaluation (``clip(mean)``), ``eval_episodes`` vmapped episodes, reduced to means
@@ -641,6 +650,6 @@ def make_train(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
     """Bind a static env and config; see :class:`Trainer` for ``train(key, run)``."""
     if not isinstance(env, Environment):
         raise TypeError(f"make_train expects an envs.core.Environment, got {type(env).__name__}")
-    dist = distributions.for_space(env.action_space)
+    dist = distributions.for_space(env.action_space, config.policy)
     net = dataclasses.replace(config.network, normalize_obs=config.network.normalize_obs or config.normalize_obs)
     return Trainer(env=env, config=config, network=make_network(net, dist))

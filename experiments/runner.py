@@ -314,6 +314,7 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
             "target_class": _classes(h.target.homotopy_class),
             "stage": h.stage.tolist(),
             "stage_return": [_finite(x) for x in h.stage_return],
+            "stage_class": _classes(h.stage_class),
             "inserted": [int(k) for k in np.nonzero(np.asarray(h.inserted))[0]],
             "end_reason": [int(x) for x in h.end_reason],
             "rolled_back": [int(k) for k in np.nonzero(np.asarray(h.rolled_back))[0]],

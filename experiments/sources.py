@@ -19,9 +19,11 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from eieo_jax import distributions
 from envs.core import CLASS_NAMES, run_episode
 
 CODE_VERSION = "sources-v1"
@@ -39,21 +41,69 @@ class Source:
     meta: dict
 
 
+#: a source is reported as saturated when some action dimension is pinned on more than this fraction of steps
+PINNED_WARN = 0.5
+
+
 @functools.lru_cache(maxsize=16)
 def _check_program(trainer):
+    """One jitted program: the deterministic episode's summary and, for a continuous policy, per action dimension
+    the fraction of live steps pinned at a bound and the mean σ past the box's edge
+    (:meth:`eieo_jax.distributions.Gaussian.saturation` and its siblings)."""
+    env, dist, net = trainer.env, trainer.distribution, trainer.network
+    continuous = distributions.is_continuous(dist)
+
     def check(params, env_params):
-        return run_episode(trainer.env, trainer.deterministic_policy(params), jax.random.key(0), env_params)[0]
+        key = jax.random.key(0)
+        summary = run_episode(env, trainer.deterministic_policy(params), key, env_params)[0]
+        if not continuous:
+            return summary, None
+        policy = trainer.deterministic_policy(params)
+
+        def body(carry, step_key):  # the same episode as run_episode's (same reset key), step by step
+            state, finished = carry
+            out = net.apply(params, state.obs, step_key, train=False)
+            sat = dist.saturation(out.pi, out.log_std)
+            nxt = env.step(state, policy(state.obs, step_key), env_params)
+            live = ~finished
+            state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), nxt, state)
+            return (state, finished | nxt.done), (sat.pinned & live, jnp.where(live, sat.excess, 0.0), live)
+
+        reset_key, policy_key = jax.random.split(key)
+        state = env.reset(reset_key, env_params)
+        _, (pinned, excess, live) = jax.lax.scan(body, (state, jnp.zeros((), bool)),
+                                                 jax.random.split(policy_key, env.max_steps))
+        n = jnp.maximum(jnp.sum(live), 1)
+        return summary, {"pinned": jnp.sum(pinned, 0) / n, "excess_sigma": jnp.sum(excess, 0) / n}
 
     return jax.jit(check)
 
 
 def policy_check(trainer, params, env_params, class_name=None) -> dict:
     """Deterministic episode of ``params`` under ``env_params``: return, collision, homotopy class name
-    (``class_name(codes)``; default: the first barrier's ``CLASS_NAMES``)."""
-    summary = _check_program(trainer)(params, env_params)
+    (``class_name(codes)``; default: the first barrier's ``CLASS_NAMES``) and, for a continuous action space,
+    ``pinned`` (per action dimension, the fraction of steps whose deterministic action sits at a bound — the
+    Gaussian's mean outside the box, a tanh policy's latent mean past ``atanh(0.98)``) and ``excess_sigma`` (the
+    mean over steps of how many σ the policy's centre lies past the box's edge; negative: inside)."""
+    summary, sat = _check_program(trainer)(params, env_params)
     codes = [int(c) for c in summary.homotopy_class]
     name = class_name(codes) if class_name else CLASS_NAMES[codes[0]]
-    return {"return": float(summary.ret), "collided": bool(summary.collided), "class": name}
+    out = {"return": float(summary.ret), "collided": bool(summary.collided), "class": name}
+    if sat is not None:
+        out["pinned"] = [round(float(x), 3) for x in sat["pinned"]]
+        out["excess_sigma"] = [round(float(x), 2) for x in sat["excess_sigma"]]
+    return out
+
+
+def saturation_warning(check: dict, limit: float = PINNED_WARN) -> str | None:
+    """A warning line when some action dimension of a checked policy is pinned on more than ``limit`` of its
+    steps (None otherwise, and for a discrete policy)."""
+    bad = [(i, p) for i, p in enumerate(check.get("pinned", [])) if p > limit]
+    if not bad:
+        return None
+    dims = ", ".join(f"dim {i}: {p:.0%} of steps, {check['excess_sigma'][i]:+.1f} σ" for i, p in bad)
+    return (f"WARNING saturated policy: action pinned at its bound on more than {limit:.0%} of steps ({dims}); "
+            f"fine-tuning gets no gradient toward the inside of the box (use a bounded --policy)")
 
 
 def save_source(directory: Path, params: Any, meta: dict) -> None:
@@ -87,18 +137,49 @@ def save_thresholds(path: Path, payload: dict) -> None:
     path.write_text(json.dumps(payload, indent=2))
 
 
-def pick_source(candidates: list[dict], want_class: str, require_class: bool) -> dict:
-    """The candidate with the best return among those in ``want_class`` that do not collide.
+def passes(candidate: dict, want_class: str) -> bool:
+    """A candidate passes the source check: its deterministic episode is in ``want_class`` and does not collide."""
+    return candidate["check"]["class"] == want_class and not candidate["check"]["collided"]
 
-    ``candidates``: dicts with ``best_return`` and ``check`` (from :func:`policy_check`). Raises ``RuntimeError``
-    when none qualifies and ``require_class``; otherwise falls back to the best return, marked unverified."""
-    ok = [c for c in candidates if c["check"]["class"] == want_class and not c["check"]["collided"]]
+
+def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool) -> list[dict]:
+    """Up to ``k`` candidates, best return first, among those that pass (:func:`passes`); each marked
+    ``class_ok``.
+
+    ``candidates``: dicts with ``seed``, ``best_return`` and ``check`` (from :func:`policy_check`). When none passes:
+    ``RuntimeError`` if ``require_class``, otherwise the ``k`` best returns, marked unverified (quick mode)."""
+    ok = sorted((c for c in candidates if passes(c, want_class)), key=lambda c: -c["best_return"])
     if ok:
-        return dict(max(ok, key=lambda c: c["best_return"]), class_ok=True)
+        return [dict(c, class_ok=True) for c in ok[:k]]
     if require_class:
         seen = [(c["seed"], c["check"]["class"], c["check"]["collided"], round(c["best_return"], 2))
                 for c in candidates]
         raise RuntimeError(
             f"no source candidate passes on the {want_class} side without colliding (seed, class, collided, "
-            f"best return): {seen}; train more candidates (--source-candidates) or a longer budget")
-    return dict(max(candidates, key=lambda c: c["best_return"]), class_ok=False)
+            f"best return): {seen}; train more candidates (--source-candidates, --source-rounds) or a longer "
+            f"budget")
+    return [dict(c, class_ok=False) for c in sorted(candidates, key=lambda c: -c["best_return"])[:k]]
+
+
+def pick_source(candidates: list[dict], want_class: str, require_class: bool) -> dict:
+    """The best passing candidate (:func:`pick_sources` with ``k = 1``)."""
+    return pick_sources(candidates, want_class, 1, require_class)[0]
+
+
+def save_sources(directory: Path, found: list[Source]) -> None:
+    """``found[j]`` under ``directory/s<j>/``, then an index ``directory/sources.json`` (written last: a crash
+    before it leaves no half-saved set that :func:`load_sources` would take)."""
+    directory = Path(directory)
+    for j, src in enumerate(found):
+        save_source(directory / f"s{j}", src.params, src.meta)
+    if jax.process_index() == 0:
+        (directory / "sources.json").write_text(json.dumps({"n": len(found)}))
+
+
+def load_sources(directory: Path, like: Any) -> list[Source] | None:
+    """The saved set of sources in ``directory`` (see :func:`save_sources`); None if absent or incomplete."""
+    index = Path(directory) / "sources.json"
+    if not index.exists():
+        return None
+    found = [load_source(Path(directory) / f"s{j}", like) for j in range(json.loads(index.read_text())["n"])]
+    return None if any(f is None for f in found) else found

@@ -77,6 +77,11 @@ def parse_args(argv):
                     help="how curriculum stages end: online (default: threshold, plateau or cap; every step counted), "
                          "threshold (every stage at its threshold only, earlier versions), reference (the paper's "
                          "code: fixed steps per stage, counted afterwards; its table shows counted and spent steps)")
+    ap.add_argument("--policy", choices=["tanh", "bounded", "capg", "gaussian"], default=None,
+                    help="the policy of a continuous action space (eieo_jax.distributions): tanh (default: a "
+                         "tanh-squashed Gaussian), bounded (bounded mean, clipped sample), capg (clipped-action "
+                         "likelihood) or gaussian (the reference's unbounded Gaussian; --protocol reference's "
+                         "default). Ignored by the lander (discrete actions)")
     ap.add_argument("--plateau-window", type=int, default=None,
                     help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,
@@ -103,6 +108,13 @@ def parse_args(argv):
     ap.add_argument("--calibration-runs", type=int, default=None, help="from-scratch runs per threshold (3)")
     ap.add_argument("--source-candidates", type=int, default=None,
                     help="source seeds per source task, best kept (nav1 2, nav2 6)")
+    ap.add_argument("--sources", type=int, default=None, metavar="K",
+                    help="independent source policies per source task (nav1, nav2: 3; the others 1): each transfer "
+                         "method's seeds are spread over them (seed i uses source i mod K) and the table reports "
+                         "success per source beside the pooled cells")
+    ap.add_argument("--source-rounds", type=int, default=None,
+                    help="rounds of --source-candidates trained until K candidates pass the source-class check "
+                         "(3); a task with none after the last round has no source and its transfer cells stay empty")
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
     ap.add_argument("--chunk", type=int, default=None, help="updates per chunk between progress reports (100)")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
@@ -150,6 +162,7 @@ def parse_args(argv):
         ap.error(str(e))
     for name, value in (("seeds", args.seeds), ("budget", args.budget), ("source_budget", args.source_budget),
                         ("calibration_runs", args.calibration_runs), ("source_candidates", args.source_candidates),
+                        ("sources", args.sources), ("source_rounds", args.source_rounds),
                         ("chunk", args.chunk), ("max_batch", args.max_batch), ("devices", args.devices)):
         if value is not None and value < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -330,6 +343,9 @@ class Settings:
     plots: bool
     ckpt_every: float = 0.0
     compile_ahead: bool = False
+    policy: str = "tanh"
+    n_sources: int = 1
+    source_rounds: int = 3
 
 
 def _compile_ahead(option: str) -> bool:
@@ -370,7 +386,10 @@ def resolve(args, tdef) -> Settings:
         plots=not args.no_plots,
         # the crash hook (tests) counts chunks after a checkpoint: keep one per chunk there
         ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every,
-        compile_ahead=_compile_ahead(args.compile_ahead))
+        compile_ahead=_compile_ahead(args.compile_ahead),
+        policy=args.policy or ("gaussian" if args.protocol == "reference" else "tanh"),
+        n_sources=args.sources or (1 if quick else tdef.n_sources),
+        source_rounds=args.source_rounds or (1 if quick else 3))
 
 
 @dataclasses.dataclass
@@ -428,9 +447,10 @@ def _arch_tag(net) -> str:
 
 
 def prepare(s: Settings, tdef, log, crash) -> Prepared:
-    """Phase 1: source policies per source task and architecture (cached) and the success thresholds (Table 1:
-    calibrated from ``n_cal`` from-scratch runs per task, cached; otherwise the paper's), one vmapped program
-    per architecture."""
+    """Phase 1: ``s.n_sources`` source policies per source task and architecture (cached; candidates trained in
+    rounds of ``s.n_src`` until enough pass the class check, at most ``s.source_rounds`` rounds) and the success
+    thresholds (Table 1: calibrated from ``n_cal`` from-scratch runs per task, cached; otherwise the paper's), one
+    vmapped program per architecture and round."""
     import jax
     import numpy as np
 
@@ -439,7 +459,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     from experiments.runner import Group, RunSpec, run_group
 
     env = tdef.make_env()
-    base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **tdef.ppo_options)
+    base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **{"policy": s.policy, **tdef.ppo_options})
     archs = {}
     for m in s.methods:
         method = ej.get_method(m)
@@ -447,26 +467,24 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
             net = method.network if method.network.kind == "mlp" else ej.NetworkConfig()
             archs[repr(net)] = net
     src_keys = list(dict.fromkeys(tdef.source_key(c) for c in s.columns))
-    src_specs, source_of, missing = {}, {}, {}
+    source_of, missing = {}, {}
     src_base = ej.PPOConfig(**{**base.__dict__, "total_steps": s.src_budget})
+    src_trainer = {a: ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
+                   for a, net in archs.items()}
+    todo = {}  # (arch, source key) -> digest of the sources still to train
     for arch_key, net in archs.items():
-        trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
+        trainer = src_trainer[arch_key]
         for skey in src_keys:
             d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), s.n_src,
-                               *_hp_text(tdef))
+                               f"K{s.n_sources}", f"rounds{s.source_rounds}", *_hp_text(tdef))
             like = trainer.network.init(jax.random.key(0), env.obs_size)
-            found = sources.load_source(s.cache / "sources" / d, like)
+            found = sources.load_sources(s.cache / "sources" / d, like)
             if found is not None:
                 source_of[(arch_key, skey)] = found
-                log(f"source {skey} ({net.hidden}): cached {d} ({found.meta['check']})")
+                for j, src in enumerate(found):
+                    _log_source(log, sources, skey, net, j, src.meta, cached=d)
                 continue
-            scratch = dataclasses.replace(ej.get_method("random"), network=net)
-            for c in range(s.n_src):
-                # the seed depends on the task and candidate only (the digest is for caching, not for seeding)
-                key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{_arch_tag(net)}/c{c}")
-                src_specs.setdefault(arch_key, []).append(RunSpec(
-                    f"source/{d}/c{c}", {"kind": "source", "key": skey, "seed": c, "digest": d}, key,
-                    ej.make_run(trainer, key, scratch, tdef.source_task(env, skey), base_hp=tdef.hp)))
+            todo[(arch_key, skey)] = d
 
     cal_trainer = ej.make_train(env, src_base)
     thr_tasks = tdef.threshold_tasks(s.columns, s.methods)
@@ -485,42 +503,69 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
                                          ej.make_run(cal_trainer, key, "random", tdef.task_of(env, name),
                                                      base_hp=tdef.hp)))
     mlp_key = repr(ej.NetworkConfig())
-    for arch_key in list(archs) + ([] if mlp_key in archs else [mlp_key]):
-        net = archs.get(arch_key, ej.NetworkConfig())
-        specs = src_specs.get(arch_key, []) + (cal_specs if arch_key == mlp_key else [])
-        if not specs:
-            continue
-        trainer = ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
-        result = run_group(Group(f"phase1-{_arch_tag(net)}", trainer, specs), ckpt_dir=s.out / "checkpoints",
-                           chunk_updates=s.chunk, log=log, crash_after_chunks=crash, record_trajectories=False,
-                           ckpt_every_s=s.ckpt_every)
-        by_digest = {}
-        for i, spec in enumerate(specs):
-            if spec.meta["kind"] == "source":
-                # on the host, like a cached source: not committed to the phase-1 program's devices
-                params = jax.tree.map(lambda x: np.asarray(x[i]), result.final.best_params)
-                skey = spec.meta["key"]
-                check = sources.policy_check(trainer, params, tdef.source_task(env, skey), tdef.class_name)
-                by_digest.setdefault(spec.meta["digest"], []).append(
-                    {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
-                     "best_return": float(result.final.best_return[i])})
-            else:
-                calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
-        for d, cands in by_digest.items():
-            skey = cands[0]["key"]
+    candidates = {k: [] for k in todo}
+    for rnd in range(s.source_rounds):
+        specs_of = {}
+        for (arch_key, skey), d in todo.items():
+            net, trainer = archs[arch_key], src_trainer[arch_key]
+            scratch = dataclasses.replace(ej.get_method("random"), network=net)
+            for c in range(rnd * s.n_src, (rnd + 1) * s.n_src):
+                # the seed depends on the task and candidate only (the digest is for caching, not for seeding)
+                key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{_arch_tag(net)}/c{c}")
+                specs_of.setdefault(arch_key, []).append(RunSpec(
+                    f"source/{d}/c{c}", {"kind": "source", "key": skey, "seed": c, "digest": d}, key,
+                    ej.make_run(trainer, key, scratch, tdef.source_task(env, skey), base_hp=tdef.hp)))
+        if rnd == 0 and cal_specs:
+            specs_of[mlp_key] = specs_of.get(mlp_key, []) + cal_specs
+        for arch_key, specs in specs_of.items():
+            net = archs.get(arch_key, ej.NetworkConfig())
+            trainer = src_trainer.get(arch_key) or cal_trainer
+            name = f"phase1-{_arch_tag(net)}" + (f"-round{rnd}" if rnd else "")
+            result = run_group(Group(name, trainer, specs), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
+                               log=log, crash_after_chunks=crash, record_trajectories=False,
+                               ckpt_every_s=s.ckpt_every)
+            for i, spec in enumerate(specs):
+                if spec.meta["kind"] == "source":
+                    # on the host, like a cached source: not committed to the phase-1 program's devices
+                    params = jax.tree.map(lambda x: np.asarray(x[i]), result.final.best_params)
+                    skey = spec.meta["key"]
+                    check = sources.policy_check(trainer, params, tdef.source_task(env, skey), tdef.class_name)
+                    candidates[(arch_key, skey)].append(
+                        {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
+                         "best_return": float(result.final.best_return[i])})
+                else:
+                    calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
+        for (arch_key, skey), cands in list(candidates.items()):
+            want = tdef.source_class_name(skey)
+            passed = sum(sources.passes(c, want) for c in cands)
+            last = rnd == s.source_rounds - 1
+            if passed < s.n_sources and not last:
+                log(f"source {skey} ({archs[arch_key].hidden}): {passed} of {len(cands)} candidates pass on the "
+                    f"{want} side, {s.n_sources} wanted: another round of {s.n_src}")
+                continue
+            d = todo.pop((arch_key, skey))
+            del candidates[(arch_key, skey)]
             try:
-                chosen = sources.pick_source(cands, tdef.source_class_name(skey), require_class=not s.quick)
+                chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick)
             except RuntimeError as e:  # the other sources' columns go on; this one is reported, not run
                 missing[(arch_key, skey)] = str(e)
-                log(f"ERROR source {skey} ({net.hidden}): {e}; its columns are skipped for transfer methods")
+                log(f"ERROR source {skey} ({archs[arch_key].hidden}): {e}; its columns are skipped for transfer "
+                    f"methods")
                 continue
-            meta = {"key": _tag(skey), "seed": chosen["seed"], "best_return": chosen["best_return"],
-                    "check": chosen["check"], "class_ok": chosen["class_ok"], "digest": d,
-                    "candidates": [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]}
-            sources.save_source(s.cache / "sources" / d, chosen["params"], meta)
-            source_of[(arch_key, skey)] = sources.Source(chosen["params"], meta)
-            log(f"source {skey} ({net.hidden}): seed {chosen['seed']}, {chosen['check']}"
-                + ("" if chosen["class_ok"] else "  [NOT in the source class: quick mode only]"))
+            log(f"source {skey} ({archs[arch_key].hidden}): {passed} of {len(cands)} candidates passed "
+                f"({rnd + 1} round(s) of {s.n_src}); keeping {len(chosen)} of the {s.n_sources} wanted")
+            summary = [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]
+            found = []
+            for j, c in enumerate(chosen):
+                meta = {"key": _tag(skey), "index": j, "seed": c["seed"], "best_return": c["best_return"],
+                        "check": c["check"], "class_ok": c["class_ok"], "digest": f"{d}/s{j}", "candidates": summary,
+                        "rounds": rnd + 1}
+                found.append(sources.Source(c["params"], meta))
+                _log_source(log, sources, skey, archs[arch_key], j, meta)
+            sources.save_sources(s.cache / "sources" / d, found)
+            source_of[(arch_key, skey)] = found
+        if not todo:
+            break
     if cal_specs:
         calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
         sources.save_thresholds(thr_path, calibrated)
@@ -529,6 +574,16 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
         f"{k} {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})" if s.calibrate and _has_paper(tdef, k) else "")
         for k, v in threshold.items()))
     return Prepared(env=env, base=base, source_of=source_of, missing=missing, threshold=threshold)
+
+
+def _log_source(log, sources, skey, net, j: int, meta: dict, cached: str | None = None) -> None:
+    """One line per source (and a warning line when its actions are pinned at a bound)."""
+    where = f"cached {cached}, " if cached else ""
+    log(f"source {skey} #{j} ({net.hidden}): {where}seed {meta['seed']}, {meta['check']}"
+        + ("" if meta.get("class_ok", True) else "  [NOT in the source class: quick mode only]"))
+    warning = sources.saturation_warning(meta["check"])
+    if warning:
+        log(f"source {skey} #{j} ({net.hidden}): {warning}")
 
 
 @dataclasses.dataclass
@@ -576,8 +631,8 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
     from experiments.runner import RunSpec
 
     env = tdef.make_env(reference=s.protocol == "reference")
-    plans = {(c, m): tdef.plan(c, m, s.budget, 0) for c in s.columns for m in s.methods
-             if ej.get_method(m).curriculum}
+    plans = {(c, m): tdef.plan(c, ej.get_method(m).plan_as or m, s.budget, 0) for c in s.columns
+             for m in s.methods if ej.get_method(m).curriculum}
     n_stages = max([p.rows for p in plans.values() if p.kind != "auto-barrier"] or [1])
     rule_name = "return" if s.return_only else "return+class"
     groups: dict[str, tuple] = {}
@@ -590,7 +645,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
             src_arch = repr(method.network if method.network.kind == "mlp" else ej.NetworkConfig())
             if method.from_source and (src_arch, tdef.source_key(col)) in prep.missing:
                 continue
-            src = prep.source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
+            srcs = prep.source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
             plan = plans.get((col, m))
             tgt_code, src_code = (None, None) if s.return_only else tdef.class_codes(col)
             budget, rule, caps = s.budget, StageRule.online(scale=max(abs(success), 1e-6), **s.rule), None
@@ -602,9 +657,10 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
             if gname not in groups:
                 groups[gname] = (ej.make_train(env, cfg), [])
             trainer, specs = groups[gname]
-            setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr, rule_name,
-                                     plan, s.protocol, caps, rule_id_text(rule), *_hp_text(tdef))
             for seed in range(s.seeds):
+                src = srcs[seed % len(srcs)] if srcs else None  # seeds spread over the column's sources
+                setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr,
+                                         rule_name, plan, s.protocol, caps, rule_id_text(rule), *_hp_text(tdef))
                 rid = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}/{setting}"
                 wanted.append(rid)
                 key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
@@ -613,6 +669,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                         "protocol": s.protocol, "stage_thresholds": stage_thr, "stage_caps": caps,
                         "count_thresholds": count_thr,
                         "stage_rule": jax_tree_dict(rule), "source": src.meta["digest"] if src else None,
+                        "source_index": src.meta.get("index", 0) if src else None,
                         "curriculum": dataclasses.asdict(plan) if plan else None}
                 if plan and plan.kind == "auto-barrier":
                     auto_specs.append(autobarrier.Pending(rid, meta, key, col, plan, target, success, src,
@@ -763,6 +820,7 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
            f"{s.seeds} seeds; failed or unconverged runs count as the budget. Stage protocol: {s.protocol}"
            f"{_protocol_note(s)}.\n")
     md += tables.stage_summary_markdown(records, s.methods, cols, column_name=lambda c: label[c])
+    md += tables.per_source_markdown(records, s.methods, cols, lambda c: label[c], lambda r: r["threshold"])
     if s.protocol == "reference":
         ref = tables.reference_counts(records, tdef.reference_margin)
         md += tables.reference_markdown(ref, s.methods, cols, column_name=lambda c: label[c], paper=paper)
@@ -776,6 +834,10 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
             "budget": s.budget, "thresholds": prep.threshold, "n_records": len(records), "figures": figures,
             "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in prep.missing.items()},
             "cells": {m: {c: table[c][m].summary() for c in cols} for m in s.methods},
+            "policy": s.policy,
+            "sources": {f"{_tag(skey)} {arch}": [{f: src.meta.get(f) for f in ("seed", "best_return", "check", "digest",
+                                                                               "rounds")} for src in found]
+                        for (arch, skey), found in prep.source_of.items()},
             "argv": {k: (str(v) if isinstance(v, Path) else v) for k, v in argv.items() if k != "columns"}}
 
 

@@ -14,7 +14,7 @@ NAME = "nav1"
 TITLE = "Table 1 — Navigation 1, barrier sizes, Right → Left (steps ×1000 to reach the threshold)"
 SIZES = (1, 3, 5, 7)
 METHODS = ("ours", "pnn", "l2sp", "bss", "finetune", "random")
-ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-auto-reward", "ours-auto-barrier")
+ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-head", "ours-auto-reward", "ours-auto-barrier")
 SEEDS = 5
 BUDGET = 256_000
 SOURCE_CLASS, TARGET_CLASS = "right", "left"
@@ -95,6 +95,7 @@ class Table1(TableDef):
     paper, paper_letters = PAPER, {("ours", c): v for c, v in PAPER_LETTERS.items()}
     auto_barrier_cells = AUTO_BARRIER_CELLS
     column_flag, source_candidates = "sizes", 4  # with 2, neither size-5 candidate of this session went right
+    n_sources = 3  # transfer results that do not hang on one source (seed i uses source i mod 3)
     # SPEC §2.6: the reference trained every stage with its 256 k default and picked the stage checkpoints by
     # hand; we run each stage for the table budget and count with the ±2 of its thresholds (SPEC §2.4)
     reference_relax_steps = reference_stage_steps = BUDGET

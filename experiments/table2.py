@@ -19,7 +19,8 @@ CLASSES = ("LL", "LR", "RL", "RR")
 PAIRS = tuple((s, t) for s, t in itertools.product(CLASSES, CLASSES) if s != t)
 TABLE2_PAIRS = (("LL", "LR"), ("LL", "RL"), ("LL", "RR"))
 METHODS = ("ours-forward", "ours-backward", "ours-reward", "pnn", "l2sp", "bss", "finetune", "random")
-ALL_METHODS = METHODS + ("ours", "entropy", "deeper", "dropout", "ours-auto-reward", "ours-auto-barrier")
+ALL_METHODS = METHODS + ("ours", "entropy", "deeper", "dropout", "ours-head", "ours-auto-reward",
+                         "ours-auto-barrier")
 SEEDS = 10
 BUDGET = 300_000
 THRESHOLD = 3000.0
@@ -78,6 +79,7 @@ class Table2(PairTable):
     column_sets = {"all": PAIRS, "table2": TABLE2_PAIRS}
     classes, env_label, example = CLASSES, "Navigation 2", "LL-LR"
     source_budget_factor, source_candidates = 4, 6
+    n_sources = 3  # transfer results that do not hang on one source (seed i uses source i mod 3)
     reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0  # SPEC §1.3, §3.5
 
     curve_ylim, stage_ylim, curves_per_row = (-2000.0, 5000.0), (-3000.0, 5000.0), 4

@@ -28,7 +28,8 @@ TITLE = "Table 5 (Feeding) — Assistive Feeding, spoon-roll band, Up → Down (
 CLASSES = ("Up", "Down")
 PAIRS = (("Up", "Down"),)
 METHODS = ("ours", "pnn", "l2sp", "bss", "finetune", "random")
-ALL_METHODS = METHODS + ("ours-reward", "entropy", "deeper", "dropout", "ours-auto-reward")
+ALL_METHODS = METHODS + ("ours-reward", "entropy", "deeper", "dropout", "ours-head",
+                         "ours-auto-reward")
 SEEDS = 3
 BUDGET = 320_000
 MARGIN = 5.0

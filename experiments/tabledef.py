@@ -80,7 +80,8 @@ class TableDef:
     column_flag: str = "sizes"  # the CLI flag that picks columns (--sizes / --pairs)
     column_sets: dict = {}  # named column lists for that flag (e.g. nav2 --pairs table2)
     source_budget_factor: int = 1  # sources train for this many × the budget
-    source_candidates: int = 2  # source seeds per source task, the best kept
+    source_candidates: int = 2  # source candidates per round and source task (the best passing ones kept)
+    n_sources: int = 1  # independent sources per source task (--sources); transfer seeds are spread over them
     #: the reference protocol (``--protocol reference``, SPEC §1.3): fixed env steps of the relaxed stage and of
     #: every later stage, and the counting rule's margin (first checkpoint with return > stage max − margin or
     #: ≥ the stage's threshold)

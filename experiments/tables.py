@@ -21,7 +21,7 @@ from scipy import stats
 LETTERS = {"pnn": "p", "l2sp": "l", "bss": "b", "finetune": "f"}
 LABELS = {"ours": "Ours", "ours-forward": "Ours: barrier (forward)", "ours-backward": "Ours: barrier (backward)",
           "ours-reward": "Ours: reward", "ours-auto-reward": "Ours: auto-reward",
-          "ours-auto-barrier": "Ours: auto-barrier (Alg. 2)",
+          "ours-auto-barrier": "Ours: auto-barrier (Alg. 2)", "ours-head": "Ours: fresh policy head",
           "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
           "random": "Random", "entropy": "Entropy", "deeper": "Deeper", "dropout": "Dropout"}
 LATEX_LABELS = {**LABELS, "l2sp": r"L$^2$-SP"}
@@ -185,6 +185,57 @@ def mean_or_nan(values) -> float:
 
 # ---- the curriculum's stages, and the reference's own counting ---------------------------------------------
 
+def relaxed_crossing(record: dict) -> int | None:
+    """Env steps at the first evaluation of the relaxed stage (stage 0) whose trajectory is in the target class
+    (every barrier's code, where the record names a ``target_class``); None if it never was, or the record has
+    no class history or no class requirement."""
+    h, want = record["history"], record.get("target_class")
+    if not want or "stage_class" not in h:
+        return None
+    want = np.asarray(want).reshape(1, -1)
+    seen = np.asarray(h["stage_class"]).reshape(len(h["steps"]), -1)
+    hit = np.nonzero((np.asarray(h["stage"]) == 0) & np.all((want == 0) | (seen == want), axis=1))[0]
+    return int(h["steps"][hit[0]]) if hit.size else None
+
+
+def relaxed_crossings(records: list[dict], fraction: float = 0.2) -> dict:
+    """How fast the relaxed stages reach the target class: ``n`` runs with a capped relaxed stage and a class
+    requirement, ``within`` those that reached it within ``fraction`` of the cap, ``steps`` each run's
+    :func:`relaxed_crossing` (None: never in the relaxed stage)."""
+    rs = [r for r in records if r.get("stage_caps") and r["stage_caps"][0] and r.get("target_class")
+          and "stage_class" in r["history"]]
+    steps = [relaxed_crossing(r) for r in rs]
+    within = sum(x is not None and x <= fraction * r["stage_caps"][0] for x, r in zip(steps, rs))
+    return {"n": len(rs), "within": within, "fraction": fraction, "steps": steps}
+
+
+def per_source_markdown(records: list[dict], methods: list[str], columns: list, column_name, threshold_of) -> str:
+    """Per transfer method and column: successes per source (records' ``source_index``) beside the pooled cell,
+    so a result that hangs on one source shows."""
+    lines, width = [], 0
+    for m in methods:
+        for c in columns:
+            rs = [r for r in records if r["method"] == m and r["column"] == c and r.get("source_index") is not None]
+            idx = sorted({r["source_index"] for r in rs})
+            if len(idx) < 2:
+                continue
+            width = max(width, max(idx) + 1)
+            per = []
+            for j in range(max(idx) + 1):
+                cj = cell([r for r in rs if r["source_index"] == j], threshold_of)
+                per.append(f"{cj.successes}/{cj.n}" + (f" ({cj.scores.mean() / 1000:.1f} k)" if cj.n else ""))
+            lines.append((m, c, per, cell(rs, threshold_of).text()))
+    if not lines:
+        return ""
+    head = ["", "**Per source** (successes / runs and mean steps ×1000, failures at the budget; seed i uses source "
+                "i mod K)", "",
+            "| method | column | " + " | ".join(f"source {j}" for j in range(width)) + " | pooled |",
+            "|---|---|" + "---|" * (width + 1)]
+    body = [f"| {LABELS.get(m, m)} | {column_name(c)} | " + " | ".join(per + [""] * (width - len(per)))
+            + f" | {pooled} |" for m, c, per, pooled in lines]
+    return "\n".join(head + body) + "\n"
+
+
 def stage_summary_markdown(records: list[dict], methods: list[str], columns: list, column_name) -> str:
     """Per Ours variant and column: how far the runs got through their stages and why each stage ended."""
     lines = []
@@ -197,18 +248,22 @@ def stage_summary_markdown(records: list[dict], methods: list[str], columns: lis
             reached = [r["final_stage"] for r in rs]
             reasons = [x for r in rs for x in r["stage_end_reasons"] if x]
             relax = [r["stage_end_steps"][0] for r in rs if r["stage_end_steps"][0] >= 0]
+            cross = relaxed_crossings(rs)
             lines.append(f"| {LABELS.get(m, m)} | {column_name(c)} | "
                          f"{np.mean(reached) + 1:.1f} of {np.mean(n_st):.0f} | "
                          f"{sum(r['final_stage'] == n - 1 for r, n in zip(rs, n_st))}/{len(rs)} | "
                          f"{reasons.count('threshold')} / {reasons.count('plateau')} / {reasons.count('cap')} | "
                          f"{(np.mean(relax) / 1000 if relax else float('nan')):.1f} | "
+                         f"{cross['within']}/{cross['n']} | "
                          f"{np.mean([r.get('rollbacks', 0) for r in rs]):.1f} |")
     if not lines:
         return ""
     head = ["", "**Ours' stages** (mean stage reached; runs in the target stage; stage ends by threshold / "
-                "plateau / cap, summed over runs; mean env steps ×1000 of the relaxed stage; rollbacks per run)", "",
-            "| method | column | stage reached | in target stage | ends T / P / C | relaxed stage | rollbacks |",
-            "|---|---|---|---|---|---|---|"]
+                "plateau / cap, summed over runs; mean env steps ×1000 of the relaxed stage; runs whose relaxed "
+                "stage was in the target class within 20 % of its cap; rollbacks per run)", "",
+            "| method | column | stage reached | in target stage | ends T / P / C | relaxed stage | in target ≤ 20 % "
+            "cap | rollbacks |",
+            "|---|---|---|---|---|---|---|---|"]
     return "\n".join(head + lines) + "\n"
 
 

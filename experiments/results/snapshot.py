@@ -2,7 +2,8 @@
 
     python experiments/results/snapshot.py results/t2-online table2_online "python -m experiments.sweep nav2 ..."
 
-Writes ``<name>.md`` (the sweep's table.md under a header), ``<name>_summary.json`` and ``<name>_<figure>.png``
+Writes ``<name>.md`` (the sweep's table.md under a header), ``<name>_summary.json`` (with the command and commit,
+which ``python -m experiments.results.check <name>`` reruns and compares) and ``<name>_<figure>.png``
 for the stage timelines and learning curves, plus ``<name>_analysis.md``: per method and column the success
 count and mean steps under three readings of the same records — our rule (return ≥ threshold in the target
 class), return only (the reference's literal rule) and the reference's after-the-fact count (SPEC §1.3).
@@ -59,6 +60,9 @@ def main(src: str, name: str, command: str, margin: float) -> None:
             f"{summary['wall_time_s'] / 60:.1f} min on the 2-core CPU, {summary['devices']} host devices, sources "
             f"and thresholds included unless cached.\n\n")
     (HERE / f"{name}.md").write_text(head + (src_dir / "table.md").read_text())
+    dirty = subprocess.run(["git", "status", "--porcelain", "--", "eieo_jax", "envs", "experiments"],
+                           capture_output=True, text=True, cwd=HERE).stdout.strip()
+    summary = {**summary, "command": command, "commit": commit, "uncommitted_changes": bool(dirty)}
     (HERE / f"{name}_summary.json").write_text(json.dumps(summary, indent=2))
     records = [json.loads(line) for line in (src_dir / "results.jsonl").read_text().splitlines() if line.strip()]
     (HERE / f"{name}_analysis.md").write_text(

@@ -220,6 +220,8 @@ def test_bad_configuration_errors():
         ej.NetworkConfig(kind="transformer")
     with pytest.raises(ValueError, match="unknown hyperparameter"):
         ej.Hyperparams.make(learning_rte=1e-3)
+    with pytest.raises(ValueError, match="PPOConfig.policy must be one of"):
+        ej.PPOConfig(policy="beta")
     trainer = ej.make_train(ENV, VARIANT)
     with pytest.raises(ValueError, match="unknown method 'magic'"):
         ej.make_run(trainer, jax.random.key(0), "magic", _target())
@@ -385,3 +387,24 @@ def test_l2sp_gradient_reaches_the_update():
     assert not bool(bad)
     assert moved_up(pulled) and not moved_up(free)
     assert float(terms.l2sp) == pytest.approx(float(losses.l2sp_penalty(params, anchor, 1e6, 0.0)), rel=1e-6)
+
+
+# ---- the Box policies -----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("policy", ["tanh", "bounded", "capg", "gaussian"])
+def test_every_box_policy_trains_and_keeps_env_actions_in_the_box(policy):
+    """Each ``PPOConfig.policy`` jits, trains two updates (finite, params changed) and acts inside the box; the
+    bounded ones keep the deterministic action inside it even from a head pushed far past the bound."""
+    cfg = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=64, with_bss=False, policy=policy)
+    trainer = ej.make_train(ENV, cfg)
+    key = jax.random.key(3)
+    run = ej.make_run(trainer, key, "random", _target(1.0), target_threshold=1e9)
+    out = jax.jit(trainer.train)(key, run)
+    assert not bool(out.final.failed) and np.all(np.isfinite(out.history.target.ret))
+    assert not np.allclose(out.final.params["pi_head"]["kernel"], run.init_params["pi_head"]["kernel"])
+    pushed = jax.tree.map(lambda x: x, run.init_params)
+    pushed["pi_head"]["bias"] = jnp.full_like(pushed["pi_head"]["bias"], 5.0)  # the measured |mean| of 5.7
+    act = trainer.deterministic_policy(pushed)(jnp.zeros((4, ENV.obs_size)), key)
+    assert np.all(np.abs(np.asarray(act)) <= ENV.action_high + 1e-7)
+    sat = trainer.distribution.saturation(jnp.full((1, 1), 5.0), pushed["log_std"])
+    assert bool(sat.pinned[0, 0])  # every policy reports a head this far out as pinned

@@ -40,7 +40,8 @@ FAST_METHODS = [m for m in ALL_METHODS if m not in ("deeper", "dropout", "pnn")]
 
 
 def _check_quick_sweep(tmp_path, cache, methods, sizes):
-    summary = _quick(tmp_path, cache, methods, sizes=sizes)
+    # two sources per column (two candidates, one vmapped program): seed i transfers from source i mod 2
+    summary = _quick(tmp_path, cache, methods, sizes=sizes, extra=["--sources", "2", "--source-candidates", "2"])
     records = _records(tmp_path)
     assert len(records) == len(methods) * len(sizes) * 2  # methods x sizes x seeds
     assert {r["method"] for r in records} == set(methods)
@@ -57,8 +58,15 @@ def _check_quick_sweep(tmp_path, cache, methods, sizes):
     assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
     assert (tmp_path / "trajectories.png").stat().st_size > 10_000
     assert summary["n_records"] == len(records)
+    for r in records:
+        if r["method"] in ("random", "ours-auto-reward") or r["source"] is None:
+            continue
+        assert r["source_index"] == r["seed"] % 2 and r["source"].endswith(f"/s{r['seed'] % 2}")
+    assert "**Per source**" in table and "source 1" in table
+    assert all(len(v) == 2 for v in summary["sources"].values())  # both sources, with their checks
+    assert all("pinned" in src["check"] for v in summary["sources"].values() for src in v)
     # a rerun of the same command skips every finished run
-    again = _quick(tmp_path, cache, methods, sizes=sizes)
+    again = _quick(tmp_path, cache, methods, sizes=sizes, extra=["--sources", "2", "--source-candidates", "2"])
     assert again["n_records"] == len(records) and _records(tmp_path) == records
 
 

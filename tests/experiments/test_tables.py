@@ -108,3 +108,22 @@ def test_reference_count_sums_the_first_checkpoint_near_each_stage_max():
     plain["history"]["stage"] = [0, 0, 0, 0]
     plain["history"]["stage_return"] = plain["history"]["target_return"]
     assert tables.reference_count(plain, margin=100.0)["counted"] == 0  # within 100 of the max at once
+
+
+def test_per_source_table_and_relaxed_crossing():
+    recs = []
+    for seed, rets in enumerate([[0, 61], [0, 0, 0], [0, 0, 61], [0, 61]]):
+        r = _record("ours", rets)
+        r.update(column="7", source_index=seed % 2, target_class=[1], stage_caps=[1280, 1280],
+                 history={**r["history"], "stage": [0] * len(rets), "target_class": [1] * len(rets),
+                          "stage_class": [2] + [1] * (len(rets) - 1)})
+        recs.append(r)
+    md = tables.per_source_markdown(recs, ["ours"], ["7"], lambda c: f"size {c}", lambda r: 60.0)
+    # source 0: seeds 0, 2 solved at 128 and 256; source 1: seed 1 never (budget 640), seed 3 at 128
+    assert "| Ours | size 7 | 2/2 (0.2 k) | 1/2 (0.4 k) |" in md and "(3/4)" in md
+    assert tables.relaxed_crossing(recs[1]) == 128  # first stage-0 evaluation in class 1
+    cross = tables.relaxed_crossings(recs, fraction=0.2)  # 20 % of 1280 = 256
+    assert cross["n"] == 4 and cross["within"] == 4
+    never = dict(recs[0], history={**recs[0]["history"], "stage_class": [2, 2]})
+    assert tables.relaxed_crossing(never) is None
+    assert tables.per_source_markdown(recs[:1], ["ours"], ["7"], str, lambda r: 60.0) == ""  # one source: no table

@@ -1,0 +1,66 @@
+"""Source selection over rounds of candidates, saturation warnings, and the snapshot reproduce check."""
+
+import jax
+import numpy as np
+import pytest
+
+from eieo_jax.networks import NetworkConfig, make_network
+from experiments import sources
+from experiments.results import check
+
+
+def _cand(seed, cls, ret, collided=False):
+    return {"seed": seed, "best_return": ret, "check": {"class": cls, "collided": collided}}
+
+
+def test_pick_sources_takes_the_best_passing_candidates():
+    cands = [_cand(0, "right", 50.0), _cand(1, "left", 70.0), _cand(2, "right", 55.0),
+             _cand(3, "right", 60.0, collided=True), _cand(4, "right", 40.0)]
+    got = sources.pick_sources(cands, "right", 2, require_class=True)
+    assert [c["seed"] for c in got] == [2, 0] and all(c["class_ok"] for c in got)
+    assert [c["seed"] for c in sources.pick_sources(cands, "right", 9, True)] == [2, 0, 4]  # fewer pass than asked
+    with pytest.raises(RuntimeError, match="--source-rounds"):
+        sources.pick_sources(cands, "through", 1, require_class=True)
+    quick = sources.pick_sources(cands, "through", 2, require_class=False)
+    assert [c["seed"] for c in quick] == [1, 3] and not any(c["class_ok"] for c in quick)
+
+
+def test_sources_save_and_load_as_a_set(tmp_path):
+    net = make_network(NetworkConfig(), 1)
+    found = [sources.Source(net.init(jax.random.key(j), 7), {"index": j, "check": {}}) for j in range(2)]
+    sources.save_sources(tmp_path / "d", found)
+    back = sources.load_sources(tmp_path / "d", net.init(jax.random.key(9), 7))
+    assert [s.meta["index"] for s in back] == [0, 1]
+    np.testing.assert_array_equal(back[1].params["pi_head"]["kernel"], found[1].params["pi_head"]["kernel"])
+    (tmp_path / "d" / "s1" / "meta.json").unlink()  # a damaged set is not taken
+    assert sources.load_sources(tmp_path / "d", found[0].params) is None
+    assert sources.load_sources(tmp_path / "none", found[0].params) is None
+
+
+def test_saturation_warning_names_the_pinned_dimension():
+    check_ = {"pinned": [0.1, 0.89], "excess_sigma": [-1.0, 4.3]}
+    warning = sources.saturation_warning(check_)
+    assert warning and "dim 1: 89% of steps, +4.3 σ" in warning and "dim 0" not in warning
+    assert sources.saturation_warning({"pinned": [0.5], "excess_sigma": [0.0]}) is None  # not more than half
+    assert sources.saturation_warning({"class": "left"}) is None  # a discrete policy has no such report
+
+
+def test_check_compares_cells_within_tolerance():
+    old = {"ours": {"7": {"n": 10, "successes": 8, "mean_k": 60.0, "std_k": 20.0, "text": "a"},
+                    "1": {"n": 10, "successes": 9, "mean_k": 30.0, "std_k": 5.0, "text": "b"}}}
+    new = {"ours": {"7": {"n": 10, "successes": 7, "mean_k": 66.0, "std_k": 25.0, "text": "c"},
+                    "1": {"n": 10, "successes": 4, "mean_k": 90.0, "std_k": 10.0, "text": "d"}}}
+    rows = {r["column"]: r for r in check.compare_cells(old, new, None, 0.01)}
+    assert rows["7"]["ok"] and rows["7"]["successes_tolerance"] == 2
+    assert not rows["1"]["ok"] and "successes differ by 5 > 2" in rows["1"]["why"] and "Welch" in rows["1"]["why"]
+    missing = check.compare_cells(old, {}, None, 0.01)
+    assert not any(r["ok"] for r in missing) and missing[0]["why"] == "not in the rerun"
+
+
+def test_check_reruns_the_snapshot_command_elsewhere(tmp_path):
+    argv = check.rerun_argv(".venv/bin/python -m experiments.sweep nav1 --seeds 10 --out results/t1", tmp_path)
+    assert argv == ["nav1", "--seeds", "10", "--out", str(tmp_path)]
+    with pytest.raises(SystemExit, match="not a sweep"):
+        check.rerun_argv("python experiments/landscape.py", tmp_path)
+    with pytest.raises(SystemExit, match="no snapshot 'nonexistent'"):
+        check.load_snapshot("nonexistent")
