@@ -273,7 +273,7 @@ Distribution = BoxDistribution | Categorical
 #: the ``Box`` policies by name (``PPOConfig.policy``)
 BOX_POLICIES = {"gaussian": Gaussian, "tanh": TanhGaussian, "bounded": BoundedGaussian, "capg": ClippedGaussian}
 #: the default ``Box`` policy (chosen by the comparison in the README's "Steerable policies")
-DEFAULT_BOX_POLICY = "tanh"
+DEFAULT_BOX_POLICY = "capg"
 
 
 def for_space(space: Box | Discrete, policy: str = DEFAULT_BOX_POLICY) -> Distribution:

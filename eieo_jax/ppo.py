@@ -18,7 +18,7 @@ passes over ``n_minibatches`` shuffled minibatches, per-minibatch advantage norm
 clipped value loss, global grad-norm clipping then Adam (eps 1e-5), unclipped sampled actions stored and
 clipped actions sent to the env, episode ends (time limits included) treated as terminal unless
 ``bootstrap_truncation``. The policy distribution follows the env's action space (categorical for ``Discrete``;
-for ``Box`` the static ``PPOConfig.policy``: a tanh-squashed Gaussian by default, the reference's unbounded
+for ``Box`` the static ``PPOConfig.policy``: the clipped-action likelihood by default, the reference's unbounded
 Gaussian as an option; :mod:`eieo_jax.distributions`). After every ``eval_every`` updates (static; 1 = every
 update, the reference), a deterministic evaluation (clipped mean / argmax) under the target task and, when
 ``K > 1``, under the current stage; the run's :class:`~eieo_jax.curriculum.StageRule` decides from the
@@ -76,10 +76,10 @@ class PPOConfig:
     adam_eps: Adam epsilon (1e-5).
     normalize_obs: running observation normaliser (:mod:`eieo_jax.networks`; off in the reference's PPO2 runs).
         A trainer-level option, not a method's architecture: every method of a program shares it.
-    policy: the distribution of a ``Box`` action space (:data:`eieo_jax.distributions.BOX_POLICIES`): ``"tanh"``
-        (default, a tanh-squashed Gaussian), ``"bounded"`` (bounded mean, clipped sample), ``"capg"`` (clipped-action
-        likelihood) or ``"gaussian"`` (the reference's unbounded Gaussian; ``--protocol reference``). Ignored for a
-        ``Discrete`` space.
+    policy: the distribution of a ``Box`` action space (:data:`eieo_jax.distributions.BOX_POLICIES`): ``"capg"``
+        (default, the clipped-action likelihood), ``"tanh"`` (a tanh-squashed Gaussian), ``"bounded"`` (bounded
+        mean, clipped sample) or ``"gaussian"`` (the reference's unbounded Gaussian; ``--protocol reference``).
+        Ignored for a ``Discrete`` space.
     """
 
     n_envs: int = 1

@@ -43,6 +43,11 @@ class Source:
 
 #: a source is reported as saturated when some action dimension is pinned on more than this fraction of steps
 PINNED_WARN = 0.5
+#: a step is *stuck* when the policy's centre lies more than this many σ past the box's edge: fewer than 2.3 % of
+#: its samples then fall inside the box, so fine-tuning has next to no gradient toward the inside. A pinned step
+#: need not be stuck: where the task's optimum is a full-lock action (Navigation 1 steers at its bound for most of
+#: an episode), a policy sits at the bound by design and stays steerable while its centre is within ~2 σ of it.
+STUCK_SIGMA = 2.0
 
 
 @functools.lru_cache(maxsize=16)
@@ -74,7 +79,9 @@ def _check_program(trainer):
         _, (pinned, excess, live) = jax.lax.scan(body, (state, jnp.zeros((), bool)),
                                                  jax.random.split(policy_key, env.max_steps))
         n = jnp.maximum(jnp.sum(live), 1)
-        return summary, {"pinned": jnp.sum(pinned, 0) / n, "excess_sigma": jnp.sum(excess, 0) / n}
+        stuck = live[:, None] & (excess > STUCK_SIGMA)
+        return summary, {"pinned": jnp.sum(pinned, 0) / n, "stuck": jnp.sum(stuck, 0) / n,
+                         "excess_sigma": jnp.sum(excess, 0) / n}
 
     return jax.jit(check)
 
@@ -84,13 +91,15 @@ def policy_check(trainer, params, env_params, class_name=None) -> dict:
     (``class_name(codes)``; default: the first barrier's ``CLASS_NAMES``) and, for a continuous action space,
     ``pinned`` (per action dimension, the fraction of steps whose deterministic action sits at a bound — the
     Gaussian's mean outside the box, a tanh policy's latent mean past ``atanh(0.98)``) and ``excess_sigma`` (the
-    mean over steps of how many σ the policy's centre lies past the box's edge; negative: inside)."""
+    mean over steps of how many σ the policy's centre lies past the box's edge; negative: inside) and ``stuck``
+    (the fraction of steps more than ``STUCK_SIGMA`` past it)."""
     summary, sat = _check_program(trainer)(params, env_params)
     codes = [int(c) for c in summary.homotopy_class]
     name = class_name(codes) if class_name else CLASS_NAMES[codes[0]]
     out = {"return": float(summary.ret), "collided": bool(summary.collided), "class": name}
     if sat is not None:
         out["pinned"] = [round(float(x), 3) for x in sat["pinned"]]
+        out["stuck"] = [round(float(x), 3) for x in sat["stuck"]]
         out["excess_sigma"] = [round(float(x), 2) for x in sat["excess_sigma"]]
     return out
 
@@ -101,9 +110,11 @@ def saturation_warning(check: dict, limit: float = PINNED_WARN) -> str | None:
     bad = [(i, p) for i, p in enumerate(check.get("pinned", [])) if p > limit]
     if not bad:
         return None
-    dims = ", ".join(f"dim {i}: {p:.0%} of steps, {check['excess_sigma'][i]:+.1f} σ" for i, p in bad)
+    stuck = check.get("stuck", [0.0] * len(check["pinned"]))
+    dims = ", ".join(f"dim {i}: {p:.0%} of steps, {check['excess_sigma'][i]:+.1f} σ on average, {stuck[i]:.0%} more "
+                     f"than {STUCK_SIGMA:g} σ past" for i, p in bad)
     return (f"WARNING saturated policy: action pinned at its bound on more than {limit:.0%} of steps ({dims}); "
-            f"fine-tuning gets no gradient toward the inside of the box (use a bounded --policy)")
+            f"where its centre is far past the bound fine-tuning gets no gradient toward the inside of the box")
 
 
 def save_source(directory: Path, params: Any, meta: dict) -> None:

@@ -77,11 +77,11 @@ def parse_args(argv):
                     help="how curriculum stages end: online (default: threshold, plateau or cap; every step counted), "
                          "threshold (every stage at its threshold only, earlier versions), reference (the paper's "
                          "code: fixed steps per stage, counted afterwards; its table shows counted and spent steps)")
-    ap.add_argument("--policy", choices=["tanh", "bounded", "capg", "gaussian"], default=None,
-                    help="the policy of a continuous action space (eieo_jax.distributions): tanh (default: a "
-                         "tanh-squashed Gaussian), bounded (bounded mean, clipped sample), capg (clipped-action "
-                         "likelihood) or gaussian (the reference's unbounded Gaussian; --protocol reference's "
-                         "default). Ignored by the lander (discrete actions)")
+    ap.add_argument("--policy", choices=["capg", "tanh", "bounded", "gaussian"], default=None,
+                    help="the policy of a continuous action space (eieo_jax.distributions): capg (default: the "
+                         "clipped-action likelihood), tanh (tanh-squashed Gaussian), bounded (bounded mean, clipped "
+                         "sample) or gaussian (the reference's unbounded Gaussian; --protocol reference's default). "
+                         "Ignored by the lander (discrete actions)")
     ap.add_argument("--plateau-window", type=int, default=None,
                     help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,
@@ -343,7 +343,7 @@ class Settings:
     plots: bool
     ckpt_every: float = 0.0
     compile_ahead: bool = False
-    policy: str = "tanh"
+    policy: str = "capg"
     n_sources: int = 1
     source_rounds: int = 3
 
@@ -387,7 +387,7 @@ def resolve(args, tdef) -> Settings:
         # the crash hook (tests) counts chunks after a checkpoint: keep one per chunk there
         ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every,
         compile_ahead=_compile_ahead(args.compile_ahead),
-        policy=args.policy or ("gaussian" if args.protocol == "reference" else "tanh"),
+        policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3))
 

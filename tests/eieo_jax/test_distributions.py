@@ -45,7 +45,7 @@ def test_categorical_log_prob_entropy_mode_sample():
 
 
 def test_distribution_is_chosen_from_the_space_and_the_policy_name():
-    assert D.for_space(Box(-1.0, 1.0, 3)) == D.TanhGaussian(3, -1.0, 1.0)  # the default
+    assert D.for_space(Box(-1.0, 1.0, 3)) == D.ClippedGaussian(3, -1.0, 1.0)  # the default
     assert D.for_space(Box(-1.0, 1.0, 3), "gaussian") == D.Gaussian(3, -1.0, 1.0)
     assert D.for_space(Box(-2.0, 2.0, 1), "bounded") == D.BoundedGaussian(1, -2.0, 2.0)
     assert D.for_space(Box(-2.0, 2.0, 1), "capg") == D.ClippedGaussian(1, -2.0, 2.0)

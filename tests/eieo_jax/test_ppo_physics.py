@@ -10,7 +10,7 @@ import eieo_jax as ej
 import envs
 from eieo_jax import curriculum as curricula
 from eieo_jax import losses
-from eieo_jax.distributions import Categorical, Gaussian, TanhGaussian
+from eieo_jax.distributions import Categorical, ClippedGaussian, Gaussian
 from eieo_jax.networks import OBS_NORM, init_obs_norm, normalize, trainable, update_obs_norm
 
 LANDER = envs.make("lunar", max_steps=40)
@@ -114,8 +114,8 @@ def test_sources_save_and_restore_the_statistics(tmp_path):
 
 
 @pytest.mark.slow  # ~1.5-2.5 min of MJX Ant compile on 2 cores; the env's own jit smoke is in tests/envs
-def test_ant_trains_a_tanh_policy_with_the_band_curriculum():
-    """PPO on the MJX Ant (continuous Box(8), tanh-squashed Gaussian, observation normaliser): Random and Ours with
+def test_ant_trains_a_clipped_action_policy_with_the_band_curriculum():
+    """PPO on the MJX Ant (continuous Box(8), clipped-action Gaussian, observation normaliser): Random and Ours with
     the band curriculum (barrier_scale 0.01 → 1, traced) in one vmapped program."""
     ant = envs.make("ant", max_steps=10)
     cfg = ej.PPOConfig(n_envs=2, n_steps=8, n_minibatches=2, n_epochs=1, total_steps=2 * 8 * 2, n_stages=3,
@@ -129,7 +129,7 @@ def test_ant_trains_a_tanh_policy_with_the_band_curriculum():
                           ej.make_run(trainer, keys[1], "ours", target, 1200.0, source_params=source,
                                       curriculum=cur)])
     out = jax.jit(jax.vmap(trainer.train))(keys, runs)
-    assert trainer.distribution == TanhGaussian(8, low=-1.0, high=1.0)  # the default Box policy
+    assert trainer.distribution == ClippedGaussian(8, low=-1.0, high=1.0)  # the default Box policy
     assert out.final.params["log_std"].shape == (2, 8)
     assert np.all(np.isfinite(out.history.target.ret)) and not np.any(out.final.failed)
     assert np.all(out.final.params[OBS_NORM]["count"] > 0)  # the normaliser saw the rollouts

@@ -38,9 +38,10 @@ def test_sources_save_and_load_as_a_set(tmp_path):
 
 
 def test_saturation_warning_names_the_pinned_dimension():
-    check_ = {"pinned": [0.1, 0.89], "excess_sigma": [-1.0, 4.3]}
+    check_ = {"pinned": [0.1, 0.89], "stuck": [0.0, 0.8], "excess_sigma": [-1.0, 4.3]}
     warning = sources.saturation_warning(check_)
-    assert warning and "dim 1: 89% of steps, +4.3 σ" in warning and "dim 0" not in warning
+    assert warning and "dim 1: 89% of steps, +4.3 σ on average, 80% more than 2 σ past" in warning
+    assert "dim 0" not in warning
     assert sources.saturation_warning({"pinned": [0.5], "excess_sigma": [0.0]}) is None  # not more than half
     assert sources.saturation_warning({"class": "left"}) is None  # a discrete policy has no such report
 
