@@ -26,8 +26,16 @@ Policies for a ``Box`` (``BOX_POLICIES``; :func:`for_space`'s ``policy``):
   (``log Φ``) and the density inside.
 
 The three bounded ones work in the box's normalised units, so ``log_std = 0`` explores half the box on every env
-(the reference's σ = 1 is 25× Navigation 1's steering bound of 0.04). The default (``DEFAULT_BOX_POLICY``) was
-picked by the comparison in the README ("Steerable policies"): see there for its numbers.
+(the reference's σ = 1 is 25× Navigation 1's steering bound of 0.04).
+
+The default (``DEFAULT_BOX_POLICY``) is ``"capg"``, picked by ``python -m experiments.policy_compare`` (3 seeds per
+cell, one source each; ``experiments/results/policy_compare.md``): on Navigation 1 size 7 it is the only bounded
+policy that learns the task as well as the reference (from-scratch threshold 53.2 against the Gaussian's 55.2 and
+the paper's 53.7; tanh 48.5, bounded 23.9) and its source stays steerable (centre 1.1 σ past the bound against
+4.3 σ): Ours 3/3 at 16.7 ± 3.8 k steps against tanh 2/3, Gaussian 1/3; on Navigation 2 LL→RL Ours 2/3 against
+tanh 0/3 (where even PPO from scratch solved none). Where a task's optimum is a full-lock action and nothing keeps
+σ up (Fetch, ``ent_coef = 0``), every parameterisation drives its source to the bound (capg 4–11 σ past, tanh
+3.5 σ past its latent edge): the ``ours-head`` method re-initialises the policy head for such sources.
 
 * :class:`Categorical` — logits over ``n`` actions; ``mode`` is the argmax (SPEC §1.1, Lunar Lander).
 """
