@@ -1,8 +1,9 @@
 """Crash-safe persistence for sweeps: an append-only JSONL record store and group checkpoints.
 
 * :class:`ResultStore` — ``results.jsonl``: one JSON record per finished run, appended, flushed and fsync'ed,
-  so a killed sweep loses at most the line being written (a torn last line is ignored on load). A rerun skips
-  the run ids already present.
+  so a killed sweep loses at most the line being written (a torn line is skipped and reported on load, and the
+  next append starts on a fresh line). A rerun skips the run ids already present; a run id recorded twice counts
+  once. :class:`OutLock` keeps a second sweep off the same output directory.
 * :class:`Checkpoint` — a group's (or a pool's) training state between chunks, through orbax (each save a new
   step, written and renamed atomically before the old one is dropped), so a killed sweep resumes a group at its
   last chunk with the same batch and therefore the same results as an uninterrupted run.
@@ -28,33 +29,94 @@ class ResultStore:
         self.path = Path(path)
         self.read_only = read_only
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        #: line numbers (1-based) of the torn or unparsable lines the last :meth:`load` skipped
+        self.torn: list[int] = []
 
     def load(self) -> list[dict]:
+        """Every complete record, the first of each run id (a run recorded twice, e.g. by two sweeps on one
+        ``--out`` before the lock existed, counts once); torn lines are skipped and listed in :attr:`torn`."""
+        self.torn = []
         if not self.path.exists():
             return []
-        records = []
+        records, seen = [], set()
         with self.path.open() as fh:
-            for line in fh:
+            for n, line in enumerate(fh, 1):
                 line = line.strip()
                 if not line:
                     continue
                 try:
-                    records.append(json.loads(line))
-                except json.JSONDecodeError:  # a torn last line from a crash: that run is redone
+                    record = json.loads(line)
+                except json.JSONDecodeError:  # a torn line from a crash: that run is redone
+                    self.torn.append(n)
                     continue
+                if record.get("run_id") in seen:
+                    continue
+                seen.add(record.get("run_id"))
+                records.append(record)
         return records
 
     def finished(self) -> set[str]:
         return {r["run_id"] for r in self.load()}
 
     def append(self, records: Iterable[dict]) -> None:
+        """Append, flush and fsync. The first record starts on a fresh line even after a torn last line, so a
+        crash mid-write never swallows the next record."""
         if self.read_only:
             return
-        with self.path.open("a") as fh:
-            for record in records:
-                fh.write(json.dumps(record, default=_jsonable) + "\n")
+        lines = "".join(json.dumps(record, default=_jsonable) + "\n" for record in records)
+        if not lines:
+            return
+        with self.path.open("ab") as fh:
+            if fh.tell() > 0 and not _ends_with_newline(self.path):
+                lines = "\n" + lines
+            fh.write(lines.encode())
             fh.flush()
             os.fsync(fh.fileno())
+
+
+def _ends_with_newline(path: Path) -> bool:
+    with path.open("rb") as fh:
+        fh.seek(-1, os.SEEK_END)
+        return fh.read(1) == b"\n"
+
+
+class OutLock:
+    """An exclusive lock on a sweep's output directory (``<out>/.lock``, ``fcntl.flock``; the holder's pid is
+    written into it). A second sweep on the same ``--out`` gets :class:`Locked` naming the holder's pid; the lock
+    goes with the process (a killed sweep leaves nothing to clean up)."""
+
+    def __init__(self, directory: str | Path):
+        self.path = Path(directory) / ".lock"
+        self._fh = None
+
+    def acquire(self) -> "OutLock":
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fh = self.path.open("a+")
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            holder = fh.read().strip() or "?"
+            fh.close()
+            raise Locked(f"{self.path.parent} is in use by another sweep (pid {holder}); wait for it or pick "
+                         f"another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        self._fh = fh
+        return self
+
+    def release(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+class Locked(RuntimeError):
+    """The output directory is locked by another live sweep."""
 
 
 def _jsonable(x):

@@ -363,6 +363,10 @@ def resolve(args, tdef) -> Settings:
     budget = args.budget or (tdef.quick_budget if quick else tdef.budget)
     methods = list(args.methods or tdef.methods)
     methods += [f"ours-{c}" for c in args.curriculum if f"ours-{c}" not in methods]
+    if len(set(methods)) < len(methods):
+        dupes = sorted({m for m in methods if methods.count(m) > 1})
+        print(f"note: method(s) {dupes} given more than once; each runs once", file=sys.stderr)
+        methods = list(dict.fromkeys(methods))
     rule = {**tdef.stage_rule,
             **{k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
                                  ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
@@ -409,10 +413,28 @@ def run_table(args, tdef) -> dict:
     t_start = time.perf_counter()
     s = resolve(args, tdef)
     s.out.mkdir(parents=True, exist_ok=True)
-    logfile = (s.out / "sweep.log").open("a")
 
     import jax
 
+    from experiments.store import Locked, OutLock
+
+    lock = OutLock(s.out)
+    if jax.process_index() == 0:  # the process that writes the records holds the lock
+        try:
+            lock.acquire()
+        except Locked as e:
+            print(f"error: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+    try:
+        return _run_table(args, tdef, s, t_start)
+    finally:
+        lock.release()
+
+
+def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
+    import jax
+
+    logfile = (s.out / "sweep.log").open("a")
     rank = jax.process_index()
 
     def log(msg: str) -> None:
@@ -431,6 +453,10 @@ def run_table(args, tdef) -> dict:
     from experiments.store import ResultStore
 
     store = ResultStore(s.out / "results.jsonl", read_only=rank > 0)
+    n_done = len(store.load())
+    if store.torn:
+        log(f"WARNING {store.path}: skipped {len(store.torn)} torn line(s) (line {store.torn}; a crash mid-write): "
+            f"those runs are redone; {n_done} records kept")
     reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log)
     run_grid(s, tdef, plan, store, log, crash, prep.base)
     if rank:  # process 0 writes the records, the table and the figures
