@@ -148,4 +148,6 @@ def make_run(
 
 def stack_runs(runs: list[Run]) -> Run:
     """Stack runs along a new leading axis for ``vmap``."""
+    if not runs:
+        raise ValueError("stack_runs needs at least one Run")
     return jax.tree.map(lambda *x: jnp.stack(x), *runs)

@@ -23,6 +23,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
+import os
 import sys
 import time
 import zlib
@@ -170,6 +172,21 @@ def parse_args(argv):
     for name, value in (("budget", args.budget), ("source_budget", args.source_budget)):
         if value is not None and value < one_update:
             ap.error(f"--{name.replace('_', '-')} = {value} is less than one PPO update ({one_update} env steps)")
+        if value is not None and value > MAX_BUDGET:
+            ap.error(f"--{name.replace('_', '-')} = {value} exceeds the step counters' range ({MAX_BUDGET}); split "
+                     f"the run or lower the budget")
+    if args.devices is not None and args.devices > (os.cpu_count() or 1):
+        print(f"note: --devices {args.devices} is more than the {os.cpu_count()} cores here: the devices share "
+              f"them and each runs slower", file=sys.stderr)
+    for d in args.reuse:
+        if not (Path(d) / "results.jsonl").is_file():
+            ap.error(f"--reuse {d}: no results.jsonl there (give a sweep's --out directory)")
+    if args.xla_cache and Path(args.xla_cache).exists() and not Path(args.xla_cache).is_dir():
+        ap.error(f"--xla-cache {args.xla_cache} exists and is not a directory")
+    if args.distributed:
+        why = _distributed_error(args.distributed)
+        if why:
+            ap.error(f"--distributed {args.distributed!r}: {why}")
     for name in ("plateau_window", "rollback_window"):
         if getattr(args, name) is not None and getattr(args, name) < 0:
             ap.error(f"--{name.replace('_', '-')} must be >= 0 (0 = off), got {getattr(args, name)}")
@@ -183,10 +200,27 @@ def parse_args(argv):
     return args
 
 
+def _distributed_error(spec: str) -> str | None:
+    """Why ``--distributed`` cannot be used as given (None if it can), checked before JAX starts."""
+    if spec == "auto":
+        if not any(v in os.environ for v in ("SLURM_JOB_ID", "OMPI_COMM_WORLD_SIZE")):
+            return "'auto' needs SLURM or Open MPI in the environment (neither is set); give HOST:PORT,N,I"
+        return None
+    parts = spec.split(",")
+    host, _, port = parts[0].rpartition(":")
+    if len(parts) != 3 or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        return "it takes HOST:PORT,N,I with a port in 1..65535 (e.g. localhost:12355,2,0) or auto"
+    try:
+        n, i = int(parts[1]), int(parts[2])
+    except ValueError:
+        return "N and I must be integers (HOST:PORT,N,I)"
+    if n < 1 or not 0 <= i < n:
+        return f"the process index I = {i} must be in [0, N = {n})"
+    return None
+
+
 def _unwritable(path: Path) -> str | None:
     """Why ``path`` cannot be made into a writable directory (None if it can), without creating anything."""
-    import os
-
     if path.exists() and not path.is_dir():
         return "it exists and is not a directory"
     probe = path
@@ -288,7 +322,20 @@ def _parse_hp(ap, items: list) -> dict:
     if unknown:
         ap.error(f"--hp: unknown hyperparameter(s) {unknown}; valid names are "
                  f"{sorted(Hyperparams.__dataclass_fields__)}")
+    for name, value in hp.items():
+        lo, hi, lo_open = HP_RANGES.get(name, (0.0, math.inf, False))
+        ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+        if not ok:
+            ap.error(f"--hp {name}={value:g} is out of range: it must be a finite number in "
+                     f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
     return hp
+
+
+#: (low, high, low excluded) of each hyperparameter ``--hp`` may set; the rest must be finite and >= 0
+HP_RANGES = {"learning_rate": (0.0, 1.0, True), "gamma": (0.0, 1.0, True), "gae_lambda": (0.0, 1.0, False),
+             "clip_eps": (0.0, math.inf, True), "max_grad_norm": (0.0, math.inf, True)}
+#: env-step counters are int32 inside the jit: a budget must leave room for one more update
+MAX_BUDGET = 2**31 - 2**20
 
 
 def _hp_text(tdef) -> list:

@@ -112,9 +112,12 @@ class Table1(TableDef):
         return envs.Navigation1(cells_per_side=cells, persist_pid=reference)
 
     def parse_column(self, text):
-        size = float(text)
-        if size <= 0:
-            raise ValueError(f"barrier size must be positive, got {text}")
+        try:
+            size = float(text)
+        except ValueError:
+            raise ValueError(f"a barrier size is a number, got {text!r}") from None
+        if not (0 < size < 50):  # the world is 50 × 50
+            raise ValueError(f"a barrier size must be in (0, 50), got {text}")
         return int(size) if size == int(size) else size
 
     def column_label(self, column):

@@ -56,3 +56,41 @@ def test_a_second_sweep_on_the_same_out_is_refused_with_the_holders_pid(tmp_path
 def test_duplicate_methods_run_once():
     args = sweep.parse_args(["nav1", "--methods", "random", "random", "finetune"])
     assert sweep.resolve(args, sweep.table_def("nav1")).methods == ["random", "finetune"]
+
+
+BAD_INPUTS = [
+    (["--hp", "learning_rate=nan"], "learning_rate=nan is out of range"),
+    (["--hp", "learning_rate=-1"], "learning_rate=-1 is out of range"),
+    (["--hp", "gamma=2"], "gamma=2 is out of range"),
+    (["--hp", "ent_coef=inf"], "ent_coef=inf is out of range"),
+    (["--budget", "100000000000000"], "exceeds the step counters' range"),
+    (["--sizes", "inf"], "a barrier size must be in (0, 50)"),
+    (["--sizes", "seven"], "a barrier size is a number"),
+    (["--reuse", "/nonexistent"], "no results.jsonl there"),
+    (["--distributed", "localhost:notaport,2,0"], "HOST:PORT,N,I"),
+    (["--distributed", "foo"], "HOST:PORT,N,I"),
+    (["--distributed", "localhost:12355,2,2"], "process index I = 2 must be in [0, N = 2)"),
+    (["--sources", "0"], "--sources must be >= 1"),
+]
+
+
+@pytest.mark.parametrize("extra,message", BAD_INPUTS, ids=[" ".join(b[0]) for b in BAD_INPUTS])
+def test_bad_input_is_one_line_and_exit_2_before_any_work(extra, message, capsys, monkeypatch):
+    monkeypatch.delenv("SLURM_JOB_ID", raising=False)
+    with pytest.raises(SystemExit) as exc:
+        sweep.parse_args(["nav1", *extra])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_distributed_auto_outside_a_cluster_is_refused(capsys, monkeypatch, tmp_path):
+    for var in ("SLURM_JOB_ID", "OMPI_COMM_WORLD_SIZE"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(SystemExit):
+        sweep.parse_args(["nav1", "--distributed", "auto"])
+    assert "needs SLURM or Open MPI" in capsys.readouterr().err
+    (tmp_path / "f").write_text("")
+    with pytest.raises(SystemExit):
+        sweep.parse_args(["nav1", "--xla-cache", str(tmp_path / "f")])
+    assert "is not a directory" in capsys.readouterr().err
