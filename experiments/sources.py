@@ -149,8 +149,10 @@ def save_thresholds(path: Path, payload: dict) -> None:
 
 
 def passes(candidate: dict, want_class: str) -> bool:
-    """A candidate passes the source check: its deterministic episode is in ``want_class`` and does not collide."""
-    return candidate["check"]["class"] == want_class and not candidate["check"]["collided"]
+    """A candidate passes the source check: it did not diverge, and its deterministic episode is in ``want_class``
+    and does not collide."""
+    return (not candidate.get("diverged", False) and candidate["check"]["class"] == want_class
+            and not candidate["check"]["collided"])
 
 
 def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool) -> list[dict]:
@@ -163,13 +165,14 @@ def pick_sources(candidates: list[dict], want_class: str, k: int, require_class:
     if ok:
         return [dict(c, class_ok=True) for c in ok[:k]]
     if require_class:
-        seen = [(c["seed"], c["check"]["class"], c["check"]["collided"], round(c["best_return"], 2))
-                for c in candidates]
+        seen = [(c["seed"], "diverged" if c.get("diverged") else c["check"]["class"], c["check"]["collided"],
+                 round(c["best_return"], 2)) for c in candidates]
         raise RuntimeError(
             f"no source candidate passes on the {want_class} side without colliding (seed, class, collided, "
             f"best return): {seen}; train more candidates (--source-candidates, --source-rounds) or a longer "
             f"budget")
-    return [dict(c, class_ok=False) for c in sorted(candidates, key=lambda c: -c["best_return"])[:k]]
+    usable = [c for c in candidates if not c.get("diverged")] or candidates
+    return [dict(c, class_ok=False) for c in sorted(usable, key=lambda c: -c["best_return"])[:k]]
 
 
 def pick_source(candidates: list[dict], want_class: str, require_class: bool) -> dict:

@@ -577,6 +577,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
                                                      base_hp=tdef.hp)))
     mlp_key = repr(ej.NetworkConfig())
     candidates = {k: [] for k in todo}
+    diverged = []  # calibration tasks of runs that diverged (left out of the thresholds)
     for rnd in range(s.source_rounds):
         specs_of = {}
         for (arch_key, skey), d in todo.items():
@@ -605,7 +606,10 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
                     check = sources.policy_check(trainer, params, tdef.source_task(env, skey), tdef.class_name)
                     candidates[(arch_key, skey)].append(
                         {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
-                         "best_return": float(result.final.best_return[i])})
+                         "best_return": float(result.final.best_return[i]),
+                         "diverged": bool(result.final.failed[i])})
+                elif bool(result.final.failed[i]) or not np.isfinite(float(result.final.best_return[i])):
+                    diverged.append(spec.meta["task"])  # a diverged run says nothing about the task's scale
                 else:
                     calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
         for (arch_key, skey), cands in list(candidates.items()):
@@ -639,6 +643,13 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
             source_of[(arch_key, skey)] = found
         if not todo:
             break
+    if diverged:
+        log(f"WARNING {len(diverged)} calibration run(s) diverged (non-finite loss) and are left out of the "
+            f"thresholds: {sorted(set(diverged))}")
+    lost = sorted(n for n in thr_tasks if s.calibrate and n not in calibrated)
+    if lost:
+        raise SystemExit(f"error: every calibration run of {lost} diverged, so there is no threshold to calibrate; "
+                         f"check --hp (e.g. the learning rate) or use --paper-thresholds")
     if cal_specs:
         calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
         sources.save_thresholds(thr_path, calibrated)

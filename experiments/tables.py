@@ -46,6 +46,7 @@ class Cell:
     scores: np.ndarray
     successes: int
     budget: int
+    diverged: int = 0  # runs that met a non-finite loss (counted at the budget, shown in the text)
 
     @property
     def n(self) -> int:
@@ -58,18 +59,20 @@ class Cell:
     def text(self, letters: str = "") -> str:
         if self.n == 0:
             return "–"
+        div = f", {self.diverged} diverged" if self.diverged else ""
         if self.over_budget:
-            return f"> {_thousands(self.budget)} ({self.successes}/{self.n})"
+            return f"> {_thousands(self.budget)} ({self.successes}/{self.n}{div})"
         mean, std = self.scores.mean() / 1000, self.scores.std(ddof=1) / 1000 if self.n > 1 else 0.0
         sup = f" ^{letters}" if letters else ""
-        return f"{mean:.1f} ± {std:.1f}{sup} ({self.successes}/{self.n})"
+        return f"{mean:.1f} ± {std:.1f}{sup} ({self.successes}/{self.n}{div})"
 
 
     def summary(self) -> dict:
         """JSON-able summary (steps in thousands; failures count as the budget)."""
         mean = float(self.scores.mean() / 1000) if self.n else None
         std = float(self.scores.std(ddof=1) / 1000) if self.n > 1 else None
-        return {"n": self.n, "successes": self.successes, "mean_k": mean, "std_k": std, "text": self.text()}
+        return {"n": self.n, "successes": self.successes, "diverged": self.diverged, "mean_k": mean, "std_k": std,
+                "text": self.text()}
 
 
 def _thousands(budget: int) -> str:
@@ -80,13 +83,14 @@ def _thousands(budget: int) -> str:
 
 def cell(records: Iterable[dict], threshold_of) -> Cell:
     """``threshold_of(record) -> float`` gives the success threshold of each record's task."""
-    scores, successes, budget = [], 0, 0
+    scores, successes, budget, diverged = [], 0, 0, 0
     for r in records:
         budget = r["budget"]
         s = None if r.get("failed") else steps_to_threshold(r["history"], threshold_of(r), r.get("target_class"))
         successes += s is not None
+        diverged += bool(r.get("failed"))
         scores.append(budget if s is None else s)
-    return Cell(np.asarray(scores, float), successes, budget)
+    return Cell(np.asarray(scores, float), successes, budget, diverged)
 
 
 def beats(ours: Cell, other: Cell, alpha: float = 0.05) -> bool:

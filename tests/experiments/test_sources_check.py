@@ -65,3 +65,11 @@ def test_check_reruns_the_snapshot_command_elsewhere(tmp_path):
         check.rerun_argv("python experiments/landscape.py", tmp_path)
     with pytest.raises(SystemExit, match="no snapshot 'nonexistent'"):
         check.load_snapshot("nonexistent")
+
+
+def test_a_diverged_candidate_is_never_a_source():
+    cands = [dict(_cand(0, "right", 90.0), diverged=True), _cand(1, "right", 50.0)]
+    assert [c["seed"] for c in sources.pick_sources(cands, "right", 2, require_class=True)] == [1]
+    with pytest.raises(RuntimeError, match="diverged"):
+        sources.pick_sources(cands[:1], "right", 1, require_class=True)
+    assert [c["seed"] for c in sources.pick_sources(cands, "left", 1, require_class=False)] == [1]

@@ -24,7 +24,7 @@ def test_failed_and_unconverged_runs_count_as_budget():
     c = tables.cell(recs, lambda r: r["threshold"])
     np.testing.assert_array_equal(c.scores, [128, 640, 640])
     assert c.successes == 1 and c.over_budget
-    assert c.text() == "> 0.64 (1/3)"
+    assert c.diverged == 1 and c.text() == "> 0.64 (1/3, 1 diverged)"  # a diverged run is shown as such
 
 
 def test_cell_text_mean_std_and_count():
