@@ -194,11 +194,13 @@ def run_group(
     if ckpt is not None and ckpt.exists():
         length = n_chunks * chunk + 1
         like = (state, jax.tree.map(lambda x: np.zeros((x.shape[0], length) + x.shape[2:], x.dtype), history[0]))
-        done_chunks, (state, full_history) = ckpt.restore(like)
-        state = jax.device_put(state, sharding)
-        history = [jax.tree.map(lambda x: np.asarray(x)[:, : done_chunks * chunk + 1], full_history)]
-        log(f"[{group.name}] resumed from {ckpt.directory.name} at update {done_chunks * chunk * every}/"
-            f"{cfg.n_updates}")
+        restored = restore_or_discard(ckpt, like, log, group.name)
+        if restored is not None:
+            done_chunks, (state, full_history) = restored
+            state = jax.device_put(state, sharding)
+            history = [jax.tree.map(lambda x: np.asarray(x)[:, : done_chunks * chunk + 1], full_history)]
+            log(f"[{group.name}] resumed from {ckpt.directory.name} at update {done_chunks * chunk * every}/"
+                f"{cfg.n_updates}")
 
     log(f"[{group.name}] {n_runs} runs (padded to {padded} over {n_dev} device(s)), {cfg.n_updates} updates of "
         f"{cfg.batch_size} steps, chunks of {chunk * every}, evaluation every {every}")
@@ -230,6 +232,18 @@ def run_group(
     if ckpt is not None:
         ckpt.delete()
     return GroupResult(final=final, records=records)
+
+
+def restore_or_discard(ckpt: Checkpoint, like: Any, log: Callable, name: str):
+    """``ckpt.restore(like)``, or None after discarding a checkpoint that cannot be read (a crash mid-save, a disk
+    error, another code version): its batch then restarts from the beginning, which gives the same records."""
+    try:
+        return ckpt.restore(like)
+    except Exception as e:  # noqa: BLE001 - any unreadable checkpoint is handled the same way
+        log(f"WARNING [{name}] the checkpoint {ckpt.directory} cannot be read ({type(e).__name__}: "
+            f"{str(e).splitlines()[0] if str(e) else ''}); discarded, this batch restarts from its start")
+        ckpt.delete()
+        return None
 
 
 @functools.lru_cache(maxsize=32)
@@ -482,9 +496,10 @@ def run_pool(
     for s, r in enumerate(book["slot_run"]):
         if r >= 0:
             _write_history(book, r, jax.tree.map(lambda x: np.asarray(x)[s:s + 1], first))
-    resumed = ckpt is not None and ckpt.exists()
+    restored = restore_or_discard(ckpt, (host, book), log, group.name) if ckpt is not None and ckpt.exists() else None
+    resumed = restored is not None
     if resumed:
-        _, (host, book) = ckpt.restore((host, book))
+        _, (host, book) = restored
         host = to_raw(host)
         for s, r in enumerate(book["slot_run"]):  # the slots' runs as they were
             if r >= 0:

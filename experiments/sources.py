@@ -133,12 +133,27 @@ def load_source(directory: Path, like: Any) -> Source | None:
     if not (directory / "meta.json").exists() or not (directory / "params").exists():
         return None
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-    params = ocp.StandardCheckpointer().restore(directory / "params", abstract)
-    return Source(params=params, meta=json.loads((directory / "meta.json").read_text()))
+    try:
+        params = ocp.StandardCheckpointer().restore(directory / "params", abstract)
+        meta = json.loads((directory / "meta.json").read_text())
+    except Exception as e:  # noqa: BLE001 - name the file and the fix, whatever broke it
+        raise CacheDamaged(f"the cached source {directory} cannot be read ({type(e).__name__}); delete that "
+                           f"directory (rm -r {directory}) and rerun: the sweep trains it again") from None
+    return Source(params=params, meta=meta)
+
+
+class CacheDamaged(RuntimeError):
+    """A cached source or threshold file that cannot be read; the message names it and how to rebuild it."""
 
 
 def load_thresholds(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise CacheDamaged(f"the cached thresholds {path} cannot be read ({type(e).__name__}); delete the file "
+                           f"(rm {path}) and rerun: the sweep calibrates them again") from None
 
 
 def save_thresholds(path: Path, payload: dict) -> None:

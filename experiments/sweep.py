@@ -472,8 +472,13 @@ def run_table(args, tdef) -> dict:
         except Locked as e:
             print(f"error: {e}", file=sys.stderr)
             raise SystemExit(2) from None
+    from experiments.sources import CacheDamaged
+
     try:
         return _run_table(args, tdef, s, t_start)
+    except CacheDamaged as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     finally:
         lock.release()
 

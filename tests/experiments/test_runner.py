@@ -95,3 +95,35 @@ def test_per_device_programs_have_no_cross_device_collective():
     ours, plain = map(int, out.stdout.split("COLLECTIVES")[1].split())
     assert ours == 0
     assert plain > 0
+
+
+def test_a_damaged_chunk_checkpoint_is_discarded_and_the_batch_restarts(tmp_path):
+    trainer = ej.make_train(ENV, TINY)
+    target = ENV.make_params(barrier_size=3.0)
+    specs = [RunSpec(f"r{i}", {"method": "random", "seed": i}, jax.random.key(i),
+                     ej.make_run(trainer, jax.random.key(i), "random", target, 0.0)) for i in range(2)]
+    group = Group("tiny", trainer, specs)
+    clean = run_group(group, chunk_updates=1, log=lambda s: None, record_trajectories=False)
+    Checkpoint(tmp_path / f"tiny-{group.digest}").save(1, {"x": jax.numpy.zeros(3)})  # another structure
+    (tmp_path / f"tiny-{group.digest}" / "1" / "garbage").write_text("not orbax")
+    lines = []
+    again = run_group(group, ckpt_dir=tmp_path, chunk_updates=1, log=lines.append, record_trajectories=False)
+    assert any("cannot be read" in line and "restarts" in line for line in lines)
+    strip = lambda recs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in recs]  # noqa: E731
+    assert strip(again.records) == strip(clean.records)
+
+
+def test_a_damaged_cached_source_names_the_directory_to_delete(tmp_path):
+    from experiments import sources
+
+    net = ej.make_network(ej.NetworkConfig(), 1)
+    params = net.init(jax.random.key(0), 7)
+    sources.save_source(tmp_path / "src", params, {"check": {}})
+    for f in (tmp_path / "src" / "params").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"\0")
+    with pytest.raises(sources.CacheDamaged, match=f"rm -r {tmp_path / 'src'}"):
+        sources.load_source(tmp_path / "src", params)
+    (tmp_path / "t.json").write_text("{torn")
+    with pytest.raises(sources.CacheDamaged, match="calibrates them again"):
+        sources.load_thresholds(tmp_path / "t.json")
