@@ -116,6 +116,10 @@ class Gaussian:
     def to_env(self, action: jax.Array) -> jax.Array:
         return jnp.clip(action, self.low, self.high)
 
+    def log_unit(self) -> float:
+        """log of one policy unit in env units (0: the Gaussian works in the env's units)."""
+        return 0.0
+
     def saturation(self, pi: jax.Array, log_std: jax.Array) -> Saturation:
         centre, half = (self.high + self.low) / 2, (self.high - self.low) / 2
         past = jnp.abs(pi - centre) - half
@@ -147,6 +151,10 @@ class _BoxNormalised:
     @property
     def _half(self) -> float:
         return (self.high - self.low) / 2
+
+    def log_unit(self) -> float:
+        """log of one policy unit (the box's half-width) in env units."""
+        return math.log(self._half)
 
     def _scale(self, unit: jax.Array) -> jax.Array:
         """``[−1, 1]`` to the env's units."""

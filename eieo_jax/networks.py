@@ -212,6 +212,7 @@ class Network:
 
     config: NetworkConfig
     distribution: Distribution
+    init_log_std: float = 0.0  # the state-independent log-std's initial value (0: the reference's)
 
     @property
     def action_size(self) -> int:
@@ -230,6 +231,8 @@ class Network:
     def init(self, key: jax.Array, obs_size: int) -> Any:
         """Fresh parameters (reference initialisation), plus fresh observation statistics when normalising."""
         params = self.module.init({"params": key}, jnp.zeros((1, obs_size)))["params"]
+        if self.init_log_std and "log_std" in params:
+            params = {**params, "log_std": jnp.full_like(params["log_std"], self.init_log_std)}
         if self.config.normalize_obs:
             params = {**params, OBS_NORM: init_obs_norm(obs_size)}
         return params
@@ -248,11 +251,12 @@ class Network:
         return {**params, OBS_NORM: update_obs_norm(params[OBS_NORM], obs)}
 
 
-def make_network(config: NetworkConfig, distribution: Distribution | int) -> Network:
-    """``distribution``: a :mod:`eieo_jax.distributions` object, or an int for an unbounded Gaussian."""
+def make_network(config: NetworkConfig, distribution: Distribution | int, init_log_std: float = 0.0) -> Network:
+    """``distribution``: a :mod:`eieo_jax.distributions` object, or an int for an unbounded Gaussian;
+    ``init_log_std``: the log-std's initial value in the distribution's own units."""
     if isinstance(distribution, int):
         distribution = Gaussian(distribution, -float("inf"), float("inf"))
-    return Network(config, distribution)
+    return Network(config, distribution, float(init_log_std))
 
 
 def pnn_from_source(pnn_params: Any, source_params: Any) -> Any:

@@ -80,6 +80,10 @@ class PPOConfig:
         (default, the clipped-action likelihood), ``"tanh"`` (a tanh-squashed Gaussian), ``"bounded"`` (bounded
         mean, clipped sample) or ``"gaussian"`` (the reference's unbounded Gaussian; ``--protocol reference``).
         Ignored for a ``Discrete`` space.
+    init_std: the Gaussian's initial σ: ``"box"`` (default) — 1 in the policy's own units (the reference's σ = 1
+        for ``"gaussian"``; half the box for the normalised policies) — or ``"reference"``: σ = 1 in the env's
+        units for every policy, the reference's exploration (25 half-widths on Navigation 1, whose steering bound
+        is 0.04: nearly every sample at a bound).
     """
 
     n_envs: int = 1
@@ -97,8 +101,19 @@ class PPOConfig:
     adam_eps: float = 1e-5
     normalize_obs: bool = False
     policy: str = distributions.DEFAULT_BOX_POLICY
+    init_std: str = dataclasses.field(default="box", repr=False)
+
+    def __repr__(self) -> str:
+        """The dataclass repr (run ids and caches are keyed by it), with ``init_std`` only when it is not the
+        default, so the ids of every run made before the option existed stay valid."""
+        fields = [f for f in dataclasses.fields(self) if f.repr]
+        text = ", ".join(f"{f.name}={getattr(self, f.name)!r}" for f in fields)
+        extra = f", init_std={self.init_std!r}" if self.init_std != "box" else ""
+        return f"{type(self).__qualname__}({text}{extra})"
 
     def __post_init__(self):
+        if self.init_std not in ("box", "reference"):
+            raise ValueError(f"PPOConfig.init_std must be 'box' or 'reference', got {self.init_std!r}")
         if self.policy not in distributions.BOX_POLICIES:
             raise ValueError(f"PPOConfig.policy must be one of {sorted(distributions.BOX_POLICIES)}, got "
                              f"{self.policy!r}")
@@ -652,4 +667,7 @@ def make_train(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
         raise TypeError(f"make_train expects an envs.core.Environment, got {type(env).__name__}")
     dist = distributions.for_space(env.action_space, config.policy)
     net = dataclasses.replace(config.network, normalize_obs=config.network.normalize_obs or config.normalize_obs)
-    return Trainer(env=env, config=config, network=make_network(net, dist))
+    init_log_std = 0.0
+    if config.init_std == "reference" and distributions.is_continuous(dist):
+        init_log_std = -dist.log_unit()  # σ = 1 env unit, in the policy's units
+    return Trainer(env=env, config=config, network=make_network(net, dist, init_log_std))

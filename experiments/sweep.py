@@ -84,6 +84,10 @@ def parse_args(argv):
                          "clipped-action likelihood), tanh (tanh-squashed Gaussian), bounded (bounded mean, clipped "
                          "sample) or gaussian (the reference's unbounded Gaussian; --protocol reference's default). "
                          "Ignored by the lander (discrete actions)")
+    ap.add_argument("--init-std", choices=["box", "reference"], default=None,
+                    help="the Gaussian's initial σ: box (default: 1 in the policy's units, half the box for the "
+                         "bounded policies) or reference (σ = 1 in the env's units, the reference's exploration; "
+                         "--protocol reference's default)")
     ap.add_argument("--plateau-window", type=int, default=None,
                     help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,
@@ -391,6 +395,7 @@ class Settings:
     ckpt_every: float = 0.0
     compile_ahead: bool = False
     policy: str = "capg"
+    init_std: str = "box"
     n_sources: int = 1
     source_rounds: int = 3
 
@@ -439,6 +444,7 @@ def resolve(args, tdef) -> Settings:
         ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every,
         compile_ahead=_compile_ahead(args.compile_ahead),
         policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
+        init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3))
 
@@ -537,7 +543,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     from experiments.runner import Group, RunSpec, run_group
 
     env = tdef.make_env()
-    base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **{"policy": s.policy, **tdef.ppo_options})
+    base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **{"policy": s.policy, "init_std": s.init_std, **tdef.ppo_options})
     archs = {}
     for m in s.methods:
         method = ej.get_method(m)
