@@ -408,3 +408,15 @@ def test_every_box_policy_trains_and_keeps_env_actions_in_the_box(policy):
     assert np.all(np.abs(np.asarray(act)) <= ENV.action_high + 1e-7)
     sat = trainer.distribution.saturation(jnp.full((1, 1), 5.0), pushed["log_std"])
     assert bool(sat.pinned[0, 0])  # every policy reports a head this far out as pinned
+
+
+def test_init_std_reference_starts_at_one_env_unit_and_keeps_default_ids():
+    key = jax.random.key(0)
+    log_std = lambda **kw: float(ej.make_train(ENV, ej.PPOConfig(**kw)).network.init(key, 7)["log_std"][0])  # noqa: E731
+    assert log_std(policy="capg") == 0.0  # half the steering box of ±0.04
+    assert log_std(policy="capg", init_std="reference") == pytest.approx(math.log(1 / 0.04), rel=1e-6)
+    assert log_std(policy="gaussian", init_std="reference") == 0.0  # the reference's own σ = 1
+    assert "init_std" not in repr(ej.PPOConfig())  # run ids of the default are those of before the option
+    assert "init_std='reference'" in repr(ej.PPOConfig(init_std="reference"))
+    with pytest.raises(ValueError, match="init_std must be"):
+        ej.PPOConfig(init_std="wide")
