@@ -270,7 +270,23 @@ def main(argv=None) -> dict:
     xla_cache = args.xla_cache or (str(Path(args.cache_dir) / "xla") if from_command_line else None)
     if xla_cache and not args.no_xla_cache:
         use_compilation_cache(xla_cache)
-    return run_table(args, table_def(args.table))
+    if not from_command_line:
+        return run_table(args, table_def(args.table))
+    import signal
+
+    signal.signal(signal.SIGTERM, _terminate)  # a scheduler's SIGTERM ends the sweep like Ctrl-C
+    try:
+        return run_table(args, table_def(args.table))
+    except KeyboardInterrupt:
+        out = args.out or "the output directory"
+        print(f"\ninterrupted: every finished run is in {out}/results.jsonl and unfinished batches keep their last "
+              f"checkpoint (at most --checkpoint-every seconds of training lost); the same command resumes",
+              file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
 
 
 def use_compilation_cache(directory: str) -> None:

@@ -94,3 +94,21 @@ def test_distributed_auto_outside_a_cluster_is_refused(capsys, monkeypatch, tmp_
     with pytest.raises(SystemExit):
         sweep.parse_args(["nav1", "--xla-cache", str(tmp_path / "f")])
     assert "is not a directory" in capsys.readouterr().err
+
+
+def test_sigterm_stops_the_sweep_with_one_line_saying_it_resumes(tmp_path):
+    import os
+    import signal
+    import time
+
+    cmd = [sys.executable, "-m", "experiments.sweep", "nav1", "--quick", "--devices", "1", "--methods", "random",
+           "--sizes", "1", "--out", str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache"), "--no-xla-cache"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=os.path.dirname(os.path.dirname(
+        os.path.dirname(os.path.abspath(__file__)))))
+    deadline = time.time() + 120
+    while time.time() < deadline and not (tmp_path / "out" / "sweep.log").exists():
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "the same command resumes" in err and "Traceback" not in err
