@@ -180,14 +180,17 @@ class StageRule:
           returns swing by more than 750 between updates) and hurt Navigation 1 (2/4 vs 4/4 with the gated
           relaxed stage); on LL→LR it gave 7/8 vs 6/8 — so it is an option (``rollback_window``), off by default.
 
-        The relaxed gate was kept, not replaced, when the policies became steerable (2026-12-18): with the
-        reference Gaussian, Navigation 1's relaxed stages first reached the target class after 15–62 k steps and
-        most ran to their cap; with the clipped-action policy (``PPOConfig.policy = "capg"``) the same gate is met
-        early — in Table 1 (``sweep nav1 --seeds 10``, 3 sources) 36 of 40 Ours runs had a relaxed evaluation in
-        the target class within 20 % of the 64 k cap (median 4.8 k steps), 40 of 40 for ``ours-head`` — so the
-        cap no longer decides the relaxed stage there and a looser gate (``relax_left``, which also accepts a path
-        through the removed barrier) had nothing to fix. On Navigation 2 the relaxed stage still reaches its cap
-        without the target class (see the README).
+        The relaxed gate was kept, not replaced, when the policies became steerable (2026-12-18), and its class
+        half is no longer the problem: with the reference Gaussian, Navigation 1's relaxed stages first reached the
+        target class after 15–62 k steps; with the clipped-action policy (``PPOConfig.policy = "capg"``) 36 of 40
+        Ours runs of Table 1 (``sweep nav1 --seeds 10``, 3 sources) had a relaxed evaluation in the target class
+        within 20 % of the 64 k cap (median 4.8 k steps), 40 of 40 for ``ours-head``. Its threshold half is:
+        the relaxed threshold calibrated with capg (64.66 − 2) is rarely reached from a source, so 17 of the 30
+        Ours relaxed stages at sizes 1, 3 and 5 still ran to their cap (the stage summary's "ends T / P / C"),
+        spending 53–64 k steps where the class was reached after ~5 k. A gate on the class alone is the candidate
+        fix; it is not measured yet (the stage-rule probe found that a plateau without any gate ends the relaxed
+        stage before it reaches the target class). On Navigation 2 the relaxed stage reaches its cap without the
+        target class (see the README).
         """
         return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=0, rollback_drop=0.25,
                                   relax_class=True, scale=scale), **overrides})
