@@ -30,6 +30,9 @@ def test_a_run_recorded_twice_counts_once(tmp_path):
 
 
 def test_a_second_sweep_on_the_same_out_is_refused_with_the_holders_pid(tmp_path, capsys):
+    import jax
+
+    jax.devices()  # as in the whole suite: JAX is up (with one device) before the sweep starts
     held = OutLock(tmp_path).acquire()
     try:
         # another process: the lock is per open file, so a child process sees it held
@@ -38,8 +41,8 @@ def test_a_second_sweep_on_the_same_out_is_refused_with_the_holders_pid(tmp_path
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         assert out.returncode == 3 and f"pid {held.path.read_text()}" in out.stdout
         with pytest.raises(SystemExit) as exc:  # the sweep itself: exit 2 and one line, before any work
-            sweep.main(["nav1", "--quick", "--methods", "random", "--sizes", "1", "--out", str(tmp_path),
-                        "--cache-dir", str(tmp_path / "cache")])
+            sweep.main(["nav1", "--quick", "--devices", "1", "--methods", "random", "--sizes", "1",
+                        "--out", str(tmp_path), "--cache-dir", str(tmp_path / "cache")])
         assert exc.value.code == 2
         assert "is in use by another sweep (pid" in capsys.readouterr().err
     finally:
