@@ -60,10 +60,10 @@ def _check_program(trainer):
 
     def check(params, env_params):
         key = jax.random.key(0)
-        summary = run_episode(env, trainer.deterministic_policy(params), key, env_params)[0]
+        policy = trainer.deterministic_policy(params)
+        summary = run_episode(env, policy, key, env_params)[0]
         if not continuous:
             return summary, None
-        policy = trainer.deterministic_policy(params)
 
         def body(carry, step_key):  # the same episode as run_episode's (same reset key), step by step
             state, finished = carry
@@ -188,11 +188,6 @@ def pick_sources(candidates: list[dict], want_class: str, k: int, require_class:
             f"budget")
     usable = [c for c in candidates if not c.get("diverged")] or candidates
     return [dict(c, class_ok=False) for c in sorted(usable, key=lambda c: -c["best_return"])[:k]]
-
-
-def pick_source(candidates: list[dict], want_class: str, require_class: bool) -> dict:
-    """The best passing candidate (:func:`pick_sources` with ``k = 1``)."""
-    return pick_sources(candidates, want_class, 1, require_class)[0]
 
 
 def save_sources(directory: Path, found: list[Source]) -> None:

@@ -582,7 +582,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
             if found is not None:
                 source_of[(arch_key, skey)] = found
                 for j, src in enumerate(found):
-                    _log_source(log, sources, skey, net, j, src.meta, cached=d)
+                    _log_source(log, skey, net, j, src.meta, cached=d)
                 continue
             todo[(arch_key, skey)] = d
 
@@ -665,7 +665,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
                         "check": c["check"], "class_ok": c["class_ok"], "digest": f"{d}/s{j}", "candidates": summary,
                         "rounds": rnd + 1}
                 found.append(sources.Source(c["params"], meta))
-                _log_source(log, sources, skey, archs[arch_key], j, meta)
+                _log_source(log, skey, archs[arch_key], j, meta)
             sources.save_sources(s.cache / "sources" / d, found)
             source_of[(arch_key, skey)] = found
         if not todo:
@@ -687,8 +687,10 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     return Prepared(env=env, base=base, source_of=source_of, missing=missing, threshold=threshold)
 
 
-def _log_source(log, sources, skey, net, j: int, meta: dict, cached: str | None = None) -> None:
+def _log_source(log, skey, net, j: int, meta: dict, cached: str | None = None) -> None:
     """One line per source (and a warning line when its actions are pinned at a bound)."""
+    from experiments import sources
+
     where = f"cached {cached}, " if cached else ""
     log(f"source {skey} #{j} ({net.hidden}): {where}seed {meta['seed']}, {meta['check']}"
         + ("" if meta.get("class_ok", True) else "  [NOT in the source class: quick mode only]"))
