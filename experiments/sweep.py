@@ -285,7 +285,14 @@ def main(argv=None) -> dict:
         raise SystemExit(130) from None
 
 
+_STOP = {"requested": False}
+
+
 def _terminate(signum, frame):
+    """SIGTERM's handler. Python runs it at the main thread's next bytecode, and an exception raised there can be
+    swallowed when that bytecode is a callback from native code (seen in CI during an XLA compile), so the flag
+    also stops the sweep at its next log line (every chunk)."""
+    _STOP["requested"] = True
     raise KeyboardInterrupt
 
 
@@ -512,6 +519,8 @@ def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
     rank = jax.process_index()
 
     def log(msg: str) -> None:
+        if _STOP["requested"]:
+            raise KeyboardInterrupt
         if rank:  # another process of a multi-process sweep: process 0 keeps the log
             print(f"[process {rank}] {msg}", file=sys.stderr, flush=True)
             return
