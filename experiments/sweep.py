@@ -108,6 +108,9 @@ def parse_args(argv):
                     help="online: a stage plateaus only once the target evaluation has plateaued too")
     ap.add_argument("--relax-by-return", action="store_true",
                     help="online: the relaxed stage ends by plateau or cap without first leaving the source class")
+    ap.add_argument("--relax-gate", choices=["class+return", "class"], default=None,
+                    help="online: what the relaxed stage's plateau needs before it may end it: class+return "
+                         "(default: the target class and the relaxed threshold) or class (the target class alone)")
     ap.add_argument("--return-only", action="store_true",
                     help="the reference's literal rule: success and stage convergence by return alone (default also "
                          "requires the target homotopy class, and stages to have left the source class)")
@@ -421,6 +424,7 @@ class Settings:
     init_std: str = "box"
     n_sources: int = 1
     source_rounds: int = 3
+    relax_gate: str = "class+return"
 
 
 def _compile_ahead(option: str) -> bool:
@@ -469,7 +473,8 @@ def resolve(args, tdef) -> Settings:
         policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
         init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
         n_sources=args.sources or (1 if quick else tdef.n_sources),
-        source_rounds=args.source_rounds or (1 if quick else 3))
+        source_rounds=args.source_rounds or (1 if quick else 3),
+        relax_gate=args.relax_gate or tdef.relax_gate)
 
 
 @dataclasses.dataclass
@@ -741,7 +746,8 @@ def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
         return stage_thr, [0] * n, StageRule.threshold_only(stage_class=not s.return_only, scale=scale), s.budget
     cap = max(128, int(s.stage_cap * s.budget) // 128 * 128)
     rule = StageRule.online(scale=scale, **s.rule)
-    relax_thr = stage_thr[0] if bool(rule.relax_class) else float("inf")  # a gate of the relaxed plateau
+    gated = bool(rule.relax_class) and s.relax_gate == "class+return"
+    relax_thr = stage_thr[0] if gated else float("inf")  # a gate of the relaxed plateau, +inf: none
     return [relax_thr] + list(stage_thr[1:]), [cap] * n, rule, s.budget
 
 

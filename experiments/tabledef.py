@@ -93,6 +93,9 @@ class TableDef:
     #: the table's defaults for the online stage rule (:meth:`eieo_jax.curriculum.StageRule.online` overrides;
     #: the command-line flags override these)
     stage_rule: dict = {}
+    #: what the online relaxed stage's plateau needs (``sweep --relax-gate``): "class+return" (the target class and
+    #: the relaxed threshold) or "class" (the target class alone)
+    relax_gate: str = "class+return"
     #: run every reference-MLP method in one program (worth it where an update's cost barely grows with the batch)
     merge_groups: bool = False
     curve_ylim: tuple = (20.0, 70.0)  # learning curves' return axis
