@@ -130,6 +130,9 @@ class StageRule:
         improves the policy on the task that counts.
     scale: f32[] — return scale of ``δ`` and ``Δ`` (the sweep uses ``|target threshold|``: 3000 on Navigation 2,
         ≈ 60 on Navigation 1), so one setting serves every table.
+    relax_streak: i32[] — with ``relax_class``, the relaxed plateau also needs the last ``relax_streak``
+        evaluations in a row to be in the target class (0 = off: the current evaluation alone), a class that the
+        relaxed policy holds rather than touches.
     """
 
     plateau_window: jax.Array
@@ -142,13 +145,15 @@ class StageRule:
     watch_target: jax.Array
     scale: jax.Array
     relax_left: jax.Array
+    relax_streak: jax.Array
 
     @classmethod
     def make(cls, plateau_window: int = 0, plateau_delta: float = 0.0, rollback_window: int = 0,
              rollback_drop: float = 0.0, from_best: bool = True, stage_class: bool = False,
              relax_class: bool = False, watch_target: bool = False, scale: float = 1.0,
-             relax_left: bool = False) -> "StageRule":
-        for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window)):
+             relax_left: bool = False, relax_streak: int = 0) -> "StageRule":
+        for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window),
+                        ("relax_streak", relax_streak)):
             if int(v) < 0:
                 raise ValueError(f"StageRule.{name} must be >= 0 (0 = off), got {v}")
         for name, v in (("plateau_delta", plateau_delta), ("rollback_drop", rollback_drop), ("scale", scale)):
@@ -159,7 +164,7 @@ class StageRule:
                    rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
                    from_best=jnp.asarray(from_best, bool), stage_class=jnp.asarray(stage_class, bool),
                    relax_class=jnp.asarray(relax_class, bool), watch_target=jnp.asarray(watch_target, bool),
-                   scale=f(scale), relax_left=jnp.asarray(relax_left, bool))
+                   scale=f(scale), relax_left=jnp.asarray(relax_left, bool), relax_streak=i(relax_streak))
 
     @classmethod
     def online(cls, scale: float = 1.0, **overrides) -> "StageRule":
@@ -188,9 +193,12 @@ class StageRule:
         the relaxed threshold calibrated with capg (64.66 − 2) is rarely reached from a source, so 17 of the 30
         Ours relaxed stages at sizes 1, 3 and 5 still ran to their cap (the stage summary's "ends T / P / C"),
         spending 53–64 k steps where the class was reached after ~5 k. A gate on the class alone is the candidate
-        fix; it is not measured yet (the stage-rule probe found that a plateau without any gate ends the relaxed
-        stage before it reaches the target class). On Navigation 2 the relaxed stage reaches its cap without the
-        target class (see the README).
+        fix, and it was measured and rejected (``sweep nav1 --relax-gate class``, 10 seeds,
+        ``experiments/results/relax_gate_nav1.md``): it ends the relaxed stage after 3–8 k steps, but a relaxed
+        policy that has only touched the target class returns to the source's side when the barrier penalty comes
+        back (Ours 9, 3, 1, 2 of 10 at sizes 1–7 against 7, 5, 8, 8; at size 7, 8 runs spent their last stage in
+        the source class). The relaxed threshold keeps the stage training until the target route is consolidated.
+        On Navigation 2 the relaxed stage reaches its cap without the target class (see the README).
         """
         return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=0, rollback_drop=0.25,
                                   relax_class=True, scale=scale), **overrides})
@@ -217,7 +225,8 @@ class StageProgress:
     start: i32[] env steps at which the stage began. best_return: f32[] best evaluation of the stage so far,
     best_step: i32[] its env steps. gain_ref: f32[] best return at the last gain above ``δ``; since_gain: i32[]
     evaluations since. below: i32[] evaluations in a row below ``best − Δ``. target_gain_ref, target_since_gain:
-    the same gain bookkeeping for the target evaluation (``StageRule.watch_target``).
+    the same gain bookkeeping for the target evaluation (``StageRule.watch_target``). in_target_streak: i32[]
+    evaluations in a row in the target class (``StageRule.relax_streak``).
     """
 
     start: jax.Array
@@ -228,13 +237,15 @@ class StageProgress:
     below: jax.Array
     target_gain_ref: jax.Array
     target_since_gain: jax.Array
+    in_target_streak: jax.Array
 
     @classmethod
     def fresh(cls, steps: jax.Array) -> "StageProgress":
         zero = jnp.zeros((), jnp.int32)
         ninf = jnp.asarray(-jnp.inf, jnp.float32)
         return cls(start=jnp.asarray(steps, jnp.int32), best_return=ninf, best_step=jnp.asarray(steps, jnp.int32),
-                   gain_ref=ninf, since_gain=zero, below=zero, target_gain_ref=ninf, target_since_gain=zero)
+                   gain_ref=ninf, since_gain=zero, below=zero, target_gain_ref=ninf, target_since_gain=zero,
+                   in_target_streak=zero)
 
 
 @struct.dataclass
@@ -284,7 +295,10 @@ def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold
 
     gated = rule.relax_class & relaxed  # the relaxed stage's threshold is a gate for its plateau, not an end
     in_target = jnp.where(rule.relax_left, class_ok, in_target)
-    class_ok = (class_ok | ~rule.stage_class) & (in_target | ~gated)
+    streak = jnp.where(in_target, progress.in_target_streak + 1, 0).astype(jnp.int32)
+    progress = progress.replace(in_target_streak=streak)
+    held = in_target & (streak >= rule.relax_streak)
+    class_ok = (class_ok | ~rule.stage_class) & (held | ~gated)
     by_threshold = (ret >= threshold) & class_ok & ~gated
     target_flat = (t_since >= rule.plateau_window) | ~rule.watch_target
     above = (best >= threshold) | ~jnp.isfinite(threshold) | ~gated  # +inf: no threshold, no gate

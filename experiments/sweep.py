@@ -111,6 +111,9 @@ def parse_args(argv):
     ap.add_argument("--relax-gate", choices=["class+return", "class"], default=None,
                     help="online: what the relaxed stage's plateau needs before it may end it: class+return "
                          "(default: the target class and the relaxed threshold) or class (the target class alone)")
+    ap.add_argument("--relax-streak", type=int, default=None, metavar="K",
+                    help="online: the relaxed plateau also needs the last K evaluations in a row in the target class "
+                         "(default 0 = the current one)")
     ap.add_argument("--return-only", action="store_true",
                     help="the reference's literal rule: success and stage convergence by return alone (default also "
                          "requires the target homotopy class, and stages to have left the source class)")
@@ -448,6 +451,7 @@ def resolve(args, tdef) -> Settings:
         methods = list(dict.fromkeys(methods))
     rule = {**tdef.stage_rule,
             **{k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
+                                 ("relax_streak", args.relax_streak),
                                  ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
                if v is not None}}
     if args.relax_by_return or args.return_only:
@@ -845,7 +849,7 @@ def jax_tree_text(tree) -> str:
 
 #: StageRule fields added after records were made, with the value that behaves as before: left out of run ids
 #: at that value, so the earlier records (Tables 1 and 2, the regulariser table's Navigation 1 part) stay reusable
-RULE_FIELDS_SINCE = {"relax_left": False}
+RULE_FIELDS_SINCE = {"relax_left": False, "relax_streak": 0}
 
 
 def rule_id_text(rule) -> str:
@@ -975,6 +979,11 @@ def _protocol_note(s: Settings) -> str:
         note = note.replace("counts only in the target class", "counts only once it has left the source class")
     if s.protocol == "online" and s.rule.get("plateau_window") is not None:
         note = note.replace("at a plateau", f"at a plateau ({s.rule['plateau_window']} evaluations)")
+    if s.protocol == "online" and s.rule.get("relax_streak"):
+        note = note.replace("counts only in the target class",
+                            f"counts only after {s.rule['relax_streak']} evaluations in a row in the target class")
+    if s.protocol == "online" and s.relax_gate == "class":
+        note = note.replace(" and at or above its threshold", "")
     return note
 
 

@@ -120,13 +120,15 @@ _advance = jax.jit(advance)
 
 def _play(returns, rule, threshold=np.inf, cap=0, may_end=True, class_ok=True, relaxed=False, in_target=True,
           steps_per_eval=128):
-    """Feed evaluations one by one; returns (end reasons, rollback flags, final progress)."""
+    """Feed evaluations one by one (``in_target`` one flag or one per evaluation); returns (end reasons, rollback
+    flags, final progress)."""
     prog = StageProgress.fresh(jnp.int32(0))
     reasons, rollbacks = [], []
-    for i, r in enumerate(returns):
+    targets = in_target if isinstance(in_target, list) else [in_target] * len(returns)
+    for i, (r, tgt) in enumerate(zip(returns, targets)):
         out = _advance(prog, jnp.float32(r), jnp.int32(i * steps_per_eval), jnp.float32(threshold),
                        jnp.int32(cap), rule, jnp.asarray(may_end), jnp.asarray(class_ok), jnp.asarray(relaxed),
-                       jnp.asarray(in_target))
+                       jnp.asarray(tgt))
         prog = out.progress
         reasons.append(int(out.end_reason))
         rollbacks.append(bool(out.rollback))
@@ -170,6 +172,18 @@ def test_class_test_on_stages_is_an_option():
     left = StageRule.make(relax_class=True, relax_left=True, plateau_window=1)
     assert _play([5.0, 5.0], left, in_target=False, class_ok=True, relaxed=True)[0] == [END_NONE, END_PLATEAU]
     assert _play([5.0, 5.0], left, in_target=True, class_ok=False, relaxed=True)[0] == [END_NONE, END_NONE]
+
+
+def test_relax_streak_asks_for_evaluations_in_a_row_in_the_target_class():
+    seq = [True, False, True, True, True]
+    touch = StageRule.make(relax_class=True, plateau_window=1)
+    held = StageRule.make(relax_class=True, plateau_window=1, relax_streak=3)
+    assert _play([5.0] * 5, touch, in_target=seq, relaxed=True)[0] == [END_NONE, END_NONE] + [END_PLATEAU] * 3
+    reasons, _, prog = _play([5.0] * 5, held, in_target=seq, relaxed=True)
+    assert reasons == [END_NONE] * 4 + [END_PLATEAU] and int(prog.in_target_streak) == 3
+    assert _play([5.0] * 5, held, in_target=seq, relaxed=False)[0][1:] == [END_PLATEAU] * 4  # relaxed stage only
+    with pytest.raises(ValueError, match="relax_streak"):
+        StageRule.make(relax_streak=-1)
 
 
 def test_rollback_after_n_evaluations_below_best_minus_drop():
