@@ -155,6 +155,10 @@ class Hyperparams:
     """Traced per-run scalars (reference defaults). The loss is
 
     ``policy − ent_coef·H + vf_coef·value + l2sp_alpha·Σ mean((θ−θ⁰)²) + l2sp_beta·Σ mean(θ²) + bss_eta·Σ σ_min²``.
+
+    reward_scale multiplies the rewards the critic and the advantages see (not the returns that evaluations and
+    thresholds read); 1 is the reference. The value clip (``vf_clip``) and the gradient-norm clip act in these
+    scaled units.
     """
 
     learning_rate: jax.Array
@@ -168,12 +172,14 @@ class Hyperparams:
     l2sp_alpha: jax.Array
     l2sp_beta: jax.Array
     bss_eta: jax.Array
+    reward_scale: jax.Array
 
     @classmethod
     def make(cls, **overrides) -> "Hyperparams":
         """Reference defaults with overrides; unknown names raise ``ValueError``."""
         defaults = dict(learning_rate=1e-3, gamma=0.99, gae_lambda=0.95, clip_eps=0.2, vf_clip=0.2, vf_coef=0.5,
-                        ent_coef=0.01, max_grad_norm=0.5, l2sp_alpha=0.0, l2sp_beta=0.0, bss_eta=0.0)
+                        ent_coef=0.01, max_grad_norm=0.5, l2sp_alpha=0.0, l2sp_beta=0.0, bss_eta=0.0,
+                        reward_scale=1.0)
         unknown = sorted(set(overrides) - set(defaults))
         if unknown:
             raise ValueError(f"unknown hyperparameter(s) {unknown}; valid names are {sorted(defaults)}")
@@ -418,7 +424,7 @@ class Trainer:
         if cfg.bootstrap_truncation:
             final_value = self.network.apply(state.params, traj.final_obs).value
             next_values = next_values + traj.truncated * final_value
-        adv, ret = losses.gae(traj.reward, traj.value, next_values, dones, hp.gamma, hp.gae_lambda)
+        adv, ret = losses.gae(traj.reward * hp.reward_scale, traj.value, next_values, dones, hp.gamma, hp.gae_lambda)
         flat = losses.PPOBatch(
             obs=traj.obs, action=traj.action, log_prob=traj.log_prob, value=traj.value, advantage=adv, ret=ret)
         flat = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), flat)

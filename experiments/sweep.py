@@ -366,7 +366,8 @@ def _parse_hp(ap, items: list) -> dict:
 
 #: (low, high, low excluded) of each hyperparameter ``--hp`` may set; the rest must be finite and >= 0
 HP_RANGES = {"learning_rate": (0.0, 1.0, True), "gamma": (0.0, 1.0, True), "gae_lambda": (0.0, 1.0, False),
-             "clip_eps": (0.0, math.inf, True), "max_grad_norm": (0.0, math.inf, True)}
+             "clip_eps": (0.0, math.inf, True), "max_grad_norm": (0.0, math.inf, True),
+             "reward_scale": (0.0, math.inf, True)}
 #: env-step counters are int32 inside the jit: a budget must leave room for one more update
 MAX_BUDGET = 2**31 - 2**20
 
