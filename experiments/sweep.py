@@ -159,7 +159,8 @@ def parse_args(argv):
     if unknown:
         ap.error(f"unknown method(s) {unknown}; known: {sorted(METHODS)}")
     tdef = table_def(args.table)
-    tdef.hp = {**type(tdef).hp, **_parse_hp(ap, args.hp)}
+    tdef.hp = {**type(tdef).hp, **(type(tdef).online_hp if args.protocol != "reference" else {}),
+               **_parse_hp(ap, args.hp)}
     tdef.env_options = _parse_env_options(ap, tdef, args.env_option)
     bad = sorted(set(args.methods or []) - set(tdef.all_methods))
     if bad:

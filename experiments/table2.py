@@ -80,6 +80,12 @@ class Table2(PairTable):
     classes, env_label, example = CLASSES, "Navigation 2", "LL-LR"
     source_budget_factor, source_candidates = 4, 6
     n_sources = 3  # transfer results that do not hang on one source (seed i uses source i mod 3)
+    #: the critic and the advantages see rewards ×1e-3 (returns 3–4.5 instead of 3000–4500, the heading penalty
+    #: −100 instead of −100 000 per step): at the reference's scale the value clip of 0.2 and the gradient-norm
+    #: clip of 0.5 (global, so the value loss's huge gradient shrinks the policy's) leave PPO from scratch solving
+    #: LL→LR 5/10 and LL→RL 3/10 in 300 k steps; ×1e-3 gives 9/10 and 8/10 (``sweep nav2 --pairs LL-LR LL-RL
+    #: --methods random --seeds 10 --hp reward_scale=0.001``; without the value clip instead: 0/10 and 0/10)
+    online_hp = {"reward_scale": 1e-3}
     reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0  # SPEC §1.3, §3.5
 
     curve_ylim, stage_ylim, curves_per_row = (-2000.0, 5000.0), (-3000.0, 5000.0), 4

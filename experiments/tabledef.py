@@ -90,6 +90,9 @@ class TableDef:
     quick_budget: int = 512  # --quick's budget (at least one evaluation period)
     #: hyperparameters of every run of the table (:class:`~eieo_jax.ppo.Hyperparams`; a method's own win)
     hp: dict = {}
+    #: hyperparameters the online and threshold protocols add over ``hp`` (our learner's choices; the reference
+    #: protocol leaves them out, ``--hp`` still wins)
+    online_hp: dict = {}
     #: the table's defaults for the online stage rule (:meth:`eieo_jax.curriculum.StageRule.online` overrides;
     #: the command-line flags override these)
     stage_rule: dict = {}
