@@ -127,6 +127,7 @@ def make_run(
     if method.network != trainer.config.network:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
                          f"{trainer.config.network}; build a trainer per architecture")
+    _check_env_params(trainer, target, "target")
     params = initial_params(trainer, key, method, source_params)
     if method.curriculum and curriculum is None:
         raise ValueError(f"method {method.name!r} needs a curriculum (see eieo_jax.curriculum)")
@@ -144,6 +145,19 @@ def make_run(
                source_class=codes(source_class), hp=hp, stage_budget=jnp.asarray(stage_budget, jnp.int32),
                max_stages=jnp.asarray(trainer.config.n_stages if max_stages is None else max_stages, jnp.int32),
                rule=rule)
+
+
+def _check_env_params(trainer: Trainer, params: Any, what: str) -> None:
+    """Raise ``ValueError`` unless ``params`` are ``EnvParams`` of the trainer's env (same type and leaf shapes)."""
+    want = trainer.env.default_params()
+    if type(params) is not type(want):
+        raise ValueError(f"{what} is a {type(params).__name__}, but the trainer's env {type(trainer.env).__name__} "
+                         f"takes {type(want).__name__} (build them with trainer.env.make_params(...))")
+    got_shapes = [jnp.shape(x) for x in jax.tree.leaves(params)]
+    want_shapes = [jnp.shape(x) for x in jax.tree.leaves(want)]
+    if got_shapes != want_shapes:
+        raise ValueError(f"{what}'s leaves have shapes {got_shapes}, the env's {want_shapes} (another env "
+                         f"configuration, e.g. cells per barrier?)")
 
 
 def stack_runs(runs: list[Run]) -> Run:

@@ -45,6 +45,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -117,8 +118,12 @@ class PPOConfig:
         if self.policy not in distributions.BOX_POLICIES:
             raise ValueError(f"PPOConfig.policy must be one of {sorted(distributions.BOX_POLICIES)}, got "
                              f"{self.policy!r}")
-        for name in ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "eval_every",
-                     "bss_k"):
+        counts = ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "eval_every", "bss_k")
+        for name in counts + ("total_steps",):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"PPOConfig.{name} must be an integer, got {value!r}")
+        for name in counts:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)!r}")
         if self.batch_size % self.n_minibatches:

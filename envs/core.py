@@ -221,6 +221,10 @@ class Environment(abc.ABC):
     def _convert_param(self, name: str, value) -> jax.Array:
         """Convert and validate one override; envs extend this for names with special values."""
         default = getattr(self.default_params(), name)
+        if (default.dtype == jnp.bool_ and not isinstance(value, jax.core.Tracer)
+                and not np.all(np.isin(np.asarray(value), (0, 1)))):
+            raise ValueError(f"{type(self).__name__}: parameter {name!r} is boolean (a barrier-set mask: 0/1 or "
+                             f"False/True per cell), got {value!r}; a partial penalty is barrier_alpha")
         arr = jnp.asarray(value, dtype=default.dtype)
         if arr.shape != default.shape:
             raise ValueError(

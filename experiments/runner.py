@@ -157,8 +157,11 @@ def run_group(
     crash_after_chunks: dict | None = None,
     pad_to: int | None = None,
     ckpt_every_s: float = 0.0,
+    on_records: Callable[[list], None] | None = None,
 ) -> GroupResult:
-    """Train every run of ``group``; see the module docstring. ``ckpt_dir``: where chunk checkpoints go
+    """Train every run of ``group``; see the module docstring. ``on_records`` receives the batch's records
+    before its checkpoint is deleted (a store that fails to write them leaves the checkpoint, and the rerun resumes
+    from it instead of training again). ``ckpt_dir``: where chunk checkpoints go
     (``None``: no checkpoints); ``ckpt_every_s``: write one after a chunk only when at least this many seconds
     have passed since the last (0: after every chunk; a crash then loses at most that much training, and an
     orbax save costs ~0.2 s + 4 ms per MB here). ``pad_to``: pad the run axis to at least this many runs (so
@@ -229,6 +232,8 @@ def run_group(
     final = jax.tree.map(lambda x: x[:n_runs], fetch(state))
     trajectories = _trajectories(trainer, runs, state, n_runs) if record_trajectories else None
     records = [_record(group, i, hist, final, wall / n_runs, trajectories) for i in range(n_runs)]
+    if on_records is not None:
+        on_records(records)
     if ckpt is not None:
         ckpt.delete()
     return GroupResult(final=final, records=records)

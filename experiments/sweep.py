@@ -158,6 +158,9 @@ def parse_args(argv):
     unknown = sorted(set(args.methods or []) - set(METHODS))
     if unknown:
         ap.error(f"unknown method(s) {unknown}; known: {sorted(METHODS)}")
+    if args.table == "regularisers":
+        ap.error("regularisers is a composite table: give its name first (python -m experiments.sweep regularisers "
+                 "[options])")
     tdef = table_def(args.table)
     tdef.hp = {**type(tdef).hp, **(type(tdef).online_hp if args.protocol != "reference" else {}),
                **_parse_hp(ap, args.hp)}
@@ -179,10 +182,14 @@ def parse_args(argv):
                         ("chunk", args.chunk), ("max_batch", args.max_batch), ("devices", args.devices)):
         if value is not None and value < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    one_update = 128  # n_envs · n_steps of the reference PPO
+    if args.relax_streak is not None and args.relax_streak < 0:
+        ap.error(f"--relax-streak must be >= 0 (0 = off), got {args.relax_streak}")
+    opts = tdef.ppo_options  # one evaluation period of the table's PPO (the PPOConfig defaults: 1 env × 128 steps)
+    period = opts.get("n_envs", 1) * opts.get("n_steps", 128) * opts.get("eval_every", 1)
     for name, value in (("budget", args.budget), ("source_budget", args.source_budget)):
-        if value is not None and value < one_update:
-            ap.error(f"--{name.replace('_', '-')} = {value} is less than one PPO update ({one_update} env steps)")
+        if value is not None and value < period:
+            ap.error(f"--{name.replace('_', '-')} = {value} is less than one evaluation period of table "
+                     f"{args.table}'s PPO ({period} env steps)")
         if value is not None and value > MAX_BUDGET:
             ap.error(f"--{name.replace('_', '-')} = {value} exceeds the step counters' range ({MAX_BUDGET}); split "
                      f"the run or lower the budget")
@@ -324,17 +331,29 @@ def _parse_env_options(ap, tdef, items: list) -> dict:
     else kept as text); only tables that build a registered env by name (``PairTable.env_name``) take them."""
     import ast
 
+    import inspect
+
+    from envs import env_class
+
     if items and not getattr(tdef, "env_name", ""):
         ap.error(f"--env-option: table {tdef.name} does not take env options")
     options = {}
+    accepted = set(inspect.signature(env_class(tdef.env_name)).parameters) if items else set()
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or not name:
             ap.error(f"--env-option takes NAME=VALUE, got {item!r}")
+        if name not in accepted:
+            ap.error(f"--env-option {name}: {tdef.env_name} has no such option; it takes {sorted(accepted)}")
         try:
             options[name] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
             options[name] = value
+    if options:
+        try:
+            env_class(tdef.env_name)(**options)
+        except (ValueError, TypeError) as e:
+            ap.error(f"--env-option {' '.join(items)}: {e}")
     return options
 
 
@@ -512,6 +531,11 @@ def run_table(args, tdef) -> dict:
         except Locked as e:
             print(f"error: {e}", file=sys.stderr)
             raise SystemExit(2) from None
+        why = _unappendable(s.out / "results.jsonl")
+        if why:
+            lock.release()
+            print(f"error: {why}; make it writable or give another --out (nothing was trained)", file=sys.stderr)
+            raise SystemExit(2)
     from experiments.sources import CacheDamaged
 
     try:
@@ -521,6 +545,16 @@ def run_table(args, tdef) -> dict:
         raise SystemExit(2) from None
     finally:
         lock.release()
+
+
+def _unappendable(path: Path) -> str:
+    """Why the records cannot be appended to ``path`` ("" if they can), checked before any training."""
+    try:
+        with path.open("a"):
+            pass
+    except OSError as e:
+        return f"cannot append to {path} ({e.strerror or type(e).__name__})"
+    return ""
 
 
 def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
@@ -890,9 +924,9 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
                 if all(sp.run_id in finished for sp in batch):
                     continue
                 name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
-                records = run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
-                                    log=log, crash_after_chunks=crash, pad_to=size, ckpt_every_s=s.ckpt_every).records
-                store.append([r for r in records if r["run_id"] not in finished])
+                run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
+                          log=log, crash_after_chunks=crash, pad_to=size, ckpt_every_s=s.ckpt_every,
+                          on_records=lambda recs: store.append([r for r in recs if r["run_id"] not in finished]))
     if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
         records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
         store.append([r for r in records if r["run_id"] not in finished])

@@ -222,7 +222,17 @@ def test_bad_configuration_errors():
         ej.Hyperparams.make(learning_rte=1e-3)
     with pytest.raises(ValueError, match="PPOConfig.policy must be one of"):
         ej.PPOConfig(policy="beta")
+    with pytest.raises(ValueError, match="PPOConfig.total_steps must be an integer"):
+        ej.PPOConfig(total_steps=1000.5)
+    with pytest.raises(ValueError, match="PPOConfig.n_steps must be an integer"):
+        ej.PPOConfig(n_steps=128.0)
+    n_cells = ENV.default_params().barrier_mask.shape[0]
+    with pytest.raises(ValueError, match="'barrier_mask' is boolean"):
+        ENV.make_params(barrier_mask=[0.5] * n_cells)
+    assert bool(ENV.make_params(barrier_mask=[1] * n_cells).barrier_mask.all())
     trainer = ej.make_train(ENV, VARIANT)
+    with pytest.raises(ValueError, match="takes NavParams"):
+        ej.make_run(trainer, jax.random.key(0), "random", envs.Navigation2().default_params())
     with pytest.raises(ValueError, match="unknown method 'magic'"):
         ej.make_run(trainer, jax.random.key(0), "magic", _target())
     with pytest.raises(ValueError, match="pass source_params"):

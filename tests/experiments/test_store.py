@@ -1,6 +1,7 @@
 """The record store under faults: a torn last line, a record written twice, two sweeps on one output directory."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -61,11 +62,12 @@ def test_duplicate_methods_run_once():
     assert sweep.resolve(args, sweep.table_def("nav1")).methods == ["random", "finetune"]
 
 
-BAD_INPUTS = [
+BAD_INPUTS = [(["nav1", *extra], message) for extra, message in [
     (["--hp", "learning_rate=nan"], "learning_rate=nan is out of range"),
     (["--hp", "learning_rate=-1"], "learning_rate=-1 is out of range"),
     (["--hp", "gamma=2"], "gamma=2 is out of range"),
     (["--hp", "ent_coef=inf"], "ent_coef=inf is out of range"),
+    (["--hp", "reward_scale=0"], "reward_scale=0 is out of range"),
     (["--budget", "100000000000000"], "exceeds the step counters' range"),
     (["--sizes", "inf"], "a barrier size must be in (0, 50)"),
     (["--sizes", "seven"], "a barrier size is a number"),
@@ -74,17 +76,44 @@ BAD_INPUTS = [
     (["--distributed", "foo"], "HOST:PORT,N,I"),
     (["--distributed", "localhost:12355,2,2"], "process index I = 2 must be in [0, N = 2)"),
     (["--sources", "0"], "--sources must be >= 1"),
+    (["--relax-streak", "-1"], "--relax-streak must be >= 0"),
+]] + [
+    (["fetch", "--env-option", "nonsense=1"], "fetch has no such option; it takes"),
+    (["fetch", "--env-option", "wall_blocks=bogus"], "wall_blocks must be one of"),
+    (["lunar", "--budget", "256"], "less than one evaluation period of table lunar's PPO (2560 env steps)"),
+    (["--quick", "regularisers"], "give its name first"),
 ]
 
 
-@pytest.mark.parametrize("extra,message", BAD_INPUTS, ids=[" ".join(b[0]) for b in BAD_INPUTS])
-def test_bad_input_is_one_line_and_exit_2_before_any_work(extra, message, capsys, monkeypatch):
+@pytest.mark.parametrize("argv,message", BAD_INPUTS, ids=[" ".join(b[0]) for b in BAD_INPUTS])
+def test_bad_input_is_one_line_and_exit_2_before_any_work(argv, message, capsys, monkeypatch):
     monkeypatch.delenv("SLURM_JOB_ID", raising=False)
     with pytest.raises(SystemExit) as exc:
-        sweep.parse_args(["nav1", *extra])
+        sweep.parse_args(argv)
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_a_results_file_that_cannot_be_appended_to_is_refused_before_any_training(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    if os.geteuid() == 0:  # root writes read-only files: a directory in the file's place cannot be appended to
+        (out / "results.jsonl").mkdir()
+    else:
+        (out / "results.jsonl").write_text("")
+        (out / "results.jsonl").chmod(0o444)
+    argv = ["nav1", "--quick", "--devices", "1", "--methods", "random", "--sizes", "1", "--out", str(out),
+            "--cache-dir", str(tmp_path / "cache")]
+    with pytest.raises(SystemExit) as exc:
+        sweep.main(argv)
+    assert exc.value.code == 2
+    assert "cannot append to" in capsys.readouterr().err and not (tmp_path / "cache").exists()
+
+
+def test_unappendable_names_the_reason(tmp_path):
+    assert sweep._unappendable(tmp_path / "results.jsonl") == ""
+    assert "cannot append to" in sweep._unappendable(tmp_path / "no-such-dir" / "results.jsonl")
 
 
 def test_distributed_auto_outside_a_cluster_is_refused(capsys, monkeypatch, tmp_path):
