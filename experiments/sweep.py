@@ -111,6 +111,9 @@ def parse_args(argv):
     ap.add_argument("--relax-gate", choices=["class+return", "class"], default=None,
                     help="online: what the relaxed stage's plateau needs before it may end it: class+return "
                          "(default: the target class and the relaxed threshold) or class (the target class alone)")
+    ap.add_argument("--relax-left", action="store_true",
+                    help="online: the relaxed plateau needs the evaluation to have left the source class (any other "
+                         "class, through a removed barrier included) instead of being in the target class")
     ap.add_argument("--relax-streak", type=int, default=None, metavar="K",
                     help="online: the relaxed plateau also needs the last K evaluations in a row in the target class "
                          "(default 0 = the current one)")
@@ -479,6 +482,8 @@ def resolve(args, tdef) -> Settings:
         rule["relax_class"] = False
     if args.watch_target:
         rule["watch_target"] = True
+    if args.relax_left:
+        rule["relax_left"] = True
     return Settings(
         columns=list(args.columns), methods=methods, seeds=args.seeds or (2 if quick else tdef.seeds),
         budget=budget,
