@@ -66,7 +66,7 @@ def test_quick_nav2_sweep_runs_every_method(tmp_path):
 def test_cli_rough_edges_are_one_line_errors(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("")
-    for argv, words in ((["nav1", "--budget", "10"], "less than one PPO update"),
+    for argv, words in ((["nav1", "--budget", "10"], "less than one evaluation period"),
                         (["nav1", "--devices", "0"], "--devices must be >= 1"),
                         (["nav1", "--out", str(blocker / "out")], "not a directory"),
                         (["nav1", "--plateau-window", "-1"], "--plateau-window must be >= 0"),

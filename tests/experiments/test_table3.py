@@ -74,11 +74,13 @@ def test_reuse_copies_only_wanted_unrecorded_runs(tmp_path):
 
 
 def test_run_ids_leave_out_stage_rule_fields_at_their_older_behaviour():
-    """Records made before ``StageRule.relax_left`` existed keep their ids (and stay reusable); the lander's
-    rule, which sets it, gets its own."""
+    """Records made before ``StageRule.relax_left`` and ``relax_streak`` existed keep their ids (and stay
+    reusable); a rule that sets one gets its own."""
     from eieo_jax.curriculum import StageRule
 
-    assert "relax_left" not in sweep.rule_id_text(StageRule.online(scale=50.0))
-    assert sweep.rule_id_text(StageRule.online(scale=50.0)) == sweep.jax_tree_text(StageRule.online(scale=50.0)).replace(
-        ', "relax_left": false', "")
+    text = sweep.rule_id_text(StageRule.online(scale=50.0))
+    assert "relax_left" not in text and "relax_streak" not in text
+    assert text == sweep.jax_tree_text(StageRule.online(scale=50.0)).replace(', "relax_left": false', "").replace(
+        ', "relax_streak": 0', "")
     assert '"relax_left": true' in sweep.rule_id_text(StageRule.online(scale=250.0, relax_left=True))
+    assert '"relax_streak": 20' in sweep.rule_id_text(StageRule.online(scale=50.0, relax_streak=20))
