@@ -5,26 +5,13 @@ set here before JAX starts and inherited by the subprocesses the tests launch): 
 time, which that cuts by about a third (a 3-stage Navigation 1 ``train`` of 4 runs: 10.6 → 6.7 s of XLA
 compile, the same returns), while the programs' maths is XLA's either way. An ``XLA_FLAGS`` that already names
 an optimisation level wins, e.g. ``XLA_FLAGS=--xla_backend_optimization_level=2 make test`` tests the optimised
-code.
+code."""
 
-Every compiled program also goes to a persistent compilation cache for the session (a fresh temporary directory,
-inherited by subprocesses; ``JAX_COMPILATION_CACHE_DIR`` set beforehand wins): tests that build the same program
-again — a resumed sweep, the per-table runs of the sweep tests, a subprocess — load it instead of compiling. A
-cached program is the same executable, so no result changes."""
-
-import atexit
 import os
-import shutil
-import tempfile
 
 _OPT = "--xla_backend_optimization_level"
 if _OPT not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_OPT}=0".strip()
-
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="eieo-test-xla-")
-    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
