@@ -306,11 +306,11 @@ _STOP = {"requested": False}
 
 
 def _terminate(signum, frame):
-    """SIGTERM's handler. Python runs it at the main thread's next bytecode, and an exception raised there can be
-    swallowed when that bytecode is a callback from native code (seen in CI during an XLA compile), so the flag
-    also stops the sweep at its next log line (every chunk)."""
+    """SIGTERM's handler: ask the sweep to stop at its next log line (after every chunk), which raises
+    ``KeyboardInterrupt`` there. It does not raise itself: Python runs a handler at the main thread's next bytecode,
+    which can be a callback from native code (an XLA compile), and an exception raised there is swallowed with an
+    "Exception ignored" traceback while the sweep runs on (seen in CI)."""
     _STOP["requested"] = True
-    raise KeyboardInterrupt
 
 
 def use_compilation_cache(directory: str) -> None:
