@@ -185,8 +185,6 @@ def parse_args(argv):
                         ("chunk", args.chunk), ("max_batch", args.max_batch), ("devices", args.devices)):
         if value is not None and value < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    if args.relax_streak is not None and args.relax_streak < 0:
-        ap.error(f"--relax-streak must be >= 0 (0 = off), got {args.relax_streak}")
     opts = tdef.ppo_options  # one evaluation period of the table's PPO (the PPOConfig defaults: 1 env × 128 steps)
     period = opts.get("n_envs", 1) * opts.get("n_steps", 128) * opts.get("eval_every", 1)
     for name, value in (("budget", args.budget), ("source_budget", args.source_budget)):
@@ -208,7 +206,7 @@ def parse_args(argv):
         why = _distributed_error(args.distributed)
         if why:
             ap.error(f"--distributed {args.distributed!r}: {why}")
-    for name in ("plateau_window", "rollback_window"):
+    for name in ("plateau_window", "rollback_window", "relax_streak"):
         if getattr(args, name) is not None and getattr(args, name) < 0:
             ap.error(f"--{name.replace('_', '-')} must be >= 0 (0 = off), got {getattr(args, name)}")
     for name in ("plateau_delta", "rollback_drop", "stage_cap"):
