@@ -200,6 +200,41 @@ def normalize(stats: dict, obs: jax.Array, clip: float = 10.0) -> jax.Array:
     return jnp.clip(z, -clip, clip)
 
 
+# ---- reward normaliser ---------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class RewardNorm:
+    """baselines' ``VecNormalize`` return statistics: ret f[N] each env's running discounted return; stats the
+    running mean/var/count (``f[1]``, ``f[1]``, ``f[]``) of those returns."""
+
+    ret: jax.Array
+    stats: dict
+
+    @classmethod
+    def fresh(cls, n_envs: int) -> "RewardNorm":
+        stats = init_obs_norm(1)
+        return cls(ret=jnp.zeros((n_envs,), jnp.float32), stats={**stats, "count": jnp.asarray(1e-4, jnp.float32)})
+
+
+def normalize_rewards(norm: RewardNorm, reward: jax.Array, done: jax.Array, gamma: jax.Array,
+                      clip: float = 10.0) -> tuple[jax.Array, RewardNorm]:
+    """Rewards ``f[T, N]`` (``done`` bool[T, N]) over the running std of the discounted return, step by step as
+    ``VecNormalize.step_wait``: ``ret ← γ·ret + r``, merge ``ret`` into the statistics, ``r / sqrt(var + 1e-8)``
+    clipped to ±clip, then ``ret ← 0`` where the episode ended. Returns the scaled rewards and the new state."""
+
+    def step(carry, x):
+        ret, stats = carry
+        r, d = x
+        ret = ret * gamma + r.astype(jnp.float32)
+        stats = update_obs_norm(stats, ret[:, None])
+        scaled = jnp.clip(r / jnp.sqrt(stats["var"][0] + 1e-8).astype(r.dtype), -clip, clip)
+        return (jnp.where(d, 0.0, ret), stats), scaled
+
+    (ret, stats), scaled = jax.lax.scan(step, (norm.ret, norm.stats), (reward, done))
+    return scaled, RewardNorm(ret=ret, stats=stats)
+
+
 def trainable(params: Any) -> Any:
     """``params`` without the observation statistics (what L²-SP, weight decay and BSS see)."""
     return {k: v for k, v in params.items() if k != OBS_NORM} if isinstance(params, dict) else params

@@ -49,7 +49,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from eieo_jax import distributions, losses, shuffle
+from eieo_jax import distributions, losses, networks, shuffle
 from eieo_jax.batching import batched_like, cond_any
 from eieo_jax.curriculum import (END_NONE, Curriculum, StageProgress, StageRule, advance, insert_midpoint)
 from eieo_jax.networks import Network, NetworkConfig, make_network
@@ -85,6 +85,13 @@ class PPOConfig:
         for ``"gaussian"``; half the box for the normalised policies) — or ``"reference"``: σ = 1 in the env's
         units for every policy, the reference's exploration (25 half-widths on Navigation 1, whose steering bound
         is 0.04: nearly every sample at a bound).
+    lr_decay: decay the learning rate linearly to 0 over the run (update ``u`` of ``n_updates`` trains at
+        ``learning_rate · (1 − u / n_updates)``; the Feeding reference's ``--use-linear-lr-decay``, SPEC §7.2,
+        a2c_ppo_acktr's ``update_linear_schedule``). Off by default (a constant rate).
+    normalize_reward: divide the rewards the critic and the advantages see by the running standard deviation of
+        each env's discounted return and clip them to ±10 (baselines' ``VecNormalize(ret=True)``, which the
+        Feeding reference wraps around its envs: γ the run's, ε 1e-8, the statistics starting at count 1e-4).
+        Evaluations and thresholds read the env's own rewards. Off by default.
     """
 
     n_envs: int = 1
@@ -103,16 +110,21 @@ class PPOConfig:
     normalize_obs: bool = False
     policy: str = distributions.DEFAULT_BOX_POLICY
     init_std: str = dataclasses.field(default="box", repr=False)
+    lr_decay: bool = dataclasses.field(default=False, repr=False)
+    normalize_reward: bool = dataclasses.field(default=False, repr=False)
 
     def __repr__(self) -> str:
-        """The dataclass repr (run ids and caches are keyed by it), with ``init_std`` only when it is not the
-        default, so the ids of every run made before the option existed stay valid."""
-        fields = [f for f in dataclasses.fields(self) if f.repr]
-        text = ", ".join(f"{f.name}={getattr(self, f.name)!r}" for f in fields)
-        extra = f", init_std={self.init_std!r}" if self.init_std != "box" else ""
-        return f"{type(self).__qualname__}({text}{extra})"
+        """The dataclass repr (run ids and caches are keyed by it), with the fields added later (``repr=False``:
+        ``init_std``, ``lr_decay``, ``normalize_reward``) only when they are not their defaults, so the ids of every
+        run made before they existed stay valid."""
+        shown = [f for f in dataclasses.fields(self) if f.repr or getattr(self, f.name) != f.default]
+        text = ", ".join(f"{f.name}={getattr(self, f.name)!r}" for f in shown)
+        return f"{type(self).__qualname__}({text})"
 
     def __post_init__(self):
+        for name in ("bootstrap_truncation", "with_bss", "normalize_obs", "lr_decay", "normalize_reward"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"PPOConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.init_std not in ("box", "reference"):
             raise ValueError(f"PPOConfig.init_std must be 'box' or 'reference', got {self.init_std!r}")
         if self.policy not in distributions.BOX_POLICIES:
@@ -266,6 +278,7 @@ class TrainState:
     curriculum: Curriculum
     inserted: jax.Array
     rollbacks: jax.Array
+    reward_norm: networks.RewardNorm
 
 
 @struct.dataclass
@@ -364,6 +377,7 @@ class Trainer:
             curriculum=run.curriculum,
             inserted=jnp.zeros((), jnp.int32),
             rollbacks=jnp.zeros((), jnp.int32),
+            reward_norm=networks.RewardNorm.fresh(self.config.n_envs),
         )
         return batched_like(state, key), eval_key
 
@@ -429,13 +443,17 @@ class Trainer:
         if cfg.bootstrap_truncation:
             final_value = self.network.apply(state.params, traj.final_obs).value
             next_values = next_values + traj.truncated * final_value
-        adv, ret = losses.gae(traj.reward * hp.reward_scale, traj.value, next_values, dones, hp.gamma, hp.gae_lambda)
+        reward, reward_norm = traj.reward, state.reward_norm
+        if cfg.normalize_reward:  # static
+            reward, reward_norm = networks.normalize_rewards(reward_norm, reward, traj.done, hp.gamma)
+        adv, ret = losses.gae(reward * hp.reward_scale, traj.value, next_values, dones, hp.gamma, hp.gae_lambda)
         flat = losses.PPOBatch(
             obs=traj.obs, action=traj.action, log_prob=traj.log_prob, value=traj.value, advantage=adv, ret=ret)
         flat = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), flat)
 
         # ---- optimise ----
-        params, opt_state, terms, bad = self._optimise(state.params, state.opt_state, flat, run, sgd_key)
+        progress = (state.steps // cfg.batch_size).astype(jnp.float32) / cfg.n_updates  # this update's u / n_updates
+        params, opt_state, terms, bad = self._optimise(state.params, state.opt_state, flat, run, sgd_key, progress)
         failed = state.failed | bad
         keep_old = lambda new, old: jnp.where(failed, old, new)  # noqa: E731  a failed run stops learning
         state = state.replace(
@@ -445,19 +463,26 @@ class Trainer:
             key=key,
             steps=state.steps + cfg.batch_size,
             failed=failed,
+            reward_norm=reward_norm,
         )
         return state, (terms, eval_key)
 
     # -- pieces --
-    def _optimizer(self, hp: Hyperparams) -> optax.GradientTransformation:
-        """Global-norm clipping, Adam, then ``−lr`` (all traced)."""
+    def _optimizer(self, hp: Hyperparams, progress: jax.Array | None = None) -> optax.GradientTransformation:
+        """Global-norm clipping, Adam, then ``−lr`` (all traced), ``−lr·(1 − progress)`` with ``lr_decay``
+        (``progress`` f[]: the update's index over ``n_updates``; None where only ``init`` is wanted)."""
         clip = optax.GradientTransformation(
             lambda params: optax.EmptyState(),
             lambda g, s, p=None: (jax.tree.map(
                 lambda x: x * jnp.minimum(1.0, hp.max_grad_norm / (optax.tree.norm(g) + 1e-12)), g), s),
         )
         return optax.chain(clip, optax.scale_by_adam(eps=self.config.adam_eps),
-                           optax.scale_by_learning_rate(hp.learning_rate))
+                           optax.scale_by_learning_rate(self._learning_rate(hp, progress)))
+
+    def _learning_rate(self, hp: Hyperparams, progress: jax.Array | None) -> jax.Array:
+        if self.config.lr_decay and progress is not None:  # static
+            return hp.learning_rate * (1.0 - progress)
+        return hp.learning_rate
 
     def _reset_envs(self, key: jax.Array, env_params: Any) -> State:
         keys = jax.random.split(key, self.config.n_envs)
@@ -495,14 +520,14 @@ class Trainer:
                                        l2sp=jnp.zeros((), jnp.float32), bss=bss, approx_kl=approx_kl,
                                        clip_frac=clip_frac)
 
-    def _optimise(self, params, opt_state, batch: losses.PPOBatch, run: Run, key):
+    def _optimise(self, params, opt_state, batch: losses.PPOBatch, run: Run, key, progress: jax.Array):
         """``n_epochs`` × ``n_minibatches`` Adam steps. Returns (params, opt_state, mean terms, non-finite?).
 
         Each step's gradient is the PPO loss's plus L²-SP's in closed form (:func:`losses.l2sp_grad`, at the
         step's own parameters). The reported ``l2sp`` term (and its share of ``total``) is the penalty at the
         parameters the update started from, evaluated once, not the mean over the minibatches' parameters."""
         cfg, hp = self.config, run.hp
-        optimizer = self._optimizer(hp)
+        optimizer = self._optimizer(hp, progress)
         grad_fn = jax.grad(self._loss, has_aux=True)
 
         def minibatch_step(carry, xs):

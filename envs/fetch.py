@@ -24,6 +24,11 @@ follow the commanded gripper target kinematically:
 * **Observation** (16, the reference's HER-flattened layout): gripper position (3), finger positions (2, zero:
   the gripper is blocked), gripper displacement over the last step (3; the reference's ``velp·dt``, dt = 0.2 s),
   finger velocities (2, zero), achieved goal = gripper position (3), desired goal (1.5, 0.4, 0.2) (3).
+  ``time_obs=True`` appends the elapsed fraction ``t / max_steps`` (17): the reward's ``0.97^(k−1)`` and the
+  12-step limit make time part of the task, so a critic that cannot see it mistakes the last steps for an
+  endless stream (Pardo et al., "Time Limits in Reinforcement Learning", ICML 2018: a time limit that belongs
+  to the task is observed and ends the episode; one that does not is bootstrapped). Off by default: the
+  reference's layout; Table 4 turns it on and ends its episodes at the limit without a bootstrap.
 * **Feature** (``f[3 + 6·S]``): the gripper position, then the S link segments' end points (what the barrier test
   reads); plots draw ``feature[:, :2]``, the gripper's top-down path.
 * **Class oracle**: the side of the wall's axis (y = 0.745) where the gripper first reaches x ≥ 1.4: ``LEFT``
@@ -82,25 +87,30 @@ class FetchState:
 class FetchReach(NamedTargetEnv):
     """Static configuration; ``default_params()`` is the R task (the L→R target) with the full wall cost."""
 
-    obs_size = 16
     action_size = 3
     action_low, action_high = -1.0, 1.0
     n_cells = 1
     n_barriers = 1
     class_names = CLASS_NAMES
     homotopy_targets = HOMOTOPY_TARGETS
-    static_fields = ("max_steps", "wall_blocks", "ik_iters")
+    static_fields = ("max_steps", "wall_blocks", "ik_iters", "time_obs")
+    repr_quiet = {"time_obs": False}  # the ids of runs made before the option existed stay as they were
 
     WALL_BLOCKS = (True, False, "masked")
 
-    def __init__(self, max_steps: int = 12, wall_blocks: bool | str = True, ik_iters: int = 2):
+    def __init__(self, max_steps: int = 12, wall_blocks: bool | str = True, ik_iters: int = 2,
+                 time_obs: bool = False):
         if wall_blocks not in self.WALL_BLOCKS:
             raise ValueError(f"wall_blocks must be one of {self.WALL_BLOCKS}, got {wall_blocks!r}")
         if int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         if int(ik_iters) < 1:
             raise ValueError(f"ik_iters must be >= 1, got {ik_iters}")
+        if not isinstance(time_obs, (bool, np.bool_)):
+            raise ValueError(f"time_obs must be True or False, got {time_obs!r}")
         self.max_steps, self.wall_blocks, self.ik_iters = int(max_steps), wall_blocks, int(ik_iters)
+        self.time_obs = bool(time_obs)
+        self.obs_size = 16 + self.time_obs
         self.arm = KinematicArm(FETCH_ARM, ik_iters=self.ik_iters)
         self.feature_size = 3 + 6 * self.arm.n_segments
         self._grip0 = self.arm.native_ee(self.arm.q0)
@@ -163,9 +173,13 @@ class FetchReach(NamedTargetEnv):
         return jnp.where(jnp.any(crossed), self._side(g[first, 1], params), NOT_REACHED).astype(jnp.int32)[None]
 
     # ---- dynamics ------------------------------------------------------------------------------------------
-    def observe(self, grip: jax.Array, moved: jax.Array) -> jax.Array:
+    def observe(self, grip: jax.Array, moved: jax.Array, t: jax.Array) -> jax.Array:
+        """``f[obs_size]`` from the gripper position ``f[3]``, its last displacement ``f[3]`` and the step ``i32[]``."""
         z2 = jnp.zeros((2,), grip.dtype)
-        return jnp.concatenate([grip, z2, moved, z2, grip, jnp.asarray(GOAL, grip.dtype)])
+        parts = [grip, z2, moved, z2, grip, jnp.asarray(GOAL, grip.dtype)]
+        if self.time_obs:
+            parts.append((t / self.max_steps).astype(grip.dtype)[None])
+        return jnp.concatenate(parts)
 
     def reset(self, key: jax.Array, params: FetchParams) -> State:
         del params
@@ -174,7 +188,7 @@ class FetchReach(NamedTargetEnv):
         zero_b = jnp.zeros((), bool)
         es = FetchState(q=jnp.asarray(self.arm.q0, f), grip=grip, t=jnp.zeros((), jnp.int32),
                         cls=jnp.full((1,), NOT_REACHED, jnp.int32))
-        obs = self.observe(grip, jnp.zeros((3,), f))
+        obs = self.observe(grip, jnp.zeros((3,), f), es.t)
         return State(obs=obs, reward=jnp.zeros((), f), terminated=zero_b, truncated=zero_b, env_state=es, key=key,
                      metrics=StepMetrics(collided=zero_b, homotopy_class=es.cls), final_obs=obs)
 
@@ -196,7 +210,7 @@ class FetchReach(NamedTargetEnv):
         first_cross = (es.cls[0] == NOT_REACHED) & (grip[0] >= WALL_X)
         cls = jnp.where(first_cross, self._side(grip[1], params)[None], es.cls)
         truncated = (t >= self.max_steps) & ~success
-        obs = self.observe(grip, grip - es.grip)
+        obs = self.observe(grip, grip - es.grip, t)
         return State(obs=obs, reward=reward.astype(f), terminated=success, truncated=truncated,
                      env_state=FetchState(q=q, grip=grip, t=t, cls=cls), key=state.key,
                      metrics=StepMetrics(collided=hit, homotopy_class=cls), final_obs=obs)

@@ -86,7 +86,7 @@ def main(argv=None):
 
         module, threshold, homotopy = TABLE_ENVS[args.env]
         table = importlib.import_module(f"experiments.{module}").TABLE
-        env, options, hp = envs.make(args.env), table.ppo_options, table.hp
+        env, options, hp = envs.make(args.env, **getattr(table, "default_env_options", {})), table.ppo_options, table.hp
         target = env.make_params(homotopy=homotopy)
     else:
         env, threshold = envs.Navigation1(), 60.0

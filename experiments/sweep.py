@@ -88,6 +88,13 @@ def parse_args(argv):
                     help="the Gaussian's initial σ: box (default: 1 in the policy's units, half the box for the "
                          "bounded policies) or reference (σ = 1 in the env's units, the reference's exploration; "
                          "--protocol reference's default)")
+    ap.add_argument("--lr-decay", choices=["on", "off"], default=None,
+                    help="decay the learning rate linearly to 0 over each run (PPOConfig.lr_decay; default: the "
+                         "table's, on for feeding, its reference's learner, off elsewhere)")
+    ap.add_argument("--reward-norm", choices=["on", "off"], default=None,
+                    help="divide the rewards the critic sees by the running std of the discounted return "
+                         "(PPOConfig.normalize_reward, baselines' VecNormalize; default: the table's, on for "
+                         "feeding, off elsewhere)")
     ap.add_argument("--plateau-window", type=int, default=None,
                     help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,
@@ -447,6 +454,8 @@ class Settings:
     compile_ahead: bool = False
     policy: str = "capg"
     init_std: str = "box"
+    #: PPOConfig fields set from the command line over the table's ``ppo_options`` (--lr-decay, --reward-norm)
+    learner: dict = dataclasses.field(default_factory=dict)
     n_sources: int = 1
     source_rounds: int = 3
     relax_gate: str = "class+return"
@@ -500,6 +509,8 @@ def resolve(args, tdef) -> Settings:
         compile_ahead=_compile_ahead(args.compile_ahead),
         policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
         init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
+        learner={name: value == "on" for name, value in (("lr_decay", args.lr_decay),
+                                                         ("normalize_reward", args.reward_norm)) if value},
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3),
         relax_gate=args.relax_gate or tdef.relax_gate)
@@ -616,7 +627,8 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     from experiments.runner import Group, RunSpec, run_group
 
     env = tdef.make_env()
-    base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **{"policy": s.policy, "init_std": s.init_std, **tdef.ppo_options})
+    base = ej.PPOConfig(total_steps=s.budget, with_bss=False,
+                        **{"policy": s.policy, "init_std": s.init_std, **tdef.ppo_options, **s.learner})
     archs = {}
     for m in s.methods:
         method = ej.get_method(m)

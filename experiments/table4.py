@@ -12,8 +12,16 @@ default, the target class.
 **The learner is PPO, not the reference's HER + DDPG** (SPEC §5.4: DDPG without exploration noise and a HER
 relabelling that reads the live simulator; neither is worth reproducing, and the transfer methods are defined on
 PPO in this stack). Settings: 16 envs × 32 steps per update (512, about 40 episodes of 12 steps), 4 minibatches,
-4 epochs, Adam 3e-4, no entropy bonus, running observation normalisation, bootstrapping at the 12-step limit,
-64×64 tanh towers. The reference evaluated one episode every 10 000 steps; here every 4 updates (2 048 steps).
+4 epochs, Adam 3e-4, no entropy bonus, running observation normalisation, 64×64 tanh towers.
+
+**The 12-step limit is part of the task**: the observation carries the elapsed fraction ``t / 12`` (the env's
+``time_obs``) and an episode that reaches the limit ends there, with no bootstrap. The field's convention (Pardo
+et al., ICML 2018): observe a time limit that belongs to the task and treat it as terminal; bootstrap only a limit
+that does not. Here the reward itself decays with ``0.97^(k−1)`` and the episode is 12 steps, so time belongs to
+the task. Before (no time in the observation, V(final obs) bootstrapped at the limit), the critic valued hovering
+short of the face on the target side as an endless stream of about 0.3 per step (≈ 0.3 / (1 − γ) ≈ 30 > the +10
+of arriving): sources stalled at the face and Random's return decayed after it first succeeded.
+``--env-option time_obs=False`` restores the reference's 16-dim observation (still without the bootstrap). The reference evaluated one episode every 10 000 steps; here every 4 updates (2 048 steps).
 Budget 512 k steps per run (the paper's), 5 seeds.
 """
 
@@ -62,7 +70,8 @@ class Table4(PairTable):
     source_budget_factor, source_candidates = 1, 2
     curve_ylim, stage_ylim, curves_per_row = (-40.0, 15.0), (-60.0, 15.0), 4
     ppo_options = {"n_envs": 16, "n_steps": 32, "n_minibatches": 4, "n_epochs": 4, "eval_episodes": 1,
-                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True}
+                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": False}
+    default_env_options = {"time_obs": True}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0}
     quick_budget = 16 * 32 * EVAL_EVERY * 2
     merge_groups = True

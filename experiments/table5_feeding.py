@@ -12,8 +12,10 @@ with the contact terms this kinematic env drops) and, by default, the target cla
 **Learner**: the reference's PPO (SPEC §7.2) is 10 epochs × 32 minibatches on 200 steps × cpu_count processes,
 lr 3e-4 decayed linearly, observation and reward normalisation. Here: 8 envs × 200 steps (1 600 per update),
 8 minibatches of 200, 4 epochs (a CPU-sized optimisation: the reference's 320 minibatch steps per update would be
-10× the cost), constant Adam 3e-4 (no decay; this trainer has none yet), running observation normalisation, no
-reward normalisation, entropy 0, bootstrapping at the 200-step limit; 2 deterministic episodes every 5 updates.
+10× the cost), Adam 3e-4 decayed linearly to 0 over each run and rewards over the running std of the discounted
+return (the reference's, ``PPOConfig.lr_decay`` and ``normalize_reward``; ``--lr-decay off --reward-norm off``
+gives the constant rate and raw rewards of the tables before them), running observation normalisation, entropy 0,
+bootstrapping at the 200-step limit; 2 deterministic episodes every 5 updates.
 Budget: the paper's 2 M steps per run and 10 seeds are an accelerator's job (``--budget 2000000 --seeds 10``);
 the CPU defaults are ``SEEDS`` and ``BUDGET`` below.
 """
@@ -62,7 +64,8 @@ class Table5Feeding(PairTable):
     source_budget_factor, source_candidates = 1, 2
     curve_ylim, stage_ylim, curves_per_row = (-150.0, 110.0), (-200.0, 110.0), 4
     ppo_options = {"n_envs": 8, "n_steps": 200, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
-                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True}
+                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True,
+                   "lr_decay": True, "normalize_reward": True}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0}
     quick_budget = 8 * 200 * EVAL_EVERY * 2
     merge_groups = True

@@ -195,15 +195,17 @@ class PairTable(TableDef):
     column_flag = "pairs"
     env_name: str = ""
     class_code: dict = {}
-    #: static options of the env (``--env-option``; set per sweep like ``hp``)
+    #: static options of the env (``--env-option``; set per sweep like ``hp``), over the table's own
     env_options: dict = {}
+    #: the table's static env options (``--env-option`` overrides them)
+    default_env_options: dict = {}
     #: the task kinds besides the target that get thresholds
     threshold_kinds: tuple = ("relaxed", "stage")
 
     def make_env(self, cells: int = 1, reference: bool = False):
         import envs
 
-        return envs.make(self.env_name, **self.env_options)
+        return envs.make(self.env_name, **{**self.default_env_options, **self.env_options})
 
     def class_name(self, codes):
         import envs

@@ -430,3 +430,45 @@ def test_init_std_reference_starts_at_one_env_unit_and_keeps_default_ids():
     assert "init_std='reference'" in repr(ej.PPOConfig(init_std="reference"))
     with pytest.raises(ValueError, match="init_std must be"):
         ej.PPOConfig(init_std="wide")
+
+
+# ---- the Feeding reference's learner options --------------------------------------------------------------------
+
+def test_reward_normaliser_is_vecnormalize_step_by_step():
+    """``networks.normalize_rewards`` against baselines' ``VecNormalize(ret=True)`` written out in numpy."""
+    rng = np.random.default_rng(0)
+    reward = rng.normal(3.0, 5.0, size=(7, 3)).astype(np.float32)
+    done = np.zeros((7, 3), bool)
+    done[2, 1] = done[5, 0] = True
+    out, norm = networks.normalize_rewards(networks.RewardNorm.fresh(3), jnp.asarray(reward), jnp.asarray(done),
+                                           jnp.asarray(0.9))
+    mean, var, count, ret, expected = 0.0, 1.0, 1e-4, np.zeros(3), []
+    for r, d in zip(reward, done):
+        ret = ret * 0.9 + r
+        bm, bv, n = ret.mean(), ret.var(), len(ret)
+        delta, total = bm - mean, count + n
+        mean, var, count = mean + delta * n / total, (var * count + bv * n + delta**2 * count * n / total) / total, total
+        expected.append(np.clip(r / np.sqrt(var + 1e-8), -10, 10))
+        ret = np.where(d, 0.0, ret)
+    np.testing.assert_allclose(out, np.asarray(expected), rtol=1e-5)
+    np.testing.assert_allclose(norm.ret, ret, rtol=1e-5)
+    assert float(norm.stats["count"]) == pytest.approx(count)
+
+
+def test_lr_decay_and_reward_normalisation_train_and_keep_default_ids():
+    cfg = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=64, with_bss=False, lr_decay=True,
+                       normalize_reward=True)
+    trainer = ej.make_train(ENV, cfg)
+    key = jax.random.key(3)
+    run = ej.make_run(trainer, key, "random", _target(1.0), target_threshold=1e9)
+    out = jax.jit(trainer.train)(key, run)
+    assert not bool(out.final.failed) and np.all(np.isfinite(out.history.target.ret))
+    assert float(out.final.reward_norm.stats["count"]) == pytest.approx(1e-4 + 64)  # 2 updates × 32 steps × 1 env
+    grads = jax.tree.map(jnp.ones_like, run.init_params)
+    step = lambda p: trainer._optimizer(run.hp, jnp.asarray(p)).update(  # noqa: E731
+        grads, trainer._optimizer(run.hp).init(run.init_params), run.init_params)[0]
+    np.testing.assert_allclose(step(0.5)["pi_head"]["bias"], 0.5 * step(0.0)["pi_head"]["bias"], rtol=1e-6)
+    for name in ("lr_decay", "normalize_reward"):
+        assert name not in repr(ej.PPOConfig()) and f"{name}=True" in repr(ej.PPOConfig(**{name: True}))
+        with pytest.raises(ValueError, match=name):
+            ej.PPOConfig(**{name: 1})

@@ -143,3 +143,23 @@ def test_masked_blocking_lets_only_the_relaxed_task_through():
     assert ends["relaxed"] > fetch.WALL_X > ends["full"]
     with pytest.raises(ValueError, match="wall_blocks"):
         envs.make("fetch", wall_blocks="sometimes")
+
+
+def test_time_obs_appends_the_elapsed_fraction_and_changes_nothing_else():
+    timed, plain = envs.make("fetch", time_obs=True), envs.make("fetch")
+    p = timed.make_params(homotopy="L")
+    st, sp = timed.reset(jax.random.key(0), p), plain.reset(jax.random.key(0), p)
+    assert timed.obs_size == st.obs.shape[0] == 17 and plain.obs_size == 16
+    assert float(st.obs[16]) == 0.0
+    step_t, step_p = jax.jit(timed.step), jax.jit(plain.step)
+    for k in range(1, timed.max_steps + 1):
+        a = jnp.asarray([0.3, 1.0, -0.5])
+        st, sp = step_t(st, a, p), step_p(sp, a, p)
+        assert float(st.obs[16]) == pytest.approx(k / timed.max_steps)
+        np.testing.assert_array_equal(st.obs[:16], sp.obs)
+        assert float(st.reward) == float(sp.reward) and bool(st.truncated) == bool(sp.truncated)
+    assert bool(st.truncated)  # the limit: the last observation reads 1
+    assert repr(plain) == "FetchReach(max_steps=12, wall_blocks=True, ik_iters=2)"  # old run ids unchanged
+    assert "time_obs=True" in repr(timed)
+    with pytest.raises(ValueError, match="time_obs"):
+        envs.make("fetch", time_obs="yes")

@@ -48,3 +48,23 @@ def test_feeding_column_one_stage_and_calibrated_threshold():
     env = FEEDING.make_env()
     assert not np.any(FEEDING.task_of(env, "relaxed-Down").barrier_mask)
     assert float(FEEDING.target_task(env, ("Up", "Down")).homotopy) == -1.0
+
+
+def test_fetch_observes_its_time_limit_and_does_not_bootstrap_it():
+    assert TABLE.make_env().time_obs and TABLE.make_env().obs_size == 17
+    assert TABLE.ppo_options["bootstrap_truncation"] is False
+    try:
+        sweep.parse_args(["fetch", "--env-option", "time_obs=False"])
+        assert not TABLE.make_env().time_obs  # the reference's 16-dim observation, on request
+    finally:
+        TABLE.env_options = {}
+
+
+def test_feeding_uses_its_reference_learner_and_the_flags_turn_it_off():
+    from experiments.table5_feeding import TABLE as FEEDING
+
+    assert FEEDING.ppo_options["lr_decay"] and FEEDING.ppo_options["normalize_reward"]
+    s = sweep.resolve(sweep.parse_args(["feeding", "--lr-decay", "off", "--reward-norm", "off"]), FEEDING)
+    assert s.learner == {"lr_decay": False, "normalize_reward": False}
+    assert sweep.resolve(sweep.parse_args(["nav1", "--reward-norm", "on"]), sweep.table_def("nav1")).learner == {
+        "normalize_reward": True}
