@@ -25,6 +25,7 @@ import orbax.checkpoint as ocp
 
 from eieo_jax import distributions
 from envs.core import CLASS_NAMES, run_episode
+from envs.spaces import Discrete
 
 CODE_VERSION = "sources-v1"
 
@@ -207,3 +208,31 @@ def load_sources(directory: Path, like: Any) -> list[Source] | None:
         return None
     found = [load_source(Path(directory) / f"s{j}", like) for j in range(json.loads(index.read_text())["n"])]
     return None if any(f is None for f in found) else found
+
+
+# ---- policies that must fail: the physics tables' sanity rows ----------------------------------------------------
+
+def _null_policies(space) -> dict:
+    """``{"zero": policy, "uniform": policy}`` for an action space: the zero action (a ``Discrete`` space's
+    action 0, the lander's no-op) and a uniform sample of the space every step."""
+    dtype = lambda obs: jnp.int32 if isinstance(space, Discrete) else obs.dtype  # noqa: E731
+    return {"zero": lambda obs, key: jnp.zeros(space.shape, dtype(obs)),
+            "uniform": lambda obs, key: space.sample(key, dtype(obs))}
+
+
+def sanity_check(env, task, threshold: float, target_code, episodes: int, key: jax.Array,
+                 class_name=None) -> dict:
+    """The zero-action and the uniform-random policy scored by a table's own rule on its target ``task``: the mean
+    return of ``episodes`` episodes (seeded from ``key``) against ``threshold`` and, unless ``target_code`` is
+    None, the last episode's class (what :meth:`eieo_jax.ppo.Trainer.evaluate` reduces to). Both must fail for
+    the table to measure anything. Returns ``{name: {"return", "class", "success"}}``."""
+    out = {}
+    for name, policy in _null_policies(env.action_space).items():
+        keys = jax.random.split(jax.random.fold_in(key, len(out)), episodes)
+        summary = jax.jit(jax.vmap(lambda k: run_episode(env, policy, k, task)[0]))(keys)
+        ret = float(jnp.mean(summary.ret))
+        codes = np.asarray(summary.homotopy_class[-1]).reshape(-1)
+        in_class = target_code is None or bool(np.all(codes == np.asarray(target_code)))
+        out[name] = {"return": ret, "class": (class_name(codes) if class_name else codes.tolist()),
+                     "success": bool(ret >= threshold and in_class)}
+    return out

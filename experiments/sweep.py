@@ -1009,6 +1009,8 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
         md += tables.reference_markdown(ref, s.methods, cols, column_name=lambda c: label[c], paper=paper)
     for (arch, skey), why in prep.missing.items():
         md += f"\nNo source for {skey} ({arch}): its transfer cells are empty. {why}\n"
+    sanity = score_null_policies(s, tdef, prep) if tdef.sanity_rows else {}
+    md += tables.sanity_markdown(sanity, column_name=lambda c: label[c], episodes=prep.base.eval_episodes)
     (s.out / "table.md").write_text(md)
     (s.out / "table.tex").write_text(tables.latex(table, s.methods, cols, caption=tdef.title, **fmt))
     print(md, flush=True)
@@ -1017,11 +1019,25 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
             "budget": s.budget, "thresholds": prep.threshold, "n_records": len(records), "figures": figures,
             "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in prep.missing.items()},
             "cells": {m: {c: table[c][m].summary() for c in cols} for m in s.methods},
-            "policy": s.policy,
+            "policy": s.policy, "sanity": sanity,
             "sources": {f"{_tag(skey)} {arch}": [{f: src.meta.get(f) for f in ("seed", "best_return", "check", "digest",
                                                                                "rounds")} for src in found]
                         for (arch, skey), found in prep.source_of.items()},
             "argv": {k: (str(v) if isinstance(v, Path) else v) for k, v in argv.items() if k != "columns"}}
+
+
+def score_null_policies(s: Settings, tdef, prep: Prepared) -> dict:
+    """Per column, the zero-action and uniform-random policies scored by the table's rule on its target task
+    (:func:`experiments.sources.sanity_check`): ``{column tag: {"zero": …, "uniform": …}}``."""
+    from experiments import sources
+
+    rows = {}
+    for col in s.columns:
+        target_code = None if s.return_only else tdef.class_codes(col)[0]
+        rows[_tag(col)] = sources.sanity_check(
+            prep.env, tdef.target_task(prep.env, col), prep.threshold[tdef.success_task(col)] - tdef.margin,
+            target_code, prep.base.eval_episodes, _key(f"{tdef.name}/sanity/{_tag(col)}"), tdef.class_name)
+    return rows
 
 
 def _protocol_note(s: Settings) -> str:

@@ -63,6 +63,7 @@ class Table3(PairTable):
     reference_relax_steps, reference_stage_steps, reference_margin = 300_000, 100_000, 100.0
     curve_ylim, stage_ylim, curves_per_row = (-400.0, 350.0), (-600.0, 350.0), 4
     ppo_options = {"eval_episodes": 2, "eval_every": EVAL_EVERY}
+    sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 128 * EVAL_EVERY * 2
     merge_groups = True  # the lander's per-update cost is nearly flat in the batch (12 vs 40 runs)
     #: the relaxed lander flies straight through the removed obstacle (class THROUGH), so its gate asks only that

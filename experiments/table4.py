@@ -73,6 +73,7 @@ class Table4(PairTable):
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": False}
     default_env_options = {"time_obs": True}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0}
+    sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 16 * 32 * EVAL_EVERY * 2
     merge_groups = True
     stage_rule = {"plateau_window": 10}  # 10 evaluations = 20 480 steps

@@ -74,6 +74,7 @@ class Table5Ant(PairTable):
     ppo_options = {"n_envs": 32, "n_steps": 64, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0, "gamma": 0.99, "gae_lambda": 0.95}
+    sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 32 * 64 * EVAL_EVERY * 2
     merge_groups = True  # one compile per architecture: each MJX Ant program takes minutes to compile here
     stage_rule = {"relax_left": True, "plateau_window": 5}

@@ -67,6 +67,7 @@ class Table5Feeding(PairTable):
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True,
                    "lr_decay": True, "normalize_reward": True}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0}
+    sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 8 * 200 * EVAL_EVERY * 2
     merge_groups = True
     stage_rule = {"plateau_window": 10}

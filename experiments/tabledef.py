@@ -101,6 +101,8 @@ class TableDef:
     relax_gate: str = "class+return"
     #: run every reference-MLP method in one program (worth it where an update's cost barely grows with the batch)
     merge_groups: bool = False
+    #: print and store the sanity rows (the zero-action and uniform-random policies by the table's rule)
+    sanity_rows: bool = False
     curve_ylim: tuple = (20.0, 70.0)  # learning curves' return axis
     stage_ylim: tuple = (-100.0, 70.0)  # stage timelines' return axis
     curves_per_row: int = 6

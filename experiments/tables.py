@@ -336,3 +336,19 @@ def reference_markdown(counts: dict, methods: list[str], columns: list, column_n
                          f"{ms([x['spent'] for x in cs])} | {sum(x['final_ok'] for x in cs)}/{len(cs)} | "
                          f"{np.mean([x['stages_ok'] for x in cs]):.1f} of {cs[0]['n_stages']} |")
     return "\n".join(lines) + "\n"
+
+
+def sanity_markdown(rows: dict, column_name=str, episodes: int = 1) -> str:
+    """The sanity rows under a physics table: per column, the zero-action and uniform-random policies' mean return,
+    class and whether the table's rule would count them a success (both must not)."""
+    if not rows:
+        return ""
+    cell = lambda r: f"{r['return']:.2f} ({r['class']}) " + ("**passes**" if r["success"] else "fails")  # noqa: E731
+    lines = [f"\n**Sanity** (policies that must fail, scored by the table's rule on the target task; mean return of "
+             f"{episodes} episode(s), class, verdict)\n", "| column | zero action | uniform random |", "|---|---|---|"]
+    lines += [f"| {column_name(c)} | {cell(r['zero'])} | {cell(r['uniform'])} |" for c, r in rows.items()]
+    bad = [f"{column_name(c)} {name}" for c, r in rows.items() for name, v in r.items() if v["success"]]
+    if bad:
+        lines.append(f"\nWARNING: the success rule passes a policy that does nothing useful ({', '.join(bad)}): this "
+                     "table does not measure transfer there.")
+    return "\n".join(lines) + "\n"

@@ -73,3 +73,20 @@ def test_a_diverged_candidate_is_never_a_source():
     with pytest.raises(RuntimeError, match="diverged"):
         sources.pick_sources(cands[:1], "right", 1, require_class=True)
     assert [c["seed"] for c in sources.pick_sources(cands, "left", 1, require_class=False)] == [1]
+
+
+def test_null_policies_fail_fetchs_rule_and_a_rule_that_passes_them_is_flagged():
+    from experiments import tables
+    from experiments.table4 import TABLE
+
+    env = TABLE.make_env()
+    task = TABLE.target_task(env, ("L", "R"))
+    code = TABLE.class_codes(("L", "R"))[0]
+    rows = sources.sanity_check(env, task, 10.0, code, 1, jax.random.key(0), TABLE.class_name)
+    assert set(rows) == {"zero", "uniform"} and not any(r["success"] for r in rows.values())
+    assert rows["zero"]["class"] == "none"  # the zero action never reaches the wall's x
+    lax = sources.sanity_check(env, task, -1e9, None, 1, jax.random.key(0))  # any return, any class
+    assert all(r["success"] for r in lax.values())
+    md = tables.sanity_markdown({"L-R": lax}, episodes=1)
+    assert "WARNING" in md and "L-R zero" in md
+    assert "WARNING" not in tables.sanity_markdown({"L-R": rows})
