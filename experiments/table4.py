@@ -20,8 +20,12 @@ et al., ICML 2018): observe a time limit that belongs to the task and treat it a
 that does not. Here the reward itself decays with ``0.97^(k−1)`` and the episode is 12 steps, so time belongs to
 the task. Before (no time in the observation, V(final obs) bootstrapped at the limit), the critic valued hovering
 short of the face on the target side as an endless stream of about 0.3 per step (≈ 0.3 / (1 − γ) ≈ 30 > the +10
-of arriving): sources stalled at the face and Random's return decayed after it first succeeded.
-``--env-option time_obs=False`` restores the reference's 16-dim observation (still without the bootstrap). The reference evaluated one episode every 10 000 steps; here every 4 updates (2 048 steps).
+of arriving): PPO from scratch fell back to hovering (return ≈ 1.8) after its first success in 4 of 6 runs and
+passed on 7–57 % of its later evaluations; with the limit observed and terminal, on 100 % (3 seeds per pair,
+``experiments/results/fetch_time_limit.md``). The sources still arrive on the last step: under this reward that is
+the optimum (each step on the target side pays ``s·(g_y − 0.745)·0.97^(k−1)``, so a later arrival collects more),
+not a critic's mistake. ``--env-option time_obs=False`` restores the reference's 16-dim observation (still
+without the bootstrap). The reference evaluated one episode every 10 000 steps; here every 4 updates (2 048 steps).
 Budget 512 k steps per run (the paper's), 5 seeds.
 """
 
