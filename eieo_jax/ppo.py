@@ -520,7 +520,7 @@ class Trainer:
                                        l2sp=jnp.zeros((), jnp.float32), bss=bss, approx_kl=approx_kl,
                                        clip_frac=clip_frac)
 
-    def _optimise(self, params, opt_state, batch: losses.PPOBatch, run: Run, key, progress: jax.Array):
+    def _optimise(self, params, opt_state, batch: losses.PPOBatch, run: Run, key, progress: jax.Array | None = None):
         """``n_epochs`` × ``n_minibatches`` Adam steps. Returns (params, opt_state, mean terms, non-finite?).
 
         Each step's gradient is the PPO loss's plus L²-SP's in closed form (:func:`losses.l2sp_grad`, at the

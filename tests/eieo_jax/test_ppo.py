@@ -447,7 +447,8 @@ def test_reward_normaliser_is_vecnormalize_step_by_step():
         ret = ret * 0.9 + r
         bm, bv, n = ret.mean(), ret.var(), len(ret)
         delta, total = bm - mean, count + n
-        mean, var, count = mean + delta * n / total, (var * count + bv * n + delta**2 * count * n / total) / total, total
+        var = (var * count + bv * n + delta**2 * count * n / total) / total
+        mean, count = mean + delta * n / total, total
         expected.append(np.clip(r / np.sqrt(var + 1e-8), -10, 10))
         ret = np.where(d, 0.0, ret)
     np.testing.assert_allclose(out, np.asarray(expected), rtol=1e-5)
