@@ -92,6 +92,9 @@ class PPOConfig:
         each env's discounted return and clip them to ±10 (baselines' ``VecNormalize(ret=True)``, which the
         Feeding reference wraps around its envs: γ the run's, ε 1e-8, the statistics starting at count 1e-4).
         Evaluations and thresholds read the env's own rewards. Off by default.
+    eval_stochastic: evaluate with sampled actions (the policy's own noise, clipped to the box) instead of the
+        deterministic mode: the Ant reference's 100 sampled episodes (SPEC §6.2). Off by default (the reference's
+        deterministic ``predict`` elsewhere).
     """
 
     n_envs: int = 1
@@ -112,17 +115,19 @@ class PPOConfig:
     init_std: str = dataclasses.field(default="box", repr=False)
     lr_decay: bool = dataclasses.field(default=False, repr=False)
     normalize_reward: bool = dataclasses.field(default=False, repr=False)
+    eval_stochastic: bool = dataclasses.field(default=False, repr=False)
 
     def __repr__(self) -> str:
         """The dataclass repr (run ids and caches are keyed by it), with the fields added later (``repr=False``:
-        ``init_std``, ``lr_decay``, ``normalize_reward``) only when they are not their defaults, so the ids of every
-        run made before they existed stay valid."""
+        ``init_std``, ``lr_decay``, ``normalize_reward``, ``eval_stochastic``) only when they are not their
+        defaults, so the ids of every run made before they existed stay valid."""
         shown = [f for f in dataclasses.fields(self) if f.repr or getattr(self, f.name) != f.default]
         text = ", ".join(f"{f.name}={getattr(self, f.name)!r}" for f in shown)
         return f"{type(self).__qualname__}({text})"
 
     def __post_init__(self):
-        for name in ("bootstrap_truncation", "with_bss", "normalize_obs", "lr_decay", "normalize_reward"):
+        for name in ("bootstrap_truncation", "with_bss", "normalize_obs", "lr_decay", "normalize_reward",
+                     "eval_stochastic"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"PPOConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.init_std not in ("box", "reference"):
@@ -568,14 +573,31 @@ class Trainer:
 
         return policy
 
+    def stochastic_policy(self, params):
+        """``policy(obs, key) -> sample``: an action drawn from the policy (evaluation mode: no dropout), as the
+        env receives it."""
+
+        def policy(obs, key):
+            out = self.network.apply(params, obs, key, train=False)
+            action = self.distribution.sample(key, out.pi, out.log_std)
+            return self._to_env(self.distribution.to_env(action), obs.dtype)
+
+        return policy
+
+    def evaluation_policy(self, params):
+        """What evaluations run: :meth:`stochastic_policy` with ``PPOConfig.eval_stochastic``, else
+        :meth:`deterministic_policy`."""
+        return self.stochastic_policy(params) if self.config.eval_stochastic else self.deterministic_policy(params)
+
     def _to_env(self, action: jax.Array, obs_dtype) -> jax.Array:
         """Continuous actions in the env's float dtype; discrete ones stay integers."""
         return action.astype(obs_dtype) if distributions.is_continuous(self.distribution) else action
 
     def evaluate(self, params, env_params, key) -> EpisodeSummary:
-        """Deterministic evaluation (``clip(mean)``), ``eval_episodes`` vmapped episodes, reduced to means
-        (returns, lengths, collision counts), any (collided, terminated) and the last episode's class."""
-        policy = self.deterministic_policy(params)
+        """Deterministic evaluation (``clip(mean)``; sampled actions with ``eval_stochastic``), ``eval_episodes``
+        vmapped episodes, reduced to means (returns, lengths, collision counts), any (collided, terminated) and the
+        last episode's class."""
+        policy = self.evaluation_policy(params)
         keys = jax.random.split(key, self.config.eval_episodes)
         summaries = jax.vmap(lambda k: run_episode(self.env, policy, k, env_params)[0])(keys)
         return EpisodeSummary(

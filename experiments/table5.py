@@ -11,10 +11,13 @@ implied success level; the paper quotes none). A stage may also end at a plateau
 **The learner is PPO, not the reference's TRPO** (SPEC §6.2: 50 000-step batches, max KL 0.01, L-BFGS value fit).
 Settings follow the field's PPO-on-Ant practice (Brax's and SB3's Ant configurations) scaled to a CPU: 32 envs ×
 64 steps per update (2 048), 8 minibatches of 256, 4 epochs, Adam 3e-4, clip 0.2, no entropy bonus, running
-observation normalisation, bootstrapping at the 1000-step time limit, the reference's 64×64 tanh towers; γ 0.99 and
-GAE λ 0.95 by default, the reference's γ 0.995 / λ 0.97 with ``--hp gamma=0.995 gae_lambda=0.97``. The
-reference evaluated 100 stochastic episodes every 5 iterations (250 k steps); here 2 deterministic episodes every
-10 updates (20 480 steps).
+observation normalisation, rewards over the running std of the discounted return (``normalize_reward``, the
+field's setting for this reward: SB3 zoo's Ant runs ``VecNormalize`` on rewards, Brax scales them; the value clip
+of 0.2 then acts on returns of order 1, not thousands), bootstrapping at the 1000-step time limit, the reference's
+64×64 tanh towers; γ 0.99 and GAE λ 0.95 by default, the reference's γ 0.995 / λ 0.97 with ``--hp gamma=0.995
+gae_lambda=0.97``. Evaluation: the reference's kind, **sampled actions** (``eval_stochastic``), 8 episodes every
+10 updates (20 480 steps); the reference ran 100 sampled episodes every 5 iterations (250 k steps), which here would
+cost 5× the training between evaluations.
 
 Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
 The CPU defaults (``SEEDS`` 3, ``BUDGET`` 500 k) were sized from ``experiments.bench_ppo --env ant --runs 4
@@ -44,6 +47,7 @@ BAND_RATIOS = (0.01, 0.1, 1.0)
 REWARD_WEIGHTS = (0.001, 0.01, 0.1, 1.0)
 AUTO_REWARD_ROWS = 6
 EVAL_EVERY = 10
+EVAL_EPISODES = 8  # sampled-action episodes per evaluation (the reference: 100)
 
 #: the paper's Table 5, Ant column (thousands of steps; None = "> 10000"); it has one "Ours" row
 PAPER = {
@@ -71,8 +75,9 @@ class Table5Ant(PairTable):
     #: costs 1000 per step from the second step on), so the Down source gets 4 candidates × 1 M
     source_budget_factor, source_candidates = 2, 4
     curve_ylim, stage_ylim, curves_per_row = (-3000.0, 3000.0), (-3000.0, 3000.0), 4
-    ppo_options = {"n_envs": 32, "n_steps": 64, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
-                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True}
+    ppo_options = {"n_envs": 32, "n_steps": 64, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": EVAL_EPISODES,
+                   "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True,
+                   "normalize_reward": True, "eval_stochastic": True}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0, "gamma": 0.99, "gae_lambda": 0.95}
     sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 32 * 64 * EVAL_EVERY * 2

@@ -473,3 +473,15 @@ def test_lr_decay_and_reward_normalisation_train_and_keep_default_ids():
         assert name not in repr(ej.PPOConfig()) and f"{name}=True" in repr(ej.PPOConfig(**{name: True}))
         with pytest.raises(ValueError, match=name):
             ej.PPOConfig(**{name: 1})
+
+
+def test_stochastic_evaluation_samples_the_policy_inside_the_box():
+    trainer = ej.make_train(ENV, ej.PPOConfig(eval_stochastic=True))
+    params = trainer.network.init(jax.random.key(0), ENV.obs_size)
+    obs = jnp.zeros((ENV.obs_size,))
+    policy = trainer.evaluation_policy(params)
+    acts = np.asarray([policy(obs, jax.random.key(k)) for k in range(8)])
+    assert len(np.unique(acts)) > 1 and np.all(np.abs(acts) <= ENV.action_high + 1e-7)
+    mode = ej.make_train(ENV, ej.PPOConfig()).evaluation_policy(params)
+    assert len({float(mode(obs, jax.random.key(k))[0]) for k in range(4)}) == 1  # the default: the mode
+    assert "eval_stochastic=True" in repr(trainer.config) and "eval_stochastic" not in repr(ej.PPOConfig())
