@@ -221,13 +221,14 @@ def _null_policies(space) -> dict:
 
 
 def sanity_check(env, task, threshold: float, target_code, episodes: int, key: jax.Array,
-                 class_name=None) -> dict:
+                 class_name=None, extra: dict | None = None) -> dict:
     """The zero-action and the uniform-random policy scored by a table's own rule on its target ``task``: the mean
     return of ``episodes`` episodes (seeded from ``key``) against ``threshold`` and, unless ``target_code`` is
     None, the last episode's class (what :meth:`eieo_jax.ppo.Trainer.evaluate` reduces to). Both must fail for
-    the table to measure anything. Returns ``{name: {"return", "class", "success"}}``."""
+    the table to measure anything. ``extra``: more ``{name: policy(obs, key)}`` to score (a table's own, e.g. the
+    Ant standing still). Returns ``{name: {"return", "class", "success"}}``."""
     out = {}
-    for name, policy in _null_policies(env.action_space).items():
+    for name, policy in {**_null_policies(env.action_space), **(extra or {})}.items():
         keys = jax.random.split(jax.random.fold_in(key, len(out)), episodes)
         summary = jax.jit(jax.vmap(lambda k: run_episode(env, policy, k, task)[0]))(keys)
         ret = float(jnp.mean(summary.ret))

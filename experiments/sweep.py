@@ -1036,7 +1036,8 @@ def score_null_policies(s: Settings, tdef, prep: Prepared) -> dict:
         target_code = None if s.return_only else tdef.class_codes(col)[0]
         rows[_tag(col)] = sources.sanity_check(
             prep.env, tdef.target_task(prep.env, col), prep.threshold[tdef.success_task(col)] - tdef.margin,
-            target_code, prep.base.eval_episodes, _key(f"{tdef.name}/sanity/{_tag(col)}"), tdef.class_name)
+            target_code, prep.base.eval_episodes, _key(f"{tdef.name}/sanity/{_tag(col)}"), tdef.class_name,
+            extra=tdef.sanity_policies(prep.env, col))
     return rows
 
 

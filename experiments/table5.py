@@ -60,6 +60,33 @@ PAPER = {
 }
 PAPER_LETTERS = {("ours", ("Down", "Up")): "plbf"}
 _CODE = {"Down": LEFT, "Up": RIGHT}
+HOMOTOPY_SIGN = {"Down": -1.0, "Up": 1.0}
+STAND_HIP = 0.4  # rad: hip_1 held twice the band's half-width on the target side
+
+
+def standing_policy(env, side: float, kp: float = 2.0, kd: float = 0.1):
+    """``policy(obs, key)``: a PD controller that holds the Ant still with hip_1 at ``side · STAND_HIP`` (out of
+    the band, on the target side), the other hips at 0 and the ankles mid-range: the policy that earns the alive
+    and homotopy terms (≈ 2 per step) without walking, which the table's bar must not pass. Reads the joint angles
+    ``obs[5:13]`` and velocities ``obs[19:27]`` (qpos order hip_1, ankle_1, …, hip_4, ankle_4) and maps them to
+    the actuators' order (:data:`envs.ant.MOTORS`)."""
+    import jax.numpy as jnp
+
+    from envs.ant import LEGS, MOTORS
+
+    joints = [f"{kind}_{i}" for i in range(1, len(LEGS) + 1) for kind in ("hip", "ankle")]
+    ankle_mid = [sum(leg[3]) / 2 * jnp.pi / 180 for leg in LEGS]
+    target = jnp.asarray([v for i in range(len(LEGS)) for v in ((side * STAND_HIP if i == 0 else 0.0),
+                                                                  ankle_mid[i])])
+    order = jnp.asarray([joints.index(m) for m in MOTORS])
+
+    def policy(obs, key):
+        q, qd = obs[5:13], obs[19:27]
+        torque = kp * (target.astype(obs.dtype) - q) - kd * qd
+        return jnp.clip(torque[order], -1.0, 1.0)
+
+    del env
+    return policy
 
 
 class Table5Ant(PairTable):
@@ -83,6 +110,9 @@ class Table5Ant(PairTable):
     quick_budget = 32 * 64 * EVAL_EVERY * 2
     merge_groups = True  # one compile per architecture: each MJX Ant program takes minutes to compile here
     stage_rule = {"relax_left": True, "plateau_window": 5}
+
+    def sanity_policies(self, env, column):
+        return {"stand": standing_policy(env, HOMOTOPY_SIGN[column[1]])}
 
     def reference_steps(self, n_stages: int) -> list[int]:
         raise ValueError("the Ant reference ran every stage until its threshold (no fixed steps per stage); "

@@ -135,6 +135,11 @@ class TableDef:
         return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
             else str(column)
 
+    def sanity_policies(self, env, column) -> dict:
+        """Hook: the table's own policies that must fail on ``column``'s target, ``{name: policy(obs, key)}``
+        (beside the zero action and the uniform sample every table gets)."""
+        return {}
+
     def trajectory_figure(self, records: list, methods: list, columns: list, path) -> Any:
         """The table's trajectory PNG (None: none)."""
         return None

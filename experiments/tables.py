@@ -339,14 +339,18 @@ def reference_markdown(counts: dict, methods: list[str], columns: list, column_n
 
 
 def sanity_markdown(rows: dict, column_name=str, episodes: int = 1) -> str:
-    """The sanity rows under a physics table: per column, the zero-action and uniform-random policies' mean return,
-    class and whether the table's rule would count them a success (both must not)."""
+    """The sanity rows under a physics table: per column, each policy that must fail (the zero action, a uniform
+    sample, a table's own such as the Ant standing still): its mean return, class and whether the table's rule
+    would count it a success."""
     if not rows:
         return ""
+    names = list(next(iter(rows.values())))
+    label = {"zero": "zero action", "uniform": "uniform random"}
     cell = lambda r: f"{r['return']:.2f} ({r['class']}) " + ("**passes**" if r["success"] else "fails")  # noqa: E731
     lines = [f"\n**Sanity** (policies that must fail, scored by the table's rule on the target task; mean return of "
-             f"{episodes} episode(s), class, verdict)\n", "| column | zero action | uniform random |", "|---|---|---|"]
-    lines += [f"| {column_name(c)} | {cell(r['zero'])} | {cell(r['uniform'])} |" for c, r in rows.items()]
+             f"{episodes} episode(s), class, verdict)\n", "| column | " + " | ".join(label.get(n, n) for n in names)
+             + " |", "|---|" + "---|" * len(names)]
+    lines += [f"| {column_name(c)} | " + " | ".join(cell(r[n]) for n in names) + " |" for c, r in rows.items()]
     bad = [f"{column_name(c)} {name}" for c, r in rows.items() for name, v in r.items() if v["success"]]
     if bad:
         lines.append(f"\nWARNING: the success rule passes a policy that does nothing useful ({', '.join(bad)}): this "
