@@ -68,3 +68,16 @@ def test_parsing_the_command_line_does_not_initialise_jax():
             "sweep.parse_args(['lunar']); import jax; "
             "assert not jax._src.xla_bridge.backends_are_initialized(), 'parse_args initialised JAX'")
     subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=True)
+
+
+def test_the_standing_policy_holds_hip_1_on_the_target_side_in_the_actuators_order():
+    import jax.numpy as jnp
+
+    env = TABLE.make_env()
+    act = np.asarray(table5.standing_policy(env, 1.0)(jnp.zeros(env.obs_size), None))
+    # actuators: hip_4, ankle_4, hip_1, ankle_1, hip_2, ankle_2, hip_3, ankle_3 (envs.ant.MOTORS)
+    np.testing.assert_allclose(act, [0.0, 1.0, 2.0 * table5.STAND_HIP, 1.0, 0.0, -1.0, 0.0, -1.0], atol=1e-6)
+    obs = jnp.zeros(env.obs_size).at[5].set(-0.1).at[19].set(1.0)  # hip_1 at −0.1 rad, moving at 1 rad/s
+    down = np.asarray(table5.standing_policy(env, -1.0)(obs, None))
+    assert down[2] == pytest.approx(2.0 * (-table5.STAND_HIP + 0.1) - 0.1)
+    assert set(TABLE.sanity_policies(env, ("Down", "Up"))) == {"stand"}
