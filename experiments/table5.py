@@ -5,8 +5,19 @@ The one column is the pair ``("Down", "Up")``. The source is trained from scratc
 by the class oracle (the side of zero the hip spends most steps on). Ours relaxes the band (the reference's
 ``HomotopyRelaxUpAnt``), then re-introduces it by its half-width (0.01, 0.1, 1 × 0.2 rad: the paper's text gives
 the widths 0.002, 0.02, 0.2, the same numbers; "Ours: band") or by its weight (α 0.001, 0.01, 0.1, 1 × 1000, "Ours:
-reward"). Every stage but the last ends at a deterministic evaluation above 1000, the last at 1200 (the code's
-implied success level; the paper quotes none). A stage may also end at a plateau or its cap (the online protocol).
+reward"). Every stage but the last ends at an evaluation above 2000, the last at 2200; the code's implied levels
+were 1000 and 1200 (the paper quotes none). A stage may also end at a plateau or its cap (the online protocol).
+
+**The bar.** 1200 needs no walking: the alive bonus and the homotopy term pay +1 each per step, so an ant that
+stands with hip_1 on the target side earns ≈ 2 per step. :func:`standing_policy` (a PD controller holding the pose
+with hip_1 at +0.4 rad) scores 1 987–1 990 on the Up task (4 episodes, 1000 steps each, class Up); the zero action
+−349 844 (it sits in the band: −1000 per step) and uniform-random actions −6 890 (8 episodes). The bar is therefore
+the standing return plus ≈ 200 of forward reward (10 m in the 50 s episode): **2200**, and 2000 for the earlier
+stages (the reference's 1200 − 1000 gap kept). Every sweep prints the three policies' scores under the table.
+At this CPU budget nothing reaches it: PPO from scratch on Up (491 k steps, 3 seeds,
+``experiments/results/ant_bar.md``) peaks at 668–1 517 in a deterministic evaluation and ends at −1 250 … −1 960
+(−2 170 … −1 690 with sampled actions, the evaluation this table uses), so the Ant column needs the paper's 10 M
+steps (an accelerator) before it can say anything about transfer.
 
 **The learner is PPO, not the reference's TRPO** (SPEC §6.2: 50 000-step batches, max KL 0.01, L-BFGS value fit).
 Settings follow the field's PPO-on-Ant practice (Brax's and SB3's Ant configurations) scaled to a CPU: 32 envs ×
@@ -22,9 +33,9 @@ cost 5× the training between evaluations.
 Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
 The CPU defaults (``SEEDS`` 3, ``BUDGET`` 500 k) were sized from ``experiments.bench_ppo --env ant --runs 4
 --steps 40960`` (4.6 k training env steps/s here with the old 4-iteration solver; 12.9 k with the current one, 2
-host devices): 21 runs × 500 k + 4 source candidates × 1 M. That benchmark also checked the threshold: 2 of 4 (3 of
-4 with the current solver) from-scratch runs passed 1200 within 41 k steps (the hip on the right side and the torso up earn ≈ 2 per step for 1000 steps without walking), so the
-code's implied success level is an easy bar for PPO. Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
+host devices): 21 runs × 500 k + 4 source candidates × 1 M. That benchmark also checked the reference's threshold:
+2 of 4 (3 of 4 with the current solver) from-scratch runs passed 1200 within 41 k steps, by standing (see the bar
+above). Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
 5 000 while the batch was 50 000 steps (SPEC §6.3), so its step counts may be 10× low.
 """
 
@@ -34,15 +45,16 @@ from envs.core import LEFT, RIGHT
 from experiments.tabledef import PairTable, StagePlan, auto_reward_plan, reward_plan
 
 NAME = "ant"
-TITLE = "Table 5 (Ant) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 1200)"
+TITLE = "Table 5 (Ant) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 2200)"
 CLASSES = ("Down", "Up")
 PAIRS = (("Down", "Up"),)
 METHODS = ("ours", "ours-reward", "pnn", "l2sp", "bss", "finetune", "random")
 ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-head", "ours-auto-reward")
 SEEDS = 3
 BUDGET = 500_000
-THRESHOLD = 1200.0  # the last stage and success
-STAGE_THRESHOLD = 1000.0  # every earlier stage, the relaxed one included (the reference's main_homotopy*.py)
+THRESHOLD = 2200.0  # the last stage and success: standing still earns ≈ 1990 (see the module docstring)
+STAGE_THRESHOLD = 2000.0  # every earlier stage, the relaxed one included
+REFERENCE_THRESHOLDS = (1200.0, 1000.0)  # the reference's main_homotopy*.py (last stage, earlier stages)
 BAND_RATIOS = (0.01, 0.1, 1.0)
 REWARD_WEIGHTS = (0.001, 0.01, 0.1, 1.0)
 AUTO_REWARD_ROWS = 6
@@ -95,7 +107,8 @@ class Table5Ant(PairTable):
     name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
     columns, seeds, budget, margin, calibrate = PAIRS, SEEDS, BUDGET, 0.0, False
     paper, paper_letters = PAPER, PAPER_LETTERS
-    paper_thresholds_note = "1200 on the target and the last stage, 1000 on earlier stages (the code's rule)"
+    paper_thresholds_note = ("2200 on the target and the last stage, 2000 on earlier stages (standing still earns "
+                             "≈ 1990; the code's rule was 1200 / 1000)")
     column_sets = {"all": PAIRS}
     classes, env_label, example, env_name, class_code = CLASSES, "Ant", "Down-Up", "ant", _CODE
     #: 2 candidates × 500 k both ended Up on the Down task (the class is settled in the first steps: the band

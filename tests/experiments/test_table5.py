@@ -1,4 +1,4 @@
-"""Table 5's Ant column as the sweep sees it: the pair, the stage thresholds (1000, the last 1200), both curricula,
+"""Table 5's Ant column as the sweep sees it: the pair, the stage thresholds (2000, the last 2200), both curricula,
 the table's learner hyperparameters and ``--hp``. Host-side only (the Ant's jitted paths are tested in tests/envs)."""
 
 import numpy as np
@@ -14,7 +14,7 @@ def test_pair_classes_and_stage_thresholds():
     assert sweep.parse_args(["ant"]).columns == [("Down", "Up")]
     assert TABLE.class_codes(("Down", "Up")) == ([RIGHT], [LEFT])
     assert TABLE.threshold_tasks(TABLE.columns, TABLE.methods) == ["Up", "relaxed-Up", "stage-Up"]
-    assert TABLE.paper_threshold("Up") == 1200.0 and TABLE.paper_threshold("relaxed-Up") == 1000.0
+    assert TABLE.paper_threshold("Up") == 2200.0 and TABLE.paper_threshold("relaxed-Up") == 2000.0
     band = TABLE.plan(("Down", "Up"), "ours", TABLE.budget, 0)
     assert band.threshold_names == ("relaxed-Up", "stage-Up", "stage-Up", "Up")
     with pytest.raises(ValueError, match="no fixed steps"):
