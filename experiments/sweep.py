@@ -93,8 +93,8 @@ def parse_args(argv):
                          "table's, on for feeding, its reference's learner, off elsewhere)")
     ap.add_argument("--reward-norm", choices=["on", "off"], default=None,
                     help="divide the rewards the critic sees by the running std of the discounted return "
-                         "(PPOConfig.normalize_reward, baselines' VecNormalize; default: the table's, on for "
-                         "feeding, off elsewhere)")
+                         "(PPOConfig.normalize_reward, baselines' VecNormalize; default: the table's, on for ant, "
+                         "off elsewhere)")
     ap.add_argument("--plateau-window", type=int, default=None,
                     help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,

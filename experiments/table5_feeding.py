@@ -12,10 +12,16 @@ with the contact terms this kinematic env drops) and, by default, the target cla
 **Learner**: the reference's PPO (SPEC §7.2) is 10 epochs × 32 minibatches on 200 steps × cpu_count processes,
 lr 3e-4 decayed linearly, observation and reward normalisation. Here: 8 envs × 200 steps (1 600 per update),
 8 minibatches of 200, 4 epochs (a CPU-sized optimisation: the reference's 320 minibatch steps per update would be
-10× the cost), Adam 3e-4 decayed linearly to 0 over each run and rewards over the running std of the discounted
-return (the reference's, ``PPOConfig.lr_decay`` and ``normalize_reward``; ``--lr-decay off --reward-norm off``
-gives the constant rate and raw rewards of the tables before them), running observation normalisation, entropy 0,
+10× the cost), Adam 3e-4 decayed linearly to 0 over each run (the reference's, ``PPOConfig.lr_decay``;
+``--lr-decay off`` gives the constant rate of the tables before it), running observation normalisation, entropy 0,
 bootstrapping at the 200-step limit; 2 deterministic episodes every 5 updates.
+
+**Rewards are not normalised**, although the reference wrapped its envs in ``VecNormalize`` (``--reward-norm on``
+gives it): at this budget it breaks PPO from scratch on the banded task, so the calibrated threshold collapses
+(``python -m experiments.sweep feeding --stop-at-success`` with both options on: the three calibration runs' mean
+best return on Down −0.76, Random 1/3; with reward normalisation alone 36.05, Random 2/3; with the decay alone
+95.24, Random 3/3 — the constant-rate, raw-reward learner before them: 97.35). A guess, not measured: the clip at
+±10 of the normalised reward truncates the +100 of reaching the mouth.
 Budget: the paper's 2 M steps per run and 10 seeds are an accelerator's job (``--budget 2000000 --seeds 10``);
 the CPU defaults are ``SEEDS`` and ``BUDGET`` below.
 """
@@ -65,7 +71,7 @@ class Table5Feeding(PairTable):
     curve_ylim, stage_ylim, curves_per_row = (-150.0, 110.0), (-200.0, 110.0), 4
     ppo_options = {"n_envs": 8, "n_steps": 200, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True,
-                   "lr_decay": True, "normalize_reward": True}
+                   "lr_decay": True}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0}
     sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 8 * 200 * EVAL_EVERY * 2

@@ -63,7 +63,7 @@ def test_fetch_observes_its_time_limit_and_does_not_bootstrap_it():
 def test_feeding_uses_its_reference_learner_and_the_flags_turn_it_off():
     from experiments.table5_feeding import TABLE as FEEDING
 
-    assert FEEDING.ppo_options["lr_decay"] and FEEDING.ppo_options["normalize_reward"]
+    assert FEEDING.ppo_options["lr_decay"] and not FEEDING.ppo_options.get("normalize_reward", False)
     s = sweep.resolve(sweep.parse_args(["feeding", "--lr-decay", "off", "--reward-norm", "off"]), FEEDING)
     assert s.learner == {"lr_decay": False, "normalize_reward": False}
     assert sweep.resolve(sweep.parse_args(["nav1", "--reward-norm", "on"]), sweep.table_def("nav1")).learner == {
