@@ -90,3 +90,17 @@ def test_null_policies_fail_fetchs_rule_and_a_rule_that_passes_them_is_flagged()
     md = tables.sanity_markdown({"L-R": lax}, episodes=1)
     assert "WARNING" in md and "L-R zero" in md
     assert "WARNING" not in tables.sanity_markdown({"L-R": rows})
+
+
+def test_null_policies_of_a_discrete_space_are_integer_actions():
+    import jax.numpy as jnp
+
+    from envs.spaces import Box, Discrete
+
+    obs = jnp.zeros(3)
+    for space in (Discrete(4), Box(-1.0, 1.0, 2)):
+        policies = sources._null_policies(space)
+        zero, sample = policies["zero"](obs, jax.random.key(0)), policies["uniform"](obs, jax.random.key(1))
+        assert zero.shape == sample.shape == space.shape and not np.any(np.asarray(zero))
+        assert bool(space.contains(sample))
+    assert sources._null_policies(Discrete(4))["zero"](obs, None).dtype == jnp.int32
