@@ -212,12 +212,21 @@ def load_sources(directory: Path, like: Any) -> list[Source] | None:
 
 # ---- policies that must fail: the physics tables' sanity rows ----------------------------------------------------
 
+@functools.lru_cache(maxsize=8)
 def _null_policies(space) -> dict:
     """``{"zero": policy, "uniform": policy}`` for an action space: the zero action (a ``Discrete`` space's
-    action 0, the lander's no-op) and a uniform sample of the space every step."""
+    action 0, the lander's no-op) and a uniform sample of the space every step. Cached per space, so the
+    policies keep their identity and :func:`_episodes_program` compiles once per table."""
     dtype = lambda obs: jnp.int32 if isinstance(space, Discrete) else obs.dtype  # noqa: E731
     return {"zero": lambda obs, key: jnp.zeros(space.shape, dtype(obs)),
             "uniform": lambda obs, key: space.sample(key, dtype(obs))}
+
+
+@functools.lru_cache(maxsize=32)
+def _episodes_program(env, policy):
+    """``(keys f[E], task) -> EpisodeSummary[E]``, jitted once per env and policy: the task is an argument, so
+    every column of a table shares the program."""
+    return jax.jit(jax.vmap(lambda k, task: run_episode(env, policy, k, task)[0], in_axes=(0, None)))
 
 
 def sanity_check(env, task, threshold: float, target_code, episodes: int, key: jax.Array,
@@ -230,7 +239,7 @@ def sanity_check(env, task, threshold: float, target_code, episodes: int, key: j
     out = {}
     for name, policy in {**_null_policies(env.action_space), **(extra or {})}.items():
         keys = jax.random.split(jax.random.fold_in(key, len(out)), episodes)
-        summary = jax.jit(jax.vmap(lambda k: run_episode(env, policy, k, task)[0]))(keys)
+        summary = _episodes_program(env, policy)(keys, task)
         ret = float(jnp.mean(summary.ret))
         codes = np.asarray(summary.homotopy_class[-1]).reshape(-1)
         in_class = target_code is None or bool(np.all(codes == np.asarray(target_code)))
