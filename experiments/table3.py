@@ -105,8 +105,8 @@ class Table3(PairTable):
             return StagePlan("scale", SIZES, "barrier_scale", (f"relaxed-{tgt}",) + (tgt,) * len(SIZES),
                              len(SIZES) + 1)
         if kind == "reward":
-            return StagePlan("reward", REWARD_WEIGHTS, threshold_names=(f"relaxed-{tgt}",) + (tgt,) * len(SIZES),
-                             rows=len(REWARD_WEIGHTS) + 1)
+            names = (f"relaxed-{tgt}",) + (tgt,) * len(REWARD_WEIGHTS)
+            return StagePlan("reward", REWARD_WEIGHTS, threshold_names=names, rows=len(REWARD_WEIGHTS) + 1)
         if kind == "auto-reward":
             return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
                              stage_budget=budget // AUTO_REWARD_ROWS)

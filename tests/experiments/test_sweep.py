@@ -32,16 +32,21 @@ def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("cache")
 
 
-#: the default suite's end-to-end sweep: every method whose network is the source's 64×64 MLP (one source phase);
-#: the deeper and dropout networks need their own sources (two more phases and programs, ~1.5 min of compiles on
-#: 2 cores), so the sweep runs them only in the slow test below; their trainer-level smoke tests are in test_ppo.
-#: PNN's program (~20 s of compile) runs end to end in the resume test below, through a crash and a resume
-FAST_METHODS = [m for m in ALL_METHODS if m not in ("deeper", "dropout", "pnn")]
+#: the default suite's end-to-end sweep: every method whose network grows from the source's 64×64 MLP (one source
+#: phase); the deeper and dropout networks need their own sources (two more phases and programs, ~1.5 min of
+#: compiles on 2 cores), so the sweep runs them only in the slow test below; their trainer-level smoke tests are in
+#: test_ppo
+FAST_METHODS = [m for m in ALL_METHODS if m not in ("deeper", "dropout")]
+#: the sweep's options both end-to-end tests share: the resume test's sources, thresholds and its three groups'
+#: programs (Ours and its automatic curriculum, BSS, PNN: each group the same methods and run count as in the
+#: every-method sweep) are then the ones the every-method sweep cached and compiled in this process
+#: (``runner._programs``), so it compiles nothing when it runs after that test
+SHARED = ("--sources", "2", "--source-candidates", "2")
 
 
 def _check_quick_sweep(tmp_path, cache, methods, sizes):
     # two sources per column (two candidates, one vmapped program): seed i transfers from source i mod 2
-    summary = _quick(tmp_path, cache, methods, sizes=sizes, extra=["--sources", "2", "--source-candidates", "2"])
+    summary = _quick(tmp_path, cache, methods, sizes=sizes, extra=SHARED)
     records = _records(tmp_path)
     assert len(records) == len(methods) * len(sizes) * 2  # methods x sizes x seeds
     assert {r["method"] for r in records} == set(methods)
@@ -66,7 +71,7 @@ def _check_quick_sweep(tmp_path, cache, methods, sizes):
     assert all(len(v) == 2 for v in summary["sources"].values())  # both sources, with their checks
     assert all("pinned" in src["check"] for v in summary["sources"].values() for src in v)
     # a rerun of the same command skips every finished run
-    again = _quick(tmp_path, cache, methods, sizes=sizes, extra=["--sources", "2", "--source-candidates", "2"])
+    again = _quick(tmp_path, cache, methods, sizes=sizes, extra=SHARED)
     assert again["n_records"] == len(records) and _records(tmp_path) == records
 
 
@@ -80,15 +85,15 @@ def test_quick_sweep_runs_every_method(tmp_path, cache):
 
 
 def test_resume_after_a_crash_gives_the_same_records(tmp_path, cache):
-    methods = ["ours", "finetune", "pnn"]
-    _quick(tmp_path / "whole", cache, methods, sizes=("7",))
-    # crash in the third group (pnn), after the first two (ours; finetune) were recorded
+    methods = ["ours", "ours-auto-reward", "bss", "pnn"]
+    _quick(tmp_path / "whole", cache, methods, sizes=("7",), extra=SHARED)
+    # crash in the third group (pnn), after the first two (ours and its automatic curriculum; bss) were recorded
     with pytest.raises(Interrupted):
-        _quick(tmp_path / "crashed", cache, methods, sizes=("7",), extra=["--crash-after-chunks", "4"])
+        _quick(tmp_path / "crashed", cache, methods, sizes=("7",), extra=[*SHARED, "--crash-after-chunks", "4"])
     partial = _records(tmp_path / "crashed")
-    assert {r["method"] for r in partial} == {"ours", "finetune"}
+    assert {r["method"] for r in partial} == {"ours", "ours-auto-reward", "bss"}
     assert [p for p in (tmp_path / "crashed" / "checkpoints").glob("pnn-*") if p.is_dir()]  # mid-group checkpoint kept
-    _quick(tmp_path / "crashed", cache, methods, sizes=("7",))
+    _quick(tmp_path / "crashed", cache, methods, sizes=("7",), extra=SHARED)
     assert _records(tmp_path / "crashed") == _records(tmp_path / "whole")
     assert "resumed from" in (tmp_path / "crashed" / "sweep.log").read_text()
 
