@@ -26,14 +26,15 @@ def test_non_finite_run_is_recorded_as_failed_with_reason():
     target = ENV.make_params(barrier_size=3.0)
     specs = [RunSpec(f"r{i}", {"method": "random", "seed": i}, jax.random.key(i),
                      ej.make_run(trainer, jax.random.key(i), "random", target, 0.0,
-                                 learning_rate=math.nan if i == 1 else 1e-3)) for i in range(3)]
+                                 learning_rate=math.nan if i == 0 else 1e-3)) for i in range(2)]
+    # two runs, as the checkpoint test below: one compiled program for both
     result = run_group(Group("tiny", trainer, specs), chunk_updates=1, log=lambda s: None)
     failed = [r["failed"] for r in result.records]
-    assert failed == [False, True, False]
-    assert "non-finite" in result.records[1]["failure_reason"]
-    assert result.records[0]["failure_reason"] is None
-    assert len(result.records[0]["history"]["steps"]) == TINY.n_updates + 1
-    assert set(result.records[0]["trajectories"]) == {"initial", "final"}
+    assert failed == [True, False]  # the diverged run does not take its vmapped neighbour with it
+    assert "non-finite" in result.records[0]["failure_reason"]
+    assert result.records[1]["failure_reason"] is None
+    assert len(result.records[1]["history"]["steps"]) == TINY.n_updates + 1
+    assert set(result.records[1]["trajectories"]) == {"initial", "final"}
 
 
 def test_store_survives_a_torn_last_line(tmp_path):
