@@ -15,7 +15,8 @@ For each number of vmapped runs: compile time (apart), wall time of the whole bu
 memory (XLA's temp allocation for the program and the process's peak RSS). The run axis is sharded over
 ``--devices`` forced CPU host devices (default: one per core); one run is ``train`` unvmapped, on one device.
 ``--bss`` compiles the BSS term in (the mixed program of Fine-tune/L²-SP/BSS/entropy); ``--profile`` times
-rollout, optimisation and evaluation of one update apart. Prints a Markdown table and writes JSON. Each case runs
+rollout, optimisation and evaluation of one update apart, each compiled as its own program (its compile time
+beside it says where the whole program's compile goes). Prints a Markdown table and writes JSON. Each case runs
 under a watchdog (``--timeout``)."""
 
 from __future__ import annotations
@@ -252,11 +253,12 @@ def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50, hp=
                      (f"optimise ({cfg.n_epochs} epochs x {cfg.n_minibatches} minibatches)", optimise),
                      (f"evaluate ({cfg.eval_episodes} episode(s), {env.max_steps} steps; every {cfg.eval_every} "
                       "update(s))", evaluate)]:
-        compiled = batched(fn).lower(states, runs).compile()
+        with Timer() as tc:
+            compiled = batched(fn).lower(states, runs).compile()
         jax.block_until_ready(compiled(states, runs))
         with Timer() as t:
             jax.block_until_ready(compiled(states, runs))
-        rows.append({"part": name, "ms_per_update": t.seconds / n_iter * 1e3})
+        rows.append({"part": name, "ms_per_update": t.seconds / n_iter * 1e3, "compile_s": tc.seconds})
     rows[-1]["ms_per_update"] /= cfg.eval_every  # per update: one evaluation every eval_every updates
     rows[1]["us_per_minibatch"] = rows[1]["ms_per_update"] * 1e3 / (cfg.n_epochs * cfg.n_minibatches)
     total = sum(r["ms_per_update"] for r in rows)
@@ -268,7 +270,8 @@ def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50, hp=
         r["share"] = r["ms_per_update"] / total
     print(f"profile, {n_runs} vmapped runs:")
     print_table(rows, [("part", "part", "s"), ("ms_per_update", "ms / update", ".2f"),
-                       ("us_per_minibatch", "µs / minibatch step", ".0f"), ("share", "share", ".0%")])
+                       ("us_per_minibatch", "µs / minibatch step", ".0f"), ("share", "share", ".0%"),
+                       ("compile_s", "compile of the part alone (s)", ".1f")])
     return {"runs": n_runs, "rows": rows}
 
 

@@ -17,13 +17,14 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def make_group() -> Group:
-    """test_runner's tiny group (same trainer and shapes, so the in-process run reuses its compiled program)."""
+    """test_runner's tiny group (same trainer, two runs, chunks of one update: the in-process run here and
+    test_runner's share one compiled program); over two processes, one run each."""
     env = envs.Navigation1()
     trainer = ej.make_train(env, ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=96,
                                               with_bss=False))
     target = env.make_params(barrier_size=3.0)
     specs = [RunSpec(f"r{i}", {"seed": i}, jax.random.key(i),
-                     ej.make_run(trainer, jax.random.key(i), "random", target, 0.0)) for i in range(3)]
+                     ej.make_run(trainer, jax.random.key(i), "random", target, 0.0)) for i in range(2)]
     return Group("distributed", trainer, specs)
 
 
