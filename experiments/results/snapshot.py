@@ -3,9 +3,10 @@
     python experiments/results/snapshot.py results/t2-online table2_online "python -m experiments.sweep nav2 ..."
 
 Writes ``<name>.md`` (the sweep's table.md under a header), ``<name>_summary.json`` (with the command and commit,
-which ``python -m experiments.results.check <name>`` reruns and compares) and ``<name>_<figure>.png``
-for the stage timelines and learning curves, plus ``<name>_analysis.md``: per method and column the success
-count and mean steps under three readings of the same records — our rule (return ≥ threshold in the target
+which ``python -m experiments.results.check <name>`` reruns and compares), ``<name>_<figure>.png`` for the stage
+timelines and learning curves, and ``<name>_analysis.md``; then rewrites the folder's ``README.md``, the index of
+every snapshot (``experiments.results.index``). The analysis gives per method and column the success count and
+mean steps under three readings of the same records — our rule (return ≥ threshold in the target
 class), return only (the reference's literal rule) and the reference's after-the-fact count (SPEC §1.3).
 """
 
@@ -23,6 +24,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
 from experiments import tables  # noqa: E402
+from experiments.results import index  # noqa: E402
 
 
 def analysis(records: list[dict], margin: float) -> str:
@@ -71,6 +73,7 @@ def main(src: str, name: str, command: str, margin: float) -> None:
     for fig in ("stages.png", "learning_curves.png", "trajectories.png"):
         if (src_dir / fig).exists():
             shutil.copy(src_dir / fig, HERE / f"{name}_{fig}")
+    index.main([])  # the folder's README.md lists every snapshot (experiments.results.index)
 
 
 if __name__ == "__main__":
