@@ -812,9 +812,10 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
     from eieo_jax.curriculum import StageRule
     from experiments import autobarrier, sources
     from experiments.runner import RunSpec
+    from experiments.tabledef import schedule_kind
 
     env = tdef.make_env(reference=s.protocol == "reference")
-    plans = {(c, m): tdef.plan(c, ej.get_method(m).plan_as or m, s.budget, 0) for c in s.columns
+    plans = {(c, m): tdef.plan(c, schedule_kind(m), s.budget) for c in s.columns
              for m in s.methods if ej.get_method(m).curriculum}
     n_stages = max([p.rows for p in plans.values() if p.kind != "auto-barrier"] or [1])
     rule_name = "return" if s.return_only else "return+class"

@@ -154,19 +154,19 @@ class Table1(TableDef):
     def paper_threshold(self, name):
         return paper_threshold(name)
 
-    def plan(self, column, method, budget, rows):
+    def plan(self, column, kind, budget):
         target = self.success_task(column)
-        if method == "ours":
+        if kind == "paper":
             sched = schedule(column)
             return StagePlan("scale", tuple(sched), "barrier_size",
                              ("relaxed",) + tuple(f"size{s:g}" for s in sched), len(sched) + 1)
-        if method == "ours-auto-reward":
+        if kind == "auto-reward":
             return StagePlan("reward", (1.0,), threshold_names=("relaxed", target), rows=AUTO_REWARD_ROWS,
                              stage_budget=budget // AUTO_REWARD_ROWS)
-        if method == "ours-auto-barrier":
+        if kind == "auto-barrier":
             n = AUTO_BARRIER_STAGES
             return StagePlan("auto-barrier", threshold_names=("relaxed",) + (target,) * n, rows=n + 1, n_stages=n)
-        raise ValueError(f"Table 1 has no curriculum {method!r}")
+        raise ValueError(f"Table 1 has no {kind!r} schedule")
 
     def describe_column(self, column):
         return {"size": column}

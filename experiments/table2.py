@@ -128,9 +128,9 @@ class Table2(PairTable):
     def paper_threshold(self, name):
         return THRESHOLD
 
-    def plan(self, column, method, budget, rows):
+    def plan(self, column, kind, budget):
         tgt = column[1]
-        kind = {"ours": REFERENCE_SCHEDULE[column]}.get(method, method.removeprefix("ours-"))
+        kind = REFERENCE_SCHEDULE[column] if kind == "paper" else kind
         if kind in ("forward", "backward"):
             sched = FORWARD if kind == "forward" else BACKWARD
             return StagePlan("scale", sched, "barrier_scale", (tgt,) * (len(sched) + 1), len(sched) + 1)
@@ -143,7 +143,7 @@ class Table2(PairTable):
         if kind == "auto-barrier":
             n = AUTO_BARRIER_STAGES
             return StagePlan("auto-barrier", threshold_names=(tgt,) * (n + 1), rows=n + 1, n_stages=n)
-        raise ValueError(f"Table 2 has no curriculum {method!r}")
+        raise ValueError(f"Table 2 has no {kind!r} schedule")
 
 
 

@@ -98,10 +98,9 @@ class Table3(PairTable):
     def paper_threshold(self, name):
         return THRESHOLD
 
-    def plan(self, column, method, budget, rows):
+    def plan(self, column, kind, budget):
         tgt = column[1]
-        kind = method.removeprefix("ours-") if method != "ours" else "size"
-        if kind == "size":
+        if kind == "paper":  # the obstacle's sizes
             return StagePlan("scale", SIZES, "barrier_scale", (f"relaxed-{tgt}",) + (tgt,) * len(SIZES),
                              len(SIZES) + 1)
         if kind == "reward":
@@ -110,7 +109,7 @@ class Table3(PairTable):
         if kind == "auto-reward":
             return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
                              stage_budget=budget // AUTO_REWARD_ROWS)
-        raise ValueError(f"Table 3 has no curriculum {method!r}")
+        raise ValueError(f"Table 3 has no {kind!r} schedule")
 
 
 

@@ -94,15 +94,14 @@ class Table4(PairTable):
     def paper_threshold(self, name):
         return THRESHOLD
 
-    def plan(self, column, method, budget, rows):
+    def plan(self, column, kind, budget):
         tgt = column[1]
-        kind = method.removeprefix("ours-") if method != "ours" else "paper"
         weights = SCHEDULES[column] if kind == "paper" else REWARD_WEIGHTS if kind == "reward" else None
         if weights is not None:
             return reward_plan(tgt, weights)
         if kind == "auto-reward":
             return auto_reward_plan(tgt, AUTO_REWARD_ROWS, budget)
-        raise ValueError(f"Table 4 has no curriculum {method!r}")
+        raise ValueError(f"Table 4 has no {kind!r} schedule")
 
 
 TABLE = Table4()

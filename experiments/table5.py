@@ -134,17 +134,16 @@ class Table5Ant(PairTable):
     def paper_threshold(self, name):
         return THRESHOLD if name in CLASSES else STAGE_THRESHOLD
 
-    def plan(self, column, method, budget, rows):
+    def plan(self, column, kind, budget):
         tgt = column[1]
-        kind = method.removeprefix("ours-") if method != "ours" else "band"
-        if kind == "band":
+        if kind == "paper":  # the band's widths
             names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(BAND_RATIOS) - 1) + (tgt,)
             return StagePlan("scale", BAND_RATIOS, "barrier_scale", names, len(BAND_RATIOS) + 1)
         if kind == "reward":
             return reward_plan(tgt, REWARD_WEIGHTS)
         if kind == "auto-reward":
             return auto_reward_plan(tgt, AUTO_REWARD_ROWS, budget)
-        raise ValueError(f"the Ant table has no curriculum {method!r}")
+        raise ValueError(f"the Ant table has no {kind!r} schedule")
 
 
 TABLE = Table5Ant()

@@ -97,14 +97,13 @@ class Table5Feeding(PairTable):
     def paper_threshold(self, name):
         return 80.0
 
-    def plan(self, column, method, budget, rows):
+    def plan(self, column, kind, budget):
         tgt = column[1]
-        kind = method.removeprefix("ours-") if method != "ours" else "paper"
         if kind in ("paper", "reward"):
             return reward_plan(tgt, (1.0,) if kind == "paper" else REWARD_WEIGHTS)
         if kind == "auto-reward":
             return auto_reward_plan(tgt, AUTO_REWARD_ROWS, budget)
-        raise ValueError(f"the Feeding table has no curriculum {method!r}")
+        raise ValueError(f"the Feeding table has no {kind!r} schedule")
 
 
 TABLE = Table5Feeding()

@@ -24,9 +24,21 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Hashable, Sequence
 
-#: curriculum kind of each Ours method
-OURS_KINDS = {"ours": "hand", "ours-forward": "forward", "ours-backward": "backward", "ours-reward": "reward",
-              "ours-auto-reward": "auto-reward", "ours-auto-barrier": "auto-barrier"}
+#: the schedule kind each Ours method asks its table for (``TableDef.plan``): ``paper`` is the table's own
+#: schedule for the column (Navigation 1's barrier sizes, the lander's obstacle sizes, the Ant's band widths, the
+#: reference schedule of a Navigation 2 pair, the reward weights of Fetch and Feeding); the others name one
+SCHEDULE_KINDS = {"ours": "paper", "ours-forward": "forward", "ours-backward": "backward", "ours-reward": "reward",
+                  "ours-auto-reward": "auto-reward", "ours-auto-barrier": "auto-barrier"}
+
+
+def schedule_kind(method: str) -> str:
+    """The schedule kind of a curriculum method (``Method.plan_as`` first: ``ours-head`` plans as ``ours``)."""
+    from eieo_jax import get_method
+
+    name = get_method(method).plan_as or method
+    if name not in SCHEDULE_KINDS:
+        raise ValueError(f"method {method!r} has no curriculum schedule; curriculum methods: {sorted(SCHEDULE_KINDS)}")
+    return SCHEDULE_KINDS[name]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,7 +190,9 @@ class TableDef:
     def paper_threshold(self, name: str) -> float:
         raise NotImplementedError
 
-    def plan(self, column, method: str, budget: int, rows: int) -> StagePlan:
+    def plan(self, column, kind: str, budget: int) -> StagePlan:
+        """The stage table of schedule ``kind`` (:data:`SCHEDULE_KINDS`) in ``column``; a kind the table does not
+        have is a ``ValueError`` naming it."""
         raise NotImplementedError
 
     def describe_column(self, column) -> dict:

@@ -20,9 +20,9 @@ def test_pairs_and_reference_schedules():
     for bad in ("LL-LL", "LL", "XX-LR"):
         with pytest.raises(ValueError, match="SOURCE-TARGET"):
             table2.TABLE.parse_column(bad)
-    plan = table2.TABLE.plan(("LL", "RR"), "ours", 300_000, 0)
+    plan = table2.TABLE.plan(("LL", "RR"), "paper", 300_000)
     assert plan.values == table2.FORWARD and plan.rows == 17  # the reference grew the upper barrier first here
-    auto = table2.TABLE.plan(("LL", "RR"), "ours-auto-reward", 300_000, 0)
+    auto = table2.TABLE.plan(("LL", "RR"), "auto-reward", 300_000)
     assert auto.kind == "reward" and auto.values == (1.0,) and auto.stage_budget == 300_000 // auto.rows
 
 
@@ -79,7 +79,7 @@ def test_cli_rough_edges_are_one_line_errors(tmp_path, capsys):
 def test_reference_rows_carry_the_reference_bugs_in_reward_stages():
     env = table2.TABLE.make_env()
     target = table2.TABLE.target_task(env, ("LL", "RR"))
-    plan = table2.TABLE.plan(("LL", "RR"), "ours-reward", 300_000, 0)
+    plan = table2.TABLE.plan(("LL", "RR"), "reward", 300_000)
     from eieo_jax import curriculum
 
     cur = curriculum.reward_weight(target, plan.values, [3000.0] * (len(plan.values) + 1))
@@ -90,3 +90,19 @@ def test_reference_rows_carry_the_reference_bugs_in_reward_stages():
     np.testing.assert_array_equal(lr.stages.goal_bonus, 1000.0)
     assert table2.TABLE.stage_rows(cur, ("LL", "RR"), plan) is cur  # clean by default
     assert table2.TABLE.reference_steps(4) == [300_000, 100_000, 100_000, 100_000]
+
+
+def test_every_curriculum_method_names_a_schedule_kind_every_table_reads():
+    from eieo_jax.methods import METHODS
+    from experiments.sweep import table_def
+    from experiments.tabledef import schedule_kind
+
+    kinds = {m.name: schedule_kind(m.name) for m in METHODS.values() if m.curriculum}
+    assert kinds["ours"] == kinds["ours-head"] == "paper" and kinds["ours-backward"] == "backward"
+    with pytest.raises(ValueError, match="no curriculum schedule"):
+        schedule_kind("finetune")
+    for name in ("nav1", "nav2", "lunar", "fetch", "feeding", "ant"):  # each table plans every method it lists
+        table = table_def(name)
+        for method in table.all_methods:
+            if METHODS[method].curriculum:
+                assert table.plan(table.columns[0], kinds[method], table.budget).rows >= 2, (name, method)

@@ -26,16 +26,16 @@ def test_the_curricula_relax_then_grow_the_obstacle_with_the_walls_on():
     assert float(target.homotopy) == -1.0 and bool(np.all(target.barrier_mask))
     relaxed = TABLE.task_of(env, "relaxed-R")
     assert not np.any(relaxed.barrier_mask)  # no obstacle and no walls (the reference's HomotopyLunarLanderR)
-    size_plan = TABLE.plan(("L", "R"), "ours", TABLE.budget, 0)
+    size_plan = TABLE.plan(("L", "R"), "paper", TABLE.budget)
     cur = sweep._curriculum(size_plan, target, [250.0] * size_plan.rows)
     np.testing.assert_allclose(cur.stages.barrier_scale[1:], table3.SIZES)
     assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
-    reward_plan = TABLE.plan(("R", "L"), "ours-reward", TABLE.budget, 0)
+    reward_plan = TABLE.plan(("R", "L"), "reward", TABLE.budget)
     cur = sweep._curriculum(reward_plan, TABLE.target_task(env, ("R", "L")), [250.0] * reward_plan.rows)
     np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table3.REWARD_WEIGHTS)
     np.testing.assert_allclose(cur.stages.barrier_scale, 1.0)
-    with pytest.raises(ValueError, match="no curriculum"):
-        TABLE.plan(("L", "R"), "ours-forward", TABLE.budget, 0)
+    with pytest.raises(ValueError, match="no 'forward' schedule"):
+        TABLE.plan(("L", "R"), "forward", TABLE.budget)
 
 
 def test_settings_follow_the_reference_learner():

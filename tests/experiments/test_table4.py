@@ -23,8 +23,8 @@ def test_pairs_classes_and_thresholds():
 
 def test_ours_follows_the_papers_schedule_per_direction():
     env = TABLE.make_env()
-    lr = TABLE.plan(("L", "R"), "ours", TABLE.budget, 0)
-    rl = TABLE.plan(("R", "L"), "ours", TABLE.budget, 0)
+    lr = TABLE.plan(("L", "R"), "paper", TABLE.budget)
+    rl = TABLE.plan(("R", "L"), "paper", TABLE.budget)
     assert lr.threshold_names == ("relaxed-R", "R") and lr.rows == 2
     assert rl.threshold_names == ("relaxed-L", "stage-L", "stage-L", "L") and rl.rows == 4
     target = TABLE.target_task(env, ("R", "L"))
@@ -41,7 +41,7 @@ def test_feeding_column_one_stage_and_calibrated_threshold():
 
     assert sweep.parse_args(["feeding"]).columns == [("Up", "Down")]
     assert FEEDING.class_codes(("Up", "Down")) == ([LEFT], [RIGHT])
-    plan = FEEDING.plan(("Up", "Down"), "ours", FEEDING.budget, 0)
+    plan = FEEDING.plan(("Up", "Down"), "paper", FEEDING.budget)
     assert plan.threshold_names == ("relaxed-Down", "Down") and plan.rows == 2
     s = sweep.resolve(sweep.parse_args(["feeding"]), FEEDING)
     assert s.calibrate and FEEDING.margin == 5.0

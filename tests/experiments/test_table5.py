@@ -15,7 +15,7 @@ def test_pair_classes_and_stage_thresholds():
     assert TABLE.class_codes(("Down", "Up")) == ([RIGHT], [LEFT])
     assert TABLE.threshold_tasks(TABLE.columns, TABLE.methods) == ["Up", "relaxed-Up", "stage-Up"]
     assert TABLE.paper_threshold("Up") == 2200.0 and TABLE.paper_threshold("relaxed-Up") == 2000.0
-    band = TABLE.plan(("Down", "Up"), "ours", TABLE.budget, 0)
+    band = TABLE.plan(("Down", "Up"), "paper", TABLE.budget)
     assert band.threshold_names == ("relaxed-Up", "stage-Up", "stage-Up", "Up")
     with pytest.raises(ValueError, match="no fixed steps"):
         TABLE.reference_steps(4)
@@ -27,11 +27,11 @@ def test_the_curricula_relax_then_grow_the_band_or_its_weight():
     assert float(target.homotopy) == 1.0 and bool(np.all(target.barrier_mask))
     assert not np.any(TABLE.task_of(env, "relaxed-Up").barrier_mask)
     assert np.all(TABLE.task_of(env, "stage-Up").barrier_mask)
-    band = TABLE.plan(("Down", "Up"), "ours", TABLE.budget, 0)
+    band = TABLE.plan(("Down", "Up"), "paper", TABLE.budget)
     cur = sweep._curriculum(band, target, [1000.0] * 3 + [1200.0])
     np.testing.assert_allclose(cur.stages.barrier_scale[1:], table5.BAND_RATIOS)
     assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
-    reward = TABLE.plan(("Down", "Up"), "ours-reward", TABLE.budget, 0)
+    reward = TABLE.plan(("Down", "Up"), "reward", TABLE.budget)
     cur = sweep._curriculum(reward, target, [1000.0] * 4 + [1200.0])
     np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table5.REWARD_WEIGHTS)
 
