@@ -7,9 +7,10 @@ import json
 import os
 import platform
 import sys
-import time
 from contextlib import contextmanager
 from pathlib import Path
+
+from experiments.timing import Timer  # noqa: F401  (the benchmarks' import of it)
 
 
 @contextmanager
@@ -23,15 +24,6 @@ def watchdog(seconds: float, what: str):
         yield
     finally:
         faulthandler.cancel_dump_traceback_later()
-
-
-class Timer:
-    def __enter__(self):
-        self.start = time.perf_counter()
-        return self
-
-    def __exit__(self, *exc):
-        self.seconds = time.perf_counter() - self.start
 
 
 def compile_and_time(fn, *args, repeats: int = 3) -> tuple[float, float]:

@@ -38,7 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from eieo_jax.curriculum import END_NAMES
 from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
 from envs.core import run_episode
-from experiments.benchlib import Timer
+from experiments.timing import Timer
 from experiments.store import Checkpoint, from_raw, is_key, to_raw
 
 
