@@ -19,13 +19,16 @@ install: $(STAMP)
 sweep: $(STAMP)
 	$(PY) -m experiments.sweep
 
-## the fast test suite (what CI runs)
+## the fast test suite (what CI runs). The suite is bound by XLA compiles, which run on one core each, so
+## TEST_WORKERS pytest-xdist workers (default 2, one per core here) take whole test files each (--dist loadfile:
+## a file's tests share their compiled programs): 7.3 min instead of 11.1 on this 2-core CPU
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=20
+	$(PY) -m pytest -q --durations=20 -n $(TEST_WORKERS) --dist loadfile
 
 ## every test, the slow-marked learning tests included
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m "slow or not slow"
+	$(PY) -m pytest -q -m "slow or not slow" -n $(TEST_WORKERS) --dist loadfile
 
 ## benchmarks (print a table, write JSON under bench_results/)
 bench: $(STAMP)

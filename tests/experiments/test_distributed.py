@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def make_group() -> Group:
     """test_runner's tiny group (same trainer, two runs, chunks of one update: the in-process run here and
-    test_runner's share one compiled program); over two processes, one run each."""
+    test_runner's share one compiled program when one process runs both); over two processes, one run each."""
     env = envs.Navigation1()
     trainer = ej.make_train(env, ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=96,
                                               with_bss=False))

@@ -27,7 +27,7 @@ def test_non_finite_run_is_recorded_as_failed_with_reason():
     specs = [RunSpec(f"r{i}", {"method": "random", "seed": i}, jax.random.key(i),
                      ej.make_run(trainer, jax.random.key(i), "random", target, 0.0,
                                  learning_rate=math.nan if i == 0 else 1e-3)) for i in range(2)]
-    # two runs, as the checkpoint test below: one compiled program for both
+    # two runs, as the checkpoint test below and test_distributed's group: one compiled program for them
     result = run_group(Group("tiny", trainer, specs), chunk_updates=1, log=lambda s: None)
     failed = [r["failed"] for r in result.records]
     assert failed == [True, False]  # the diverged run does not take its vmapped neighbour with it
