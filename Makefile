@@ -21,7 +21,7 @@ sweep: $(STAMP)
 
 ## the fast test suite (what CI runs). The suite is bound by XLA compiles, which run on one core each, so
 ## TEST_WORKERS pytest-xdist workers (default 2, one per core here) take whole test files each (--dist loadfile:
-## a file's tests share their compiled programs): 7.3 min instead of 11.1 on this 2-core CPU
+## a file's tests share their compiled programs): 427.5 s of pytest instead of 667.5 s on this 2-core CPU
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(PY) -m pytest -q --durations=20 -n $(TEST_WORKERS) --dist loadfile
