@@ -171,13 +171,23 @@ def passes(candidate: dict, want_class: str) -> bool:
             and not candidate["check"]["collided"])
 
 
-def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool) -> list[dict]:
-    """Up to ``k`` candidates, best return first, among those that pass (:func:`passes`); each marked
-    ``class_ok``.
+def pinned_share(candidate: dict) -> float:
+    """The candidate's most saturated action dimension: its share of steps with the action at a bound (0 for a
+    check without the field, e.g. a discrete action space)."""
+    return max(candidate["check"].get("pinned") or [0.0])
+
+
+def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool,
+                 by: str = "return") -> list[dict]:
+    """Up to ``k`` candidates among those that pass (:func:`passes`), each marked ``class_ok``: ``by="return"``
+    the best returns first; ``by="steerable"`` the least saturated first (:func:`pinned_share`), ties by return.
 
     ``candidates``: dicts with ``seed``, ``best_return`` and ``check`` (from :func:`policy_check`). When none passes:
     ``RuntimeError`` if ``require_class``, otherwise the ``k`` best returns, marked unverified (quick mode)."""
-    ok = sorted((c for c in candidates if passes(c, want_class)), key=lambda c: -c["best_return"])
+    if by not in ("return", "steerable"):
+        raise ValueError(f"pick_sources: by must be 'return' or 'steerable', got {by!r}")
+    order = (lambda c: -c["best_return"]) if by == "return" else (lambda c: (pinned_share(c), -c["best_return"]))
+    ok = sorted((c for c in candidates if passes(c, want_class)), key=order)
     if ok:
         return [dict(c, class_ok=True) for c in ok[:k]]
     if require_class:

@@ -137,6 +137,11 @@ def parse_args(argv):
     ap.add_argument("--source-rounds", type=int, default=None,
                     help="rounds of --source-candidates trained until K candidates pass the source-class check "
                          "(3); a task with none after the last round has no source and its transfer cells stay empty")
+    ap.add_argument("--source-pick", choices=["return", "steerable"], default="return",
+                    help="which of the candidates that pass the source-class check become the K sources: return "
+                         "(default: the best returns) or steerable (the least saturated first: the smallest share of "
+                         "steps with an action pinned at its bound, then the best return; a saturated source gives "
+                         "fine-tuning no gradient toward the inside of the box)")
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
     ap.add_argument("--chunk", type=int, default=None, help="updates per chunk between progress reports (100)")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
@@ -458,6 +463,7 @@ class Settings:
     learner: dict = dataclasses.field(default_factory=dict)
     n_sources: int = 1
     source_rounds: int = 3
+    source_pick: str = "return"
     relax_gate: str = "class+return"
 
 
@@ -513,6 +519,7 @@ def resolve(args, tdef) -> Settings:
                                                          ("normalize_reward", args.reward_norm)) if value},
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3),
+        source_pick=args.source_pick,
         relax_gate=args.relax_gate or tdef.relax_gate)
 
 
@@ -645,7 +652,8 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
         trainer = src_trainer[arch_key]
         for skey in src_keys:
             d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), s.n_src,
-                               f"K{s.n_sources}", f"rounds{s.source_rounds}", *_hp_text(tdef))
+                               f"K{s.n_sources}", f"rounds{s.source_rounds}", *_hp_text(tdef),
+                               *([f"pick-{s.source_pick}"] if s.source_pick != "return" else []))
             like = trainer.network.init(jax.random.key(0), env.obs_size)
             found = sources.load_sources(s.cache / "sources" / d, like)
             if found is not None:
@@ -719,7 +727,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
             d = todo.pop((arch_key, skey))
             del candidates[(arch_key, skey)]
             try:
-                chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick)
+                chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick, by=s.source_pick)
             except RuntimeError as e:  # the other sources' columns go on; this one is reported, not run
                 missing[(arch_key, skey)] = str(e)
                 log(f"ERROR source {skey} ({archs[arch_key].hidden}): {e}; its columns are skipped for transfer "

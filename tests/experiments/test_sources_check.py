@@ -25,6 +25,18 @@ def test_pick_sources_takes_the_best_passing_candidates():
     assert [c["seed"] for c in quick] == [1, 3] and not any(c["class_ok"] for c in quick)
 
 
+def test_steerable_pick_prefers_the_least_saturated_passing_candidates():
+    cands = [_cand(0, "right", 60.0), _cand(1, "right", 55.0), _cand(2, "right", 50.0), _cand(3, "left", 70.0)]
+    for c, pinned in zip(cands, ([0.98], [0.14], [0.14], [0.0])):
+        c["check"]["pinned"] = pinned
+    got = sources.pick_sources(cands, "right", 2, require_class=True, by="steerable")
+    assert [c["seed"] for c in got] == [1, 2]  # seed 0 has the best return but sits at its bound on 98 % of steps
+    assert [c["seed"] for c in sources.pick_sources(cands, "right", 2, True)] == [0, 1]  # the default: by return
+    assert sources.pinned_share(_cand(5, "right", 1.0)) == 0.0  # no pinned field (a discrete policy)
+    with pytest.raises(ValueError, match="steerable"):
+        sources.pick_sources(cands, "right", 1, True, by="pinned")
+
+
 def test_sources_save_and_load_as_a_set(tmp_path):
     net = make_network(NetworkConfig(), 1)
     found = [sources.Source(net.init(jax.random.key(j), 7), {"index": j, "check": {}}) for j in range(2)]
