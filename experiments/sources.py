@@ -177,6 +177,10 @@ def pinned_share(candidate: dict) -> float:
     return max(candidate["check"].get("pinned") or [0.0])
 
 
+#: how :func:`pick_sources` orders the candidates that pass (``sweep --source-pick``)
+PICK_ORDERS = {"return": lambda c: -c["best_return"], "steerable": lambda c: (pinned_share(c), -c["best_return"])}
+
+
 def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool,
                  by: str = "return") -> list[dict]:
     """Up to ``k`` candidates among those that pass (:func:`passes`), each marked ``class_ok``: ``by="return"``
@@ -184,10 +188,9 @@ def pick_sources(candidates: list[dict], want_class: str, k: int, require_class:
 
     ``candidates``: dicts with ``seed``, ``best_return`` and ``check`` (from :func:`policy_check`). When none passes:
     ``RuntimeError`` if ``require_class``, otherwise the ``k`` best returns, marked unverified (quick mode)."""
-    if by not in ("return", "steerable"):
-        raise ValueError(f"pick_sources: by must be 'return' or 'steerable', got {by!r}")
-    order = (lambda c: -c["best_return"]) if by == "return" else (lambda c: (pinned_share(c), -c["best_return"]))
-    ok = sorted((c for c in candidates if passes(c, want_class)), key=order)
+    if by not in PICK_ORDERS:
+        raise ValueError(f"pick_sources: by must be one of {sorted(PICK_ORDERS)}, got {by!r}")
+    ok = sorted((c for c in candidates if passes(c, want_class)), key=PICK_ORDERS[by])
     if ok:
         return [dict(c, class_ok=True) for c in ok[:k]]
     if require_class:

@@ -74,8 +74,7 @@ def snapshot_section(summary_path: Path) -> list[str]:
              f"Table `{summary.get('table', '?')}`, protocol `{summary.get('protocol', '?')}`, "
              f"{summary.get('seeds', '?')} seeds, budget {summary.get('budget', '?'):,} steps"
              + (f", policy `{summary['policy']}`" if summary.get("policy") else "") + ".  ",
-             f"Command: `{command}`  ",
-             f"Commit: {commit}" + (f"; wall time {wall / 60:.1f} min" if wall else "") + "."]
+             f"Made by `{command}` at {commit}" + (f" in {wall / 60:.1f} min" if wall else "") + "."]
     marks = labels(page) if page.exists() else []
     if marks:
         lines += ["", "Labels its page opens with: " + "; ".join(f"*{m}*" for m in marks) + "."]

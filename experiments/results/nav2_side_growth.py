@@ -34,9 +34,8 @@ def side_masks(source: str, target: str, cells: int) -> list[list[bool]]:
     """Nested masks over ``2·cells`` cells (lower barrier first, each barrier's cells left to right): the barriers
     whose side stays are on from the first mask; each changing barrier's cells come on one per stage from its
     source-side edge (left when the source passes it on the left)."""
-    n_stages = cells
     masks = []
-    for j in range(1, n_stages + 1):
+    for j in range(1, cells + 1):
         mask = []
         for b in range(2):
             if source[b] == target[b]:
@@ -64,7 +63,6 @@ def main(argv=None) -> None:
     from eieo_jax import curriculum
     from experiments import sweep
     from experiments.runner import Group, RunSpec, run_group
-    from experiments.table2 import BACKWARD
 
     t0 = time.perf_counter()
     args = sweep.parse_args(["nav2", "--pairs", *[f"{s}-{t}" for s, t in PAIRS], "--seeds", str(a.seeds),
@@ -84,7 +82,7 @@ def main(argv=None) -> None:
         masks = side_masks(col[0], col[1], a.cells)
         side_thr = [thr[0]] + [thr[-1]] * len(masks)
         schedules = {
-            "backward": curriculum.barrier_widths(target, BACKWARD, thr, field="barrier_scale").with_caps(caps),
+            "backward": sweep._curriculum(tdef.plan(col, "backward", s.budget), target, thr).with_caps(caps),
             "side": curriculum.barrier_set(target, masks, side_thr).with_caps([caps[0]] * (len(masks) + 1)),
         }
         for name, cur in schedules.items():
