@@ -99,11 +99,30 @@ def insert_midpoint(curriculum: Curriculum, k: jax.Array) -> Curriculum:
 END_NONE, END_THRESHOLD, END_PLATEAU, END_CAP = 0, 1, 2, 3
 END_NAMES = ("", "threshold", "plateau", "cap")
 
+#: ``StageRule.relax_gate``: what the relaxed stage's plateau waits for — nothing; an evaluation in the target class
+#: (with the row's threshold reached); one that has left the source class (any other class, "through" included)
+RELAX_GATES = {"none": 0, "target": 1, "left": 2}
+#: ``StageRule.stage_gate``: a non-target stage ends by threshold or plateau always, or only once its evaluation has
+#: left the source class
+STAGE_GATES = {"none": 0, "left": 1}
+#: ``StageRule.plateau_watch``: a plateau is the stage evaluation's alone, or the target evaluation's as well
+PLATEAU_WATCHES = {"stage": 0, "stage+target": 1}
+RELAX_NONE, RELAX_TARGET, RELAX_LEFT = (RELAX_GATES[k] for k in ("none", "target", "left"))
+STAGE_ANY, STAGE_LEFT = STAGE_GATES["none"], STAGE_GATES["left"]
+WATCH_STAGE, WATCH_TARGET = PLATEAU_WATCHES["stage"], PLATEAU_WATCHES["stage+target"]
+
+
+def _choice(field: str, value: str, choices: dict[str, int]) -> jax.Array:
+    if value not in choices:
+        raise ValueError(f"StageRule.{field} must be one of {sorted(choices)}, got {value!r}")
+    return jnp.asarray(choices[value], jnp.int32)
+
 
 @struct.dataclass
 class StageRule:
     """When a curriculum stage ends and what the next one starts from. Traced per run (every leaf an array), so
-    runs with different rules share one compiled program.
+    runs with different rules share one compiled program. Build it with :meth:`make` or a preset, which take the
+    three gates by name.
 
     plateau_window: i32[] — ``W``: a stage has plateaued when ``W`` evaluations in a row brought no gain above
         ``δ`` over the best return at the last gain (0 = no plateau rule).
@@ -112,27 +131,25 @@ class StageRule:
         ``N`` evaluations in a row below ``best − Δ`` (0 = never).
     rollback_drop: f32[] — ``Δ`` as a fraction of ``scale``.
     from_best: bool[] — the next stage starts from the stage-best parameters (else from the last ones).
-    stage_class: bool[] — a non-target stage ends by threshold or plateau only once its evaluation has left the
-        source class (the rule of earlier versions; the reference never tested classes on stages).
-    relax_class: bool[] — the relaxed stage (stage 0) is trained to a plateau that counts only once its evaluation
-        is in the target class and its best return has reached the row's threshold (a gate, not an end): its purpose
-        is a well-trained relaxed policy that has moved into the target class, which its return alone cannot show
-        (on Navigation 1 left and right differ only in the first ~30 steps' annealed homotopy term, so the relaxed
-        return plateaus long before the class changes; on Navigation 2 the first evaluation above 3000 can still
-        be inside the upper barrier). The cap still applies.
-    relax_left: bool[] — with ``relax_class``, the relaxed gate asks only that the evaluation has *left the source
-        class* (any other class, "through the removed barrier" included) instead of being in the target class. On
-        Lunar Lander the relaxed optimum flies straight through the removed obstacle (class THROUGH) and nothing in
-        the relaxed reward prefers the target side, so a target-class gate held every relaxed stage to its cap
-        (12/12 runs of ``sweep lunar --seeds 3`` at e8abfee).
-    watch_target: bool[] — a stage has plateaued only when the *target* evaluation (made after every update
-        anyway) has also gone ``W`` evaluations without a gain above ``δ``: a stage goes on while it still
-        improves the policy on the task that counts.
+    relax_gate: i32[] — :data:`RELAX_GATES`. With a gate (``"target"`` or ``"left"``) the relaxed stage (stage 0)
+        is trained to a plateau that counts only once its evaluation passes the gate and its best return has
+        reached the row's threshold (a gate, not an end: the relaxed stage never ends by threshold). Its purpose is
+        a well-trained relaxed policy that has moved into the target class, which its return alone cannot show (on
+        Navigation 1 left and right differ only in the first ~30 steps' annealed homotopy term; on Navigation 2 the
+        first evaluation above 3000 can still be inside the upper barrier). ``"left"`` asks only that the
+        evaluation has left the source class, for tasks whose relaxed optimum passes through the removed barrier
+        and whose relaxed reward prefers no side (Lunar Lander). The cap still applies.
+    stage_gate: i32[] — :data:`STAGE_GATES`. ``"left"``: a non-target stage ends by threshold or plateau only once
+        its evaluation has left the source class (the rule of earlier versions; the reference never tested classes
+        on stages).
+    plateau_watch: i32[] — :data:`PLATEAU_WATCHES`. ``"stage+target"``: a stage has plateaued only when the
+        *target* evaluation (made after every update anyway) has also gone ``W`` evaluations without a gain above
+        ``δ``: a stage goes on while it still improves the policy on the task that counts.
     scale: f32[] — return scale of ``δ`` and ``Δ`` (the sweep uses ``|target threshold|``: 3000 on Navigation 2,
         ≈ 60 on Navigation 1), so one setting serves every table.
-    relax_streak: i32[] — with ``relax_class``, the relaxed plateau also needs the last ``relax_streak``
-        evaluations in a row to be in the target class (0 = off: the current evaluation alone), a class that the
-        relaxed policy holds rather than touches.
+    relax_streak: i32[] — with a relaxed gate, the relaxed plateau also needs the last ``relax_streak``
+        evaluations in a row to pass it (0 = off: the current evaluation alone), a class that the relaxed policy
+        holds rather than touches.
     """
 
     plateau_window: jax.Array
@@ -140,18 +157,17 @@ class StageRule:
     rollback_window: jax.Array
     rollback_drop: jax.Array
     from_best: jax.Array
-    stage_class: jax.Array
-    relax_class: jax.Array
-    watch_target: jax.Array
+    relax_gate: jax.Array
+    stage_gate: jax.Array
+    plateau_watch: jax.Array
     scale: jax.Array
-    relax_left: jax.Array
     relax_streak: jax.Array
 
     @classmethod
     def make(cls, plateau_window: int = 0, plateau_delta: float = 0.0, rollback_window: int = 0,
-             rollback_drop: float = 0.0, from_best: bool = True, stage_class: bool = False,
-             relax_class: bool = False, watch_target: bool = False, scale: float = 1.0,
-             relax_left: bool = False, relax_streak: int = 0) -> "StageRule":
+             rollback_drop: float = 0.0, from_best: bool = True, relax_gate: str = "none", stage_gate: str = "none",
+             plateau_watch: str = "stage", scale: float = 1.0, relax_streak: int = 0) -> "StageRule":
+        """The rule from host values (gates by name); raises ``ValueError`` naming a bad value."""
         for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window),
                         ("relax_streak", relax_streak)):
             if int(v) < 0:
@@ -162,52 +178,29 @@ class StageRule:
         i, f = (lambda v: jnp.asarray(v, jnp.int32)), (lambda v: jnp.asarray(v, jnp.float32))
         return cls(plateau_window=i(plateau_window), plateau_delta=f(plateau_delta),
                    rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
-                   from_best=jnp.asarray(from_best, bool), stage_class=jnp.asarray(stage_class, bool),
-                   relax_class=jnp.asarray(relax_class, bool), watch_target=jnp.asarray(watch_target, bool),
-                   scale=f(scale), relax_left=jnp.asarray(relax_left, bool), relax_streak=i(relax_streak))
+                   from_best=jnp.asarray(from_best, bool), relax_gate=_choice("relax_gate", relax_gate, RELAX_GATES),
+                   stage_gate=_choice("stage_gate", stage_gate, STAGE_GATES),
+                   plateau_watch=_choice("plateau_watch", plateau_watch, PLATEAU_WATCHES), scale=f(scale),
+                   relax_streak=i(relax_streak))
 
     @classmethod
     def online(cls, scale: float = 1.0, **overrides) -> "StageRule":
         """Our default: a stage ends at its threshold, at a plateau (``W`` = 20 evaluations without a gain above
         ``δ`` = 1 % of ``scale``) or at its cap; the relaxed stage's plateau counts only in the target class and
-        above its threshold (``relax_class``); the next stage starts from the stage best; no rollback.
+        above its threshold (``relax_gate = "target"``); the next stage starts from the stage best; no rollback.
 
-        Why (``python -m experiments.stage_rule_probe``, 4 seeds, Ours on Navigation 2 LL→LR with the backward and
-        reward schedules and on Navigation 1 size 7; ``experiments/results/stage_rule_probe.md``):
-
-        * the relaxed stage's return is a poor signal by itself: plateaus of any ``W`` (5–50) and ``δ`` (0.1–5 %)
-          ended Navigation 1's relaxed stage after 3–11 k steps, before the relaxed policy reached the target, and
-          Ours then solved 1–3 of 4 seeds; gating the plateau by the target class and the relaxed threshold (the
-          relaxed stage then runs to 15–64 k steps) gives 4/4 at 15.8 ± 4.3 k;
-        * ``W`` = 20 (2 560 steps) keeps Navigation 2's 16 stages affordable (≥ 41 k of its 300 k budget);
-          ``W`` = 5 and ``W`` = 50 did no better on LL→LR (8/8 and 7/8 vs 8/8), ``δ`` = 5 % the same as 1 %;
-        * rollback (10 evaluations 25 % below the stage best) fired ~190 times per run on Navigation 2 (its
-          returns swing by more than 750 between updates) and hurt Navigation 1 (2/4 vs 4/4 with the gated
-          relaxed stage); on LL→LR it gave 7/8 vs 6/8 — so it is an option (``rollback_window``), off by default.
-
-        The relaxed gate was kept, not replaced, when the policies became steerable (2026-12-18), and its class
-        half is no longer the problem: with the reference Gaussian, Navigation 1's relaxed stages first reached the
-        target class after 15–62 k steps; with the clipped-action policy (``PPOConfig.policy = "capg"``) 36 of 40
-        Ours runs of Table 1 (``sweep nav1 --seeds 10``, 3 sources) had a relaxed evaluation in the target class
-        within 20 % of the 64 k cap (median 4.8 k steps), 40 of 40 for ``ours-head``. Its threshold half is:
-        the relaxed threshold calibrated with capg (64.66 − 2) is rarely reached from a source, so 17 of the 30
-        Ours relaxed stages at sizes 1, 3 and 5 still ran to their cap (the stage summary's "ends T / P / C"),
-        spending 53–64 k steps where the class was reached after ~5 k. A gate on the class alone is the candidate
-        fix, and it was measured and rejected (``sweep nav1 --relax-gate class``, 10 seeds,
-        ``experiments/results/relax_gate_nav1.md``): it ends the relaxed stage after 3–8 k steps, but a relaxed
-        policy that has only touched the target class returns to the source's side when the barrier penalty comes
-        back (Ours 9, 3, 1, 2 of 10 at sizes 1–7 against 7, 5, 8, 8; at size 7, 8 runs spent their last stage in
-        the source class). The relaxed threshold keeps the stage training until the target route is consolidated.
-        On Navigation 2 the relaxed stage reaches its cap without the target class (see the README).
+        The measurements behind each choice (plateau window and δ, the relaxed gate against a gate on the class
+        alone, rollback) are in ``experiments/results/stage_rule_probe.md`` and
+        ``experiments/results/relax_gate_nav1.md``, read in ``docs/results.md``.
         """
         return cls.make(**{**dict(plateau_window=20, plateau_delta=0.01, rollback_window=0, rollback_drop=0.25,
-                                  relax_class=True, scale=scale), **overrides})
+                                  relax_gate="target", scale=scale), **overrides})
 
     @classmethod
     def threshold_only(cls, **overrides) -> "StageRule":
         """The rule of earlier versions: a stage ends only at its threshold, once it has left the source class;
         the next stage starts from the last parameters (no plateau, no cap, no rollback)."""
-        return cls.make(**{**dict(from_best=False, stage_class=True), **overrides})
+        return cls.make(**{**dict(from_best=False, stage_gate="left"), **overrides})
 
     @classmethod
     def reference(cls, **overrides) -> "StageRule":
@@ -225,8 +218,8 @@ class StageProgress:
     start: i32[] env steps at which the stage began. best_return: f32[] best evaluation of the stage so far,
     best_step: i32[] its env steps. gain_ref: f32[] best return at the last gain above ``δ``; since_gain: i32[]
     evaluations since. below: i32[] evaluations in a row below ``best − Δ``. target_gain_ref, target_since_gain:
-    the same gain bookkeeping for the target evaluation (``StageRule.watch_target``). in_target_streak: i32[]
-    evaluations in a row in the target class (``StageRule.relax_streak``).
+    the same gain bookkeeping for the target evaluation (``plateau_watch``). in_target_streak: i32[]
+    evaluations in a row that passed the relaxed gate (``StageRule.relax_streak``).
     """
 
     start: jax.Array
@@ -249,6 +242,35 @@ class StageProgress:
 
 
 @struct.dataclass
+class StageEval:
+    """What one evaluation tells the stage rule (scalars, any may be traced).
+
+    ret: f32[] the current stage's deterministic return. steps: i32[] env steps consumed so far. left_source:
+    bool[] its trajectory has left the source class (differs on at least one barrier; True where the run names
+    none). in_target: bool[] it is in the target class (True where the run names none). target_ret: f32[] the
+    target evaluation's return (read only with ``plateau_watch = "stage+target"``).
+    """
+
+    ret: jax.Array
+    steps: jax.Array
+    left_source: jax.Array = True
+    in_target: jax.Array = True
+    target_ret: jax.Array = -jnp.inf
+
+
+@struct.dataclass
+class StageSpot:
+    """Where the run stands in its table. threshold: f32[] and cap: i32[] the current row's (rules (a) and (c));
+    relaxed: bool[] the row is the relaxed stage; may_end: bool[] the stage may end now (False for the target stage,
+    the evaluation before training and a failed run)."""
+
+    threshold: jax.Array
+    cap: jax.Array
+    relaxed: jax.Array = False
+    may_end: jax.Array = True
+
+
+@struct.dataclass
 class StageStep:
     """What :func:`advance` decided after one evaluation.
 
@@ -263,49 +285,38 @@ class StageStep:
     end_reason: jax.Array
 
 
-def advance(progress: StageProgress, ret: jax.Array, steps: jax.Array, threshold: jax.Array, cap: jax.Array,
-            rule: StageRule, may_end: jax.Array, class_ok: jax.Array, relaxed: jax.Array = False,
-            in_target: jax.Array = True, target_ret: jax.Array = -jnp.inf) -> StageStep:
+def advance(progress: StageProgress, seen: StageEval, spot: StageSpot, rule: StageRule) -> StageStep:
     """One evaluation of the current stage: update its best, plateau and collapse counters and decide whether it
-    ends. Pure and traceable; every argument may be traced.
-
-    ret: f32[] the stage's deterministic return after the update; steps: i32[] env steps consumed so far;
-    threshold: f32[] and cap: i32[] the row's; may_end: bool[] the stage may end (False for the target stage, the
-    evaluation before training and a failed run); class_ok: bool[] the evaluation has left the source class
-    (only consulted when ``rule.stage_class``); relaxed: bool[] this is the relaxed stage; in_target: bool[] the
-    evaluation is in the target class (only consulted when ``rule.relax_class`` and ``relaxed``, and then replaced
-    by ``class_ok`` when ``rule.relax_left``); target_ret:
-    f32[] the target evaluation's return (only consulted when ``rule.watch_target``).
-    """
-    ret = jnp.where(jnp.isfinite(ret), ret, -jnp.inf).astype(jnp.float32)
+    ends (threshold, plateau or cap; the module docstring). Pure and traceable; every leaf may be traced."""
+    ret = jnp.where(jnp.isfinite(seen.ret), seen.ret, -jnp.inf).astype(jnp.float32)
     improved = ret > progress.best_return
     best = jnp.maximum(progress.best_return, ret)
     gain = ret > progress.gain_ref + rule.plateau_delta * rule.scale
     since_gain = jnp.where(gain, 0, progress.since_gain + 1)
-    target_ret = jnp.where(jnp.isfinite(target_ret), target_ret, -jnp.inf).astype(jnp.float32)
+    target_ret = jnp.where(jnp.isfinite(seen.target_ret), seen.target_ret, -jnp.inf).astype(jnp.float32)
     t_gain = target_ret > progress.target_gain_ref + rule.plateau_delta * rule.scale
     t_since = jnp.where(t_gain, 0, progress.target_since_gain + 1)
     below = jnp.where(ret < best - rule.rollback_drop * rule.scale, progress.below + 1, 0)
     rollback = (rule.rollback_window > 0) & (below >= rule.rollback_window)
     progress = progress.replace(
-        best_return=best, best_step=jnp.where(improved, steps, progress.best_step),
+        best_return=best, best_step=jnp.where(improved, seen.steps, progress.best_step),
         gain_ref=jnp.where(gain, ret, progress.gain_ref), since_gain=since_gain,
         below=jnp.where(rollback, 0, below),
         target_gain_ref=jnp.where(t_gain, target_ret, progress.target_gain_ref), target_since_gain=t_since)
 
-    gated = rule.relax_class & relaxed  # the relaxed stage's threshold is a gate for its plateau, not an end
-    in_target = jnp.where(rule.relax_left, class_ok, in_target)
-    streak = jnp.where(in_target, progress.in_target_streak + 1, 0).astype(jnp.int32)
+    gated = (rule.relax_gate != RELAX_NONE) & spot.relaxed  # the relaxed threshold gates its plateau, ends nothing
+    passes = jnp.where(rule.relax_gate == RELAX_LEFT, seen.left_source, seen.in_target)
+    streak = jnp.where(passes, progress.in_target_streak + 1, 0).astype(jnp.int32)
     progress = progress.replace(in_target_streak=streak)
-    held = in_target & (streak >= rule.relax_streak)
-    class_ok = (class_ok | ~rule.stage_class) & (held | ~gated)
-    by_threshold = (ret >= threshold) & class_ok & ~gated
-    target_flat = (t_since >= rule.plateau_window) | ~rule.watch_target
-    above = (best >= threshold) | ~jnp.isfinite(threshold) | ~gated  # +inf: no threshold, no gate
+    held = passes & (streak >= rule.relax_streak)
+    class_ok = (seen.left_source | (rule.stage_gate == STAGE_ANY)) & (held | ~gated)
+    by_threshold = (ret >= spot.threshold) & class_ok & ~gated
+    target_flat = (t_since >= rule.plateau_window) | (rule.plateau_watch == WATCH_STAGE)
+    above = (best >= spot.threshold) | ~jnp.isfinite(spot.threshold) | ~gated  # +inf: no threshold, no gate
     by_plateau = (rule.plateau_window > 0) & (since_gain >= rule.plateau_window) & target_flat & class_ok & above
-    by_cap = (cap > 0) & (steps - progress.start >= cap)
+    by_cap = (spot.cap > 0) & (seen.steps - progress.start >= spot.cap)
     reason = jnp.select([by_threshold, by_plateau, by_cap], [END_THRESHOLD, END_PLATEAU, END_CAP], END_NONE)
-    reason = jnp.where(may_end, reason, END_NONE).astype(jnp.int32)
+    reason = jnp.where(spot.may_end, reason, END_NONE).astype(jnp.int32)
     return StageStep(progress=progress, improved=improved, rollback=rollback & (reason == END_NONE),
                      end_reason=reason)
 

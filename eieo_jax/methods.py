@@ -16,7 +16,8 @@ import jax.numpy as jnp
 from eieo_jax.networks import NetworkConfig, pnn_from_source
 from eieo_jax import curriculum as curricula
 from eieo_jax.curriculum import Curriculum, StageRule
-from eieo_jax.ppo import Hyperparams, Run, Trainer
+from eieo_jax.loop import CurriculumTrainer, Run
+from eieo_jax.ppo import Hyperparams
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +75,7 @@ def get_method(name: str) -> Method:
     return METHODS[name]
 
 
-def initial_params(trainer: Trainer, key: jax.Array, method: Method, source_params: Any | None) -> Any:
+def initial_params(trainer: CurriculumTrainer, key: jax.Array, method: Method, source_params: Any | None) -> Any:
     """The parameters a method starts from. For PNN: a fresh network whose source column is the source's
     hidden layers. ``source_params`` must come from a network with the trainer's hidden sizes."""
     fresh = trainer.network.init(key, trainer.env.obs_size)
@@ -98,7 +99,7 @@ POLICY_HEAD = ("pi_head", "log_std")
 
 
 def make_run(
-    trainer: Trainer,
+    trainer: CurriculumTrainer,
     key: jax.Array,
     method: Method | str,
     target: Any,
@@ -147,7 +148,7 @@ def make_run(
                rule=rule)
 
 
-def _check_env_params(trainer: Trainer, params: Any, what: str) -> None:
+def _check_env_params(trainer: CurriculumTrainer, params: Any, what: str) -> None:
     """Raise ``ValueError`` unless ``params`` are ``EnvParams`` of the trainer's env (same type and leaf shapes)."""
     want = trainer.env.default_params()
     if type(params) is not type(want):

@@ -224,28 +224,28 @@ def profile(trainer, target, n_runs, mesh, n_dev, threshold=60.0, n_iter=50, hp=
     def collect(state, run):
         def body(s, _):
             key, k = jax.random.split(s.key)
-            env, traj = trainer._collect(s.params, s.env, run.target, k)
+            env, traj = trainer.collect(s.params, s.env, run.target, k)
             return s.replace(env=env, key=key), traj.reward.sum()
-        return jax.lax.scan(body, state, None, length=n_iter)[1]
+        return jax.lax.scan(body, state.learner, None, length=n_iter)[1]
 
     def optimise(state, run):
-        env, traj = trainer._collect(state.params, state.env, run.target, state.key)
+        env, traj = trainer.collect(state.params, state.learner.env, run.target, state.learner.key)
         flat = losses.PPOBatch(obs=traj.obs, action=traj.action, log_prob=traj.log_prob, value=traj.value,
                                advantage=traj.reward, ret=traj.reward + traj.value)
         flat = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), flat)
 
         def body(c, k):
             params, opt = c
-            params, opt, terms, _ = trainer._optimise(params, opt, flat, run, k)
+            params, opt, terms, _ = trainer.optimise(params, opt, flat, run.hp, run.anchor_params, k)
             return (params, opt), terms.total
-        return jax.lax.scan(body, (state.params, state.opt_state), jax.random.split(state.key, n_iter))[1]
+        return jax.lax.scan(body, (state.params, state.opt_state), jax.random.split(state.learner.key, n_iter))[1]
 
     def evaluate(state, run):
         def body(params, k):
             summary = trainer.evaluate(params, run.target, k)
             # perturb the params by the result so every iteration's evaluation is distinct work
             return jax.tree.map(lambda p: p + 1e-9 * summary.ret, params), summary.ret
-        return jax.lax.scan(body, state.params, jax.random.split(state.key, n_iter))[1]
+        return jax.lax.scan(body, state.params, jax.random.split(state.learner.key, n_iter))[1]
 
     rows = []
     env = trainer.env

@@ -4,7 +4,7 @@
 
 One update's optimisation (10 epochs × 16 minibatches of 64, the peers' setting of ``bench_ppo --config peers``)
 on rollouts of Navigation 1, vmapped over ``--runs`` runs on one host device, compile excluded, best of
-``--repeats``. Rows: ``Trainer._optimise`` (our loss with every term, Adam with traced coefficients, the non-finite
+``--repeats``. Rows: ``Trainer.optimise`` (our loss with every term, Adam with traced coefficients, the non-finite
 flag) and the peers' minibatch step written as in ``../shared/peers/purejax_ppo.py`` (a flax module with two
 towers, ``optax.clip_by_global_norm`` + ``optax.adam``, policy and unclipped value loss only) on the same batches.
 Prints a Markdown table and writes JSON."""
@@ -82,11 +82,12 @@ def main(argv=None):
         return jax.tree.leaves(params)[0].sum()
 
     def ours(state, batch, run):
-        params, *_ = trainer._optimise(state.params, state.opt_state, batch, run, state.key)
+        params, *_ = trainer.optimise(state.params, state.opt_state, batch, run.hp, run.anchor_params,
+                                      state.learner.key)
         return jax.tree.leaves(params)[0].sum()
 
     def batch_of(state, run):
-        _, traj = trainer._collect(state.params, state.env, run.target, state.key)
+        _, traj = trainer.collect(state.params, state.learner.env, run.target, state.learner.key)
         flat = losses.PPOBatch(obs=traj.obs, action=traj.action, log_prob=traj.log_prob, value=traj.value,
                                advantage=traj.reward, ret=traj.reward + traj.value)
         return jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), flat)
@@ -97,7 +98,7 @@ def main(argv=None):
         runs = ej.stack_runs([ej.make_run(trainer, k, "random", target, 60.0, base_hp=PEERS_HP) for k in keys])
         states, _ = jax.jit(jax.vmap(trainer.init))(keys, runs)
         batches = jax.jit(jax.vmap(batch_of))(states, runs)
-        for name, fn, inputs in [("eieo-jax Trainer._optimise", ours, (states, batches, runs)),
+        for name, fn, inputs in [("eieo-jax Trainer.optimise", ours, (states, batches, runs)),
                                  ("PureJaxRL-style minibatch step", peer_optimise, (keys, batches))]:
             with watchdog(args.timeout, f"bench_step {name} runs={n_runs}"):
                 compile_s, best = compile_and_time(jax.jit(jax.vmap(fn)), *inputs, repeats=args.repeats)

@@ -36,7 +36,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from eieo_jax.curriculum import END_NAMES
-from eieo_jax.ppo import Run, Trainer, TrainState, UpdateRecord
+from eieo_jax.loop import CurriculumTrainer, Run, TrainState, UpdateRecord
 from envs.core import run_episode
 from experiments.timing import Timer
 from experiments.store import Checkpoint, from_raw, is_key, to_raw
@@ -61,7 +61,7 @@ class Group:
     """Runs that share ``trainer`` (hence one compiled program)."""
 
     name: str
-    trainer: Trainer
+    trainer: CurriculumTrainer
     specs: list[RunSpec]
 
     @property
@@ -252,7 +252,7 @@ def restore_or_discard(ckpt: Checkpoint, like: Any, log: Callable, name: str):
 
 
 @functools.lru_cache(maxsize=32)
-def _programs(trainer: Trainer, chunk: int):
+def _programs(trainer: CurriculumTrainer, chunk: int):
     """The per-device ``init`` and ``updates`` of a trainer (:func:`per_device`; cached: equal trainers reuse
     compilations)."""
     return per_device(trainer.init), per_device(lambda s, r: trainer.updates(s, r, chunk))
@@ -275,7 +275,7 @@ def _with_fallback(compiled_fn: Callable, jitted: Callable) -> Callable:
 
 
 @functools.lru_cache(maxsize=32)
-def _trajectory_program(trainer: Trainer):
+def _trajectory_program(trainer: CurriculumTrainer):
     def traj(params, env_params):
         _, t = run_episode(trainer.env, trainer.deterministic_policy(params), jax.random.key(0), env_params,
                            record=True)
@@ -290,7 +290,7 @@ def _stack_history(chunks: list, length: int):
     return jax.tree.map(lambda x: np.pad(x, [(0, 0), (0, length - x.shape[1])] + [(0, 0)] * (x.ndim - 2)), hist)
 
 
-def _trajectories(trainer: Trainer, runs: Run, state: TrainState, n_runs: int) -> dict[str, np.ndarray]:
+def _trajectories(trainer: CurriculumTrainer, runs: Run, state: TrainState, n_runs: int) -> dict[str, np.ndarray]:
     """Deterministic trajectories (x, y per step, NaN after the end) of each run's initial policy, the policy
     that completed each stage, and the final policy. Navigation dynamics do not depend on the barrier, so the
     target's params are used for all of them."""

@@ -491,12 +491,12 @@ def resolve(args, tdef) -> Settings:
                                  ("relax_streak", args.relax_streak),
                                  ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
                if v is not None}}
-    if args.relax_by_return or args.return_only:
-        rule["relax_class"] = False
-    if args.watch_target:
-        rule["watch_target"] = True
     if args.relax_left:
-        rule["relax_left"] = True
+        rule["relax_gate"] = "left"
+    if args.relax_by_return or args.return_only:
+        rule["relax_gate"] = "none"
+    if args.watch_target:
+        rule["plateau_watch"] = "stage+target"
     return Settings(
         columns=list(args.columns), methods=methods, seeds=args.seeds or (2 if quick else tdef.seeds),
         budget=budget,
@@ -790,12 +790,12 @@ def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
     """A curriculum method's stage thresholds, caps, rule and budget under the sweep's protocol.
 
     online: the relaxed stage trains to a plateau (its threshold only gates the plateau, see
-    ``StageRule.relax_class``), the other stages keep theirs; every stage is capped at ``stage_cap × budget``;
+    ``StageRule.relax_gate``), the other stages keep theirs; every stage is capped at ``stage_cap × budget``;
     :meth:`~eieo_jax.curriculum.StageRule.online`.
     threshold: every stage ends at its threshold only (earlier versions). reference: fixed steps per stage
     (``tdef.reference_steps``), no thresholds, the run's budget is their sum. Returns
     (thresholds, caps, rule, budget)."""
-    from eieo_jax.curriculum import StageRule
+    from eieo_jax.curriculum import RELAX_GATES, StageRule
 
     n = len(stage_thr)
     scale = max(abs(success), 1e-6)
@@ -806,10 +806,11 @@ def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
         caps = tdef.reference_steps(n) if not s.quick else [max(128, s.budget // n // 128 * 128)] * n
         return [float("inf")] * n, caps, StageRule.reference(scale=scale), int(sum(caps))
     if s.protocol == "threshold":
-        return stage_thr, [0] * n, StageRule.threshold_only(stage_class=not s.return_only, scale=scale), s.budget
+        gate = "none" if s.return_only else "left"
+        return stage_thr, [0] * n, StageRule.threshold_only(stage_gate=gate, scale=scale), s.budget
     cap = max(128, int(s.stage_cap * s.budget) // 128 * 128)
     rule = StageRule.online(scale=scale, **s.rule)
-    gated = bool(rule.relax_class) and s.relax_gate == "class+return"
+    gated = int(rule.relax_gate) != RELAX_GATES["none"] and s.relax_gate == "class+return"
     relax_thr = stage_thr[0] if gated else float("inf")  # a gate of the relaxed plateau, +inf: none
     return [relax_thr] + list(stage_thr[1:]), [cap] * n, rule, s.budget
 
@@ -860,7 +861,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                         "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule_name,
                         "protocol": s.protocol, "stage_thresholds": stage_thr, "stage_caps": caps,
                         "count_thresholds": count_thr,
-                        "stage_rule": jax_tree_dict(rule), "source": src.meta["digest"] if src else None,
+                        "stage_rule": rule_fields_v1(rule), "source": src.meta["digest"] if src else None,
                         "source_index": src.meta.get("index", 0) if src else None,
                         "curriculum": dataclasses.asdict(plan) if plan else None}
                 if plan and plan.kind == "auto-barrier":
@@ -912,9 +913,28 @@ def jax_tree_text(tree) -> str:
 RULE_FIELDS_SINCE = {"relax_left": False, "relax_streak": 0}
 
 
-def rule_id_text(rule) -> str:
-    """The stage rule as it enters run ids (see :data:`RULE_FIELDS_SINCE`)."""
+def rule_fields_v1(rule) -> dict:
+    """The stage rule in the fields it had when run ids and records were first made: its three gates as the four
+    booleans they replaced (``stage_class``, ``relax_class``, ``watch_target``, ``relax_left``), the other fields
+    as they are, in the old order. Records and run ids keep this form, so the records of every earlier sweep stay
+    valid. (One case maps differently: a rule with the relaxed gate off and ``relax_left`` on behaved as with it
+    off; it now reads ``relax_left: false``.)"""
+    from eieo_jax.curriculum import PLATEAU_WATCHES, RELAX_GATES, STAGE_GATES
+
     d = jax_tree_dict(rule)
+    relax = d.pop("relax_gate")
+    return {"plateau_window": d["plateau_window"], "plateau_delta": d["plateau_delta"],
+            "rollback_window": d["rollback_window"], "rollback_drop": d["rollback_drop"],
+            "from_best": d["from_best"], "stage_class": d["stage_gate"] == STAGE_GATES["left"],
+            "relax_class": relax != RELAX_GATES["none"],
+            "watch_target": d["plateau_watch"] == PLATEAU_WATCHES["stage+target"], "scale": d["scale"],
+            "relax_left": relax == RELAX_GATES["left"], "relax_streak": d["relax_streak"]}
+
+
+def rule_id_text(rule) -> str:
+    """The stage rule as it enters run ids: :func:`rule_fields_v1`, less the fields of :data:`RULE_FIELDS_SINCE`
+    at their old behaviour."""
+    d = rule_fields_v1(rule)
     return json.dumps({k: v for k, v in d.items() if RULE_FIELDS_SINCE.get(k, object()) != v}, sort_keys=True)
 
 
@@ -1052,7 +1072,7 @@ def score_null_policies(s: Settings, tdef, prep: Prepared) -> dict:
 
 def _protocol_note(s: Settings) -> str:
     note = PROTOCOL_NOTES[s.protocol]
-    if s.protocol == "online" and s.rule.get("relax_left"):
+    if s.protocol == "online" and s.rule.get("relax_gate") == "left":
         note = note.replace("counts only in the target class", "counts only once it has left the source class")
     if s.protocol == "online" and s.rule.get("plateau_window") is not None:
         note = note.replace("at a plateau", f"at a plateau ({s.rule['plateau_window']} evaluations)")

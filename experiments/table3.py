@@ -68,7 +68,7 @@ class Table3(PairTable):
     merge_groups = True  # the lander's per-update cost is nearly flat in the batch (12 vs 40 runs)
     #: the relaxed lander flies straight through the removed obstacle (class THROUGH), so its gate asks only that
     #: it left the source class; W counts evaluations, 5 × 2 560 = 12.8 k steps (Navigation's 20 × 128 = 2.6 k)
-    stage_rule = {"relax_left": True, "plateau_window": 5}
+    stage_rule = {"relax_gate": "left", "plateau_window": 5}
 
     def make_env(self, cells: int = 1, reference: bool = False):
         return envs.make("lunar")

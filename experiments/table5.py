@@ -122,7 +122,7 @@ class Table5Ant(PairTable):
     sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 32 * 64 * EVAL_EVERY * 2
     merge_groups = True  # one compile per architecture: each MJX Ant program takes minutes to compile here
-    stage_rule = {"relax_left": True, "plateau_window": 5}
+    stage_rule = {"relax_gate": "left", "plateau_window": 5}
 
     def sanity_policies(self, env, column):
         return {"stand": standing_policy(env, HOMOTOPY_SIGN[column[1]])}

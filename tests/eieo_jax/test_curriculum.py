@@ -112,23 +112,25 @@ def test_barrier_widths_validation():
 
 # ---- the stage rule: advance() on hand-made evaluation sequences ----------------------------------------------
 
-from eieo_jax.curriculum import (END_CAP, END_NONE, END_PLATEAU, END_THRESHOLD, StageProgress, StageRule,  # noqa: E402
-                                 advance)
+from eieo_jax.curriculum import (END_CAP, END_NONE, END_PLATEAU, END_THRESHOLD, StageEval, StageProgress,  # noqa: E402
+                                 STAGE_GATES, StageRule, StageSpot, advance)
 
 _advance = jax.jit(advance)
 
 
 def _play(returns, rule, threshold=np.inf, cap=0, may_end=True, class_ok=True, relaxed=False, in_target=True,
           steps_per_eval=128):
-    """Feed evaluations one by one (``in_target`` one flag or one per evaluation); returns (end reasons, rollback
-    flags, final progress)."""
+    """Feed evaluations one by one (``in_target`` one flag or one per evaluation; ``class_ok``: left the source
+    class); returns (end reasons, rollback flags, final progress)."""
     prog = StageProgress.fresh(jnp.int32(0))
     reasons, rollbacks = [], []
     targets = in_target if isinstance(in_target, list) else [in_target] * len(returns)
+    spot = StageSpot(threshold=jnp.float32(threshold), cap=jnp.int32(cap), relaxed=jnp.asarray(relaxed),
+                     may_end=jnp.asarray(may_end))
     for i, (r, tgt) in enumerate(zip(returns, targets)):
-        out = _advance(prog, jnp.float32(r), jnp.int32(i * steps_per_eval), jnp.float32(threshold),
-                       jnp.int32(cap), rule, jnp.asarray(may_end), jnp.asarray(class_ok), jnp.asarray(relaxed),
-                       jnp.asarray(tgt))
+        seen = StageEval(ret=jnp.float32(r), steps=jnp.int32(i * steps_per_eval), left_source=jnp.asarray(class_ok),
+                         in_target=jnp.asarray(tgt), target_ret=jnp.float32(-np.inf))
+        out = _advance(prog, seen, spot, rule)
         prog = out.progress
         reasons.append(int(out.end_reason))
         rollbacks.append(bool(out.rollback))
@@ -156,11 +158,11 @@ def test_threshold_cap_and_may_end():
 
 
 def test_class_test_on_stages_is_an_option():
-    off, on = StageRule.make(), StageRule.make(stage_class=True, plateau_window=1)
+    off, on = StageRule.make(), StageRule.make(stage_gate="left", plateau_window=1)
     assert _play([5.0], off, threshold=1.0, class_ok=False)[0] == [END_THRESHOLD]
     assert _play([5.0, 5.0], on, threshold=1.0, class_ok=False, cap=128)[0] == [END_NONE, END_CAP]  # cap only
     # the default's class test: the relaxed stage only, and it must be in the target class
-    relax = StageRule.make(relax_class=True, plateau_window=1)
+    relax = StageRule.make(relax_gate="target", plateau_window=1)
     assert _play([5.0, 5.0], relax, in_target=False, relaxed=True)[0] == [END_NONE, END_NONE]
     assert _play([5.0, 5.0], relax, in_target=True, class_ok=False, relaxed=True)[0] == [END_NONE, END_PLATEAU]
     assert _play([5.0, 5.0], relax, in_target=False, relaxed=False)[0] == [END_NONE, END_PLATEAU]
@@ -168,16 +170,16 @@ def test_class_test_on_stages_is_an_option():
     assert _play([5.0, 5.0, 5.0], relax, threshold=4.0, relaxed=True)[0] == [END_NONE, END_PLATEAU, END_PLATEAU]
     assert _play([5.0, 5.0], relax, threshold=6.0, relaxed=True, cap=128)[0] == [END_NONE, END_CAP]
     assert _play([5.0], relax, threshold=4.0, relaxed=False, may_end=True)[0] == [END_THRESHOLD]
-    # relax_left: the gate asks only that the relaxed evaluation left the source class (THROUGH counts)
-    left = StageRule.make(relax_class=True, relax_left=True, plateau_window=1)
+    # the "left" gate asks only that the relaxed evaluation left the source class (THROUGH counts)
+    left = StageRule.make(relax_gate="left", plateau_window=1)
     assert _play([5.0, 5.0], left, in_target=False, class_ok=True, relaxed=True)[0] == [END_NONE, END_PLATEAU]
     assert _play([5.0, 5.0], left, in_target=True, class_ok=False, relaxed=True)[0] == [END_NONE, END_NONE]
 
 
 def test_relax_streak_asks_for_evaluations_in_a_row_in_the_target_class():
     seq = [True, False, True, True, True]
-    touch = StageRule.make(relax_class=True, plateau_window=1)
-    held = StageRule.make(relax_class=True, plateau_window=1, relax_streak=3)
+    touch = StageRule.make(relax_gate="target", plateau_window=1)
+    held = StageRule.make(relax_gate="target", plateau_window=1, relax_streak=3)
     assert _play([5.0] * 5, touch, in_target=seq, relaxed=True)[0] == [END_NONE, END_NONE] + [END_PLATEAU] * 3
     reasons, _, prog = _play([5.0] * 5, held, in_target=seq, relaxed=True)
     assert reasons == [END_NONE] * 4 + [END_PLATEAU] and int(prog.in_target_streak) == 3
@@ -199,8 +201,12 @@ def test_rule_validation_and_presets():
         StageRule.make(plateau_window=-1)
     with pytest.raises(ValueError, match="plateau_delta"):
         StageRule.make(plateau_delta=-0.1)
+    with pytest.raises(ValueError, match="relax_gate must be one of"):
+        StageRule.make(relax_gate="through")
+    with pytest.raises(ValueError, match="plateau_watch must be one of"):
+        StageRule.make(plateau_watch="target")
     old = StageRule.threshold_only()
-    assert int(old.plateau_window) == 0 and not bool(old.from_best) and bool(old.stage_class)
+    assert int(old.plateau_window) == 0 and not bool(old.from_best) and int(old.stage_gate) == STAGE_GATES["left"]
     assert int(StageRule.online().plateau_window) > 0 and bool(StageRule.online().from_best)
     with pytest.raises(ValueError, match="caps"):
         ej.curriculum.single(ENV.default_params()).with_caps([-1])

@@ -385,7 +385,8 @@ def test_l2sp_gradient_reaches_the_update():
     @jax.jit
     def optimise(alpha):
         r = run.replace(anchor_params=anchor, hp=run.hp.replace(l2sp_alpha=alpha, l2sp_beta=jnp.zeros(())))
-        new, _, terms, bad = trainer._optimise(params, trainer._optimizer(r.hp).init(params), batch, r, key)
+        new, _, terms, bad = trainer.optimise(params, trainer.optimizer(r.hp).init(params), batch, r.hp,
+                                              r.anchor_params, key)
         return new, terms, bad
 
     def moved_up(new):
@@ -466,8 +467,8 @@ def test_lr_decay_and_reward_normalisation_train_and_keep_default_ids():
     assert not bool(out.final.failed) and np.all(np.isfinite(out.history.target.ret))
     assert float(out.final.reward_norm.stats["count"]) == pytest.approx(1e-4 + 64)  # 2 updates × 32 steps × 1 env
     grads = jax.tree.map(jnp.ones_like, run.init_params)
-    step = lambda p: trainer._optimizer(run.hp, jnp.asarray(p)).update(  # noqa: E731
-        grads, trainer._optimizer(run.hp).init(run.init_params), run.init_params)[0]
+    step = lambda p: trainer.optimizer(run.hp, jnp.asarray(p)).update(  # noqa: E731
+        grads, trainer.optimizer(run.hp).init(run.init_params), run.init_params)[0]
     np.testing.assert_allclose(step(0.5)["pi_head"]["bias"], 0.5 * step(0.0)["pi_head"]["bias"], rtol=1e-6)
     for name in ("lr_decay", "normalize_reward"):
         assert name not in repr(ej.PPOConfig()) and f"{name}=True" in repr(ej.PPOConfig(**{name: True}))
