@@ -48,128 +48,29 @@ DEFAULT_ARGS = ["nav1", "--sizes", "1", "7", "--seeds", "3", "--out", "results/d
 
 
 def parse_args(argv):
+    """The command line, checked (``ap.error`` on bad input before JAX starts)."""
     from eieo_jax.methods import METHODS
 
     epilog = "tables:\n" + "\n".join(f"  {k:10s} {v}" for k, v in TABLES.items())
     epilog += "\n\nmethods:\n" + "\n".join(f"  {m.name:10s} {m.description}" for m in METHODS.values())
     ap = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__, epilog=epilog,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("table", choices=sorted(TABLES), help="which paper table to regenerate")
-    ap.add_argument("--methods", nargs="+", default=None, help="methods to run (default: the table's)")
-    ap.add_argument("--sizes", nargs="+", default=None, help="nav1: barrier sizes (default: 1 3 5 7)")
-    ap.add_argument("--pairs", nargs="+", default=None,
-                    help="nav2 / lunar: SOURCE-TARGET class pairs, e.g. LL-LR or L-R (nav2 default: all twelve; "
-                         "'table2' = the LL row)")
-    ap.add_argument("--curriculum", nargs="+", choices=CURRICULA, default=[],
-                    help="add the automatic Ours curricula (methods ours-auto-reward / ours-auto-barrier)")
-    ap.add_argument("--seeds", type=int, default=None, help="seeds per method and column (nav1 5, nav2 10; quick 2)")
-    ap.add_argument("--budget", type=int, default=None, help="env steps per run (nav1 256000, nav2 300000)")
-    ap.add_argument("--source-budget", type=int, default=None,
-                    help="env steps per source candidate (nav1: the budget; nav2: 4 × the budget)")
-    ap.add_argument("--out", default=None, help="output directory (default results/<table>[-quick])")
-    ap.add_argument("--cache-dir", default="results/cache", help="where sources and thresholds are cached")
-    ap.add_argument("--xla-cache", default=None, metavar="DIR",
-                    help="JAX's persistent compilation cache: a rerun or a resumed sweep loads its compiled programs "
-                         "instead of compiling them again (from the command line: <cache-dir>/xla unless "
-                         "--no-xla-cache; main(argv) from Python leaves JAX's global config alone unless given)")
-    ap.add_argument("--no-xla-cache", action="store_true", help="compile every program afresh")
-    ap.add_argument("--paper-thresholds", action="store_true",
-                    help="use the paper's thresholds instead of calibrating them (nav2 always does)")
-    ap.add_argument("--protocol", choices=PROTOCOLS, default="online",
-                    help="how curriculum stages end: online (default: threshold, plateau or cap; every step counted), "
-                         "threshold (every stage at its threshold only, earlier versions), reference (the paper's "
-                         "code: fixed steps per stage, counted afterwards; its table shows counted and spent steps)")
-    ap.add_argument("--policy", choices=["capg", "tanh", "bounded", "gaussian"], default=None,
-                    help="the policy of a continuous action space (eieo_jax.distributions): capg (default: the "
-                         "clipped-action likelihood), tanh (tanh-squashed Gaussian), bounded (bounded mean, clipped "
-                         "sample) or gaussian (the reference's unbounded Gaussian; --protocol reference's default). "
-                         "Ignored by the lander (discrete actions)")
-    ap.add_argument("--init-std", choices=["box", "reference"], default=None,
-                    help="the Gaussian's initial σ: box (default: 1 in the policy's units, half the box for the "
-                         "bounded policies) or reference (σ = 1 in the env's units, the reference's exploration; "
-                         "--protocol reference's default)")
-    ap.add_argument("--lr-decay", choices=["on", "off"], default=None,
-                    help="decay the learning rate linearly to 0 over each run (PPOConfig.lr_decay; default: the "
-                         "table's, on for feeding, its reference's learner, off elsewhere)")
-    ap.add_argument("--reward-norm", choices=["on", "off"], default=None,
-                    help="divide the rewards the critic sees by the running std of the discounted return "
-                         "(PPOConfig.normalize_reward, baselines' VecNormalize; default: the table's, on for ant, "
-                         "off elsewhere)")
-    ap.add_argument("--plateau-window", type=int, default=None,
-                    help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
-    ap.add_argument("--plateau-delta", type=float, default=None,
-                    help="online: a gain is above this fraction of |target threshold| (default 0.01)")
-    ap.add_argument("--hp", nargs="+", default=[], metavar="NAME=VALUE",
-                    help="hyperparameters of every run (eieo_jax.ppo.Hyperparams names, e.g. gamma=0.995 "
-                         "gae_lambda=0.97), over the table's; a method's own (entropy's ent_coef) still win")
-    ap.add_argument("--env-option", nargs="+", default=[], metavar="NAME=VALUE",
-                    help="static options of the table's env (one-barrier pair tables: fetch, ant, feeding), e.g. "
-                         "wall_blocks=masked; they are part of the env's identity, so of every run id")
-    ap.add_argument("--stage-cap", type=float, default=0.25,
-                    help="online: a stage's step cap as a fraction of the budget (default 0.25; 0 = none)")
-    ap.add_argument("--rollback-window", type=int, default=None,
-                    help="online: evaluations below best − drop that roll back to the stage best (default 0 = off)")
-    ap.add_argument("--rollback-drop", type=float, default=None,
-                    help="online: the drop as a fraction of |target threshold| (default 0.25)")
-    ap.add_argument("--watch-target", action="store_true",
-                    help="online: a stage plateaus only once the target evaluation has plateaued too")
-    ap.add_argument("--relax-by-return", action="store_true",
-                    help="online: the relaxed stage ends by plateau or cap without first leaving the source class")
-    ap.add_argument("--relax-gate", choices=["class+return", "class"], default=None,
-                    help="online: what the relaxed stage's plateau needs before it may end it: class+return "
-                         "(default: the target class and the relaxed threshold) or class (the target class alone)")
-    ap.add_argument("--relax-left", action="store_true",
-                    help="online: the relaxed plateau needs the evaluation to have left the source class (any other "
-                         "class, through a removed barrier included) instead of being in the target class")
-    ap.add_argument("--relax-streak", type=int, default=None, metavar="K",
-                    help="online: the relaxed plateau also needs the last K evaluations in a row in the target class "
-                         "(default 0 = the current one)")
-    ap.add_argument("--return-only", action="store_true",
-                    help="the reference's literal rule: success and stage convergence by return alone (default also "
-                         "requires the target homotopy class, and stages to have left the source class)")
-    ap.add_argument("--calibration-runs", type=int, default=None, help="from-scratch runs per threshold (3)")
-    ap.add_argument("--source-candidates", type=int, default=None,
-                    help="source seeds per source task, best kept (nav1 2, nav2 6)")
-    ap.add_argument("--sources", type=int, default=None, metavar="K",
-                    help="independent source policies per source task (nav1, nav2: 3; the others 1): each transfer "
-                         "method's seeds are spread over them (seed i uses source i mod K) and the table reports "
-                         "success per source beside the pooled cells")
-    ap.add_argument("--source-rounds", type=int, default=None,
-                    help="rounds of --source-candidates trained until K candidates pass the source-class check "
-                         "(3); a task with none after the last round has no source and its transfer cells stay empty")
-    ap.add_argument("--source-pick", choices=["return", "steerable"], default="return",
-                    help="which of the candidates that pass the source-class check become the K sources: return "
-                         "(default: the best returns) or steerable (the least saturated first: the smallest share of "
-                         "steps with an action pinned at its bound, then the best return; a saturated source gives "
-                         "fine-tuning no gradient toward the inside of the box)")
-    ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
-    ap.add_argument("--chunk", type=int, default=None, help="updates per chunk between progress reports (100)")
-    ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
-    ap.add_argument("--max-batch", type=int, default=64,
-                    help="runs per vmapped batch (larger groups run as several batches of one compiled program)")
-    ap.add_argument("--distributed", default=None, metavar="HOST:PORT,N,I",
-                    help="one sweep over several processes/hosts (jax.distributed): start the same command in every "
-                         "process with its index I of N (process 0 listens on PORT and writes the records), or "
-                         "'auto' under SLURM / Open MPI; --devices is then per process")
-    ap.add_argument("--stop-at-success", action="store_true",
-                    help="early stop: a run leaves its vmapped batch at its first success (or failure) and a queued "
-                         "run of the same program takes the slot (experiments.runner.run_pool); steps-to-threshold "
-                         "are unchanged, learning curves end where runs stopped")
-    ap.add_argument("--reuse", nargs="+", default=[],
-                    help="result directories whose records of identical runs (same run id: table, column, method, "
-                         "seed, budget, config, source, stage settings) are copied instead of rerun")
-    ap.add_argument("--checkpoint-every", type=float, default=30.0, metavar="SECONDS",
-                    help="write a group's or pool's checkpoint after a chunk only when this many seconds have passed "
-                         "since the last (30; 0: after every chunk): a crash loses at most that much training, and "
-                         "each orbax save costs ~0.2-0.5 s")
-    ap.add_argument("--compile-ahead", choices=["auto", "on", "off"], default="auto",
-                    help="with --stop-at-success, compile the next pool's programs in a background thread while the "
-                         "current pool trains. auto: on unless the backend is a CPU of at most 4 cores (an XLA compile "
-                         "here keeps ~1.5 of 2 cores busy, so overlapping it with training was no faster: Table 2 "
-                         "639 s without, 670 s with)")
-    ap.add_argument("--no-plots", action="store_true")
-    ap.add_argument("--crash-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
+    _add_grid_args(ap.add_argument_group("what to run: the table, its columns, methods, seeds and budgets"))
+    _add_learner_args(ap.add_argument_group("the learner"))
+    _add_rule_args(ap.add_argument_group("how curriculum stages end (the online protocol's stage rule)"))
+    _add_source_args(ap.add_argument_group("sources and thresholds"))
+    _add_run_args(ap.add_argument_group("where and how it runs"))
     args = ap.parse_args(argv)
+    _check_table_args(ap, args)
+    _check_values(ap, args)
+    return args
+
+
+def _check_table_args(ap, args) -> None:
+    """Methods, columns, hyperparameters and env options against the table; sets ``args.columns`` and the table
+    definition's ``hp`` and ``env_options``."""
+    from eieo_jax.methods import METHODS
+
     unknown = sorted(set(args.methods or []) - set(METHODS))
     if unknown:
         ap.error(f"unknown method(s) {unknown}; known: {sorted(METHODS)}")
@@ -191,6 +92,11 @@ def parse_args(argv):
         args.columns = _columns(tdef, flags[tdef.column_flag])
     except ValueError as e:
         ap.error(str(e))
+
+
+def _check_values(ap, args) -> None:
+    """Counts, budgets, fractions and paths."""
+    tdef = table_def(args.table)
     for name, value in (("seeds", args.seeds), ("budget", args.budget), ("source_budget", args.source_budget),
                         ("calibration_runs", args.calibration_runs), ("source_candidates", args.source_candidates),
                         ("sources", args.sources), ("source_rounds", args.source_rounds),
@@ -228,7 +134,136 @@ def parse_args(argv):
         why = _unwritable(Path(path)) if path else None
         if why:
             ap.error(f"cannot write {flag} {path}: {why}")
-    return args
+
+
+def _add_grid_args(ap) -> None:
+    ap.add_argument("table", choices=sorted(TABLES), help="which paper table to regenerate")
+    ap.add_argument("--methods", nargs="+", default=None, help="methods to run (default: the table's)")
+    ap.add_argument("--sizes", nargs="+", default=None, help="nav1: barrier sizes (default: 1 3 5 7)")
+    ap.add_argument("--pairs", nargs="+", default=None,
+                    help="nav2 / lunar: SOURCE-TARGET class pairs, e.g. LL-LR or L-R (nav2 default: all twelve; "
+                         "'table2' = the LL row)")
+    ap.add_argument("--curriculum", nargs="+", choices=CURRICULA, default=[],
+                    help="add the automatic Ours curricula (methods ours-auto-reward / ours-auto-barrier)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per method and column (nav1 5, nav2 10; quick 2)")
+    ap.add_argument("--budget", type=int, default=None, help="env steps per run (nav1 256000, nav2 300000)")
+    ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
+
+
+def _add_learner_args(ap) -> None:
+    ap.add_argument("--policy", choices=["capg", "tanh", "bounded", "gaussian"], default=None,
+                    help="the policy of a continuous action space (eieo_jax.distributions): capg (default: the "
+                         "clipped-action likelihood), tanh (tanh-squashed Gaussian), bounded (bounded mean, clipped "
+                         "sample) or gaussian (the reference's unbounded Gaussian; --protocol reference's default). "
+                         "Ignored by the lander (discrete actions)")
+    ap.add_argument("--init-std", choices=["box", "reference"], default=None,
+                    help="the Gaussian's initial σ: box (default: 1 in the policy's units, half the box for the "
+                         "bounded policies) or reference (σ = 1 in the env's units, the reference's exploration; "
+                         "--protocol reference's default)")
+    ap.add_argument("--lr-decay", choices=["on", "off"], default=None,
+                    help="decay the learning rate linearly to 0 over each run (PPOConfig.lr_decay; default: the "
+                         "table's, on for feeding, its reference's learner, off elsewhere)")
+    ap.add_argument("--reward-norm", choices=["on", "off"], default=None,
+                    help="divide the rewards the critic sees by the running std of the discounted return "
+                         "(PPOConfig.normalize_reward, baselines' VecNormalize; default: the table's, on for ant, "
+                         "off elsewhere)")
+    ap.add_argument("--hp", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="hyperparameters of every run (eieo_jax.ppo.Hyperparams names, e.g. gamma=0.995 "
+                         "gae_lambda=0.97), over the table's; a method's own (entropy's ent_coef) still win")
+    ap.add_argument("--env-option", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="static options of the table's env (one-barrier pair tables: fetch, ant, feeding), e.g. "
+                         "wall_blocks=masked; they are part of the env's identity, so of every run id")
+
+
+def _add_rule_args(ap) -> None:
+    ap.add_argument("--protocol", choices=PROTOCOLS, default="online",
+                    help="how curriculum stages end: online (default: threshold, plateau or cap; every step counted), "
+                         "threshold (every stage at its threshold only, earlier versions), reference (the paper's "
+                         "code: fixed steps per stage, counted afterwards; its table shows counted and spent steps)")
+    ap.add_argument("--stage-cap", type=float, default=0.25,
+                    help="online: a stage's step cap as a fraction of the budget (default 0.25; 0 = none)")
+    ap.add_argument("--plateau-window", type=int, default=None,
+                    help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
+    ap.add_argument("--plateau-delta", type=float, default=None,
+                    help="online: a gain is above this fraction of |target threshold| (default 0.01)")
+    ap.add_argument("--rollback-window", type=int, default=None,
+                    help="online: evaluations below best − drop that roll back to the stage best (default 0 = off)")
+    ap.add_argument("--rollback-drop", type=float, default=None,
+                    help="online: the drop as a fraction of |target threshold| (default 0.25)")
+    ap.add_argument("--watch-target", action="store_true",
+                    help="online: a stage plateaus only once the target evaluation has plateaued too")
+    ap.add_argument("--relax-by-return", action="store_true",
+                    help="online: the relaxed stage ends by plateau or cap without first leaving the source class")
+    ap.add_argument("--relax-gate", choices=["class+return", "class"], default=None,
+                    help="online: what the relaxed stage's plateau needs before it may end it: class+return "
+                         "(default: the target class and the relaxed threshold) or class (the target class alone)")
+    ap.add_argument("--relax-left", action="store_true",
+                    help="online: the relaxed plateau needs the evaluation to have left the source class (any other "
+                         "class, through a removed barrier included) instead of being in the target class")
+    ap.add_argument("--relax-streak", type=int, default=None, metavar="K",
+                    help="online: the relaxed plateau also needs the last K evaluations in a row in the target class "
+                         "(default 0 = the current one)")
+    ap.add_argument("--return-only", action="store_true",
+                    help="the reference's literal rule: success and stage convergence by return alone (default also "
+                         "requires the target homotopy class, and stages to have left the source class)")
+
+
+def _add_source_args(ap) -> None:
+    ap.add_argument("--source-budget", type=int, default=None,
+                    help="env steps per source candidate (nav1: the budget; nav2: 4 × the budget)")
+    ap.add_argument("--paper-thresholds", action="store_true",
+                    help="use the paper's thresholds instead of calibrating them (nav2 always does)")
+    ap.add_argument("--calibration-runs", type=int, default=None, help="from-scratch runs per threshold (3)")
+    ap.add_argument("--source-candidates", type=int, default=None,
+                    help="source seeds per source task, best kept (nav1 2, nav2 6)")
+    ap.add_argument("--sources", type=int, default=None, metavar="K",
+                    help="independent source policies per source task (nav1, nav2: 3; the others 1): each transfer "
+                         "method's seeds are spread over them (seed i uses source i mod K) and the table reports "
+                         "success per source beside the pooled cells")
+    ap.add_argument("--source-rounds", type=int, default=None,
+                    help="rounds of --source-candidates trained until K candidates pass the source-class check "
+                         "(3); a task with none after the last round has no source and its transfer cells stay empty")
+    ap.add_argument("--source-pick", choices=["return", "steerable"], default="return",
+                    help="which of the candidates that pass the source-class check become the K sources: return "
+                         "(default: the best returns) or steerable (the least saturated first: the smallest share of "
+                         "steps with an action pinned at its bound, then the best return; a saturated source gives "
+                         "fine-tuning no gradient toward the inside of the box)")
+
+
+def _add_run_args(ap) -> None:
+    ap.add_argument("--out", default=None, help="output directory (default results/<table>[-quick])")
+    ap.add_argument("--cache-dir", default="results/cache", help="where sources and thresholds are cached")
+    ap.add_argument("--xla-cache", default=None, metavar="DIR",
+                    help="JAX's persistent compilation cache: a rerun or a resumed sweep loads its compiled programs "
+                         "instead of compiling them again (from the command line: <cache-dir>/xla unless "
+                         "--no-xla-cache; main(argv) from Python leaves JAX's global config alone unless given)")
+    ap.add_argument("--no-xla-cache", action="store_true", help="compile every program afresh")
+    ap.add_argument("--chunk", type=int, default=None, help="updates per chunk between progress reports (100)")
+    ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
+    ap.add_argument("--max-batch", type=int, default=64,
+                    help="runs per vmapped batch (larger groups run as several batches of one compiled program)")
+    ap.add_argument("--distributed", default=None, metavar="HOST:PORT,N,I",
+                    help="one sweep over several processes/hosts (jax.distributed): start the same command in every "
+                         "process with its index I of N (process 0 listens on PORT and writes the records), or "
+                         "'auto' under SLURM / Open MPI; --devices is then per process")
+    ap.add_argument("--stop-at-success", action="store_true",
+                    help="early stop: a run leaves its vmapped batch at its first success (or failure) and a queued "
+                         "run of the same program takes the slot (experiments.pool.run_pool); steps-to-threshold "
+                         "are unchanged, learning curves end where runs stopped")
+    ap.add_argument("--reuse", nargs="+", default=[],
+                    help="result directories whose records of identical runs (same run id: table, column, method, "
+                         "seed, budget, config, source, stage settings) are copied instead of rerun")
+    ap.add_argument("--checkpoint-every", type=float, default=30.0, metavar="SECONDS",
+                    help="write a group's or pool's checkpoint after a chunk only when this many seconds have passed "
+                         "since the last (30; 0: after every chunk): a crash loses at most that much training, and "
+                         "each orbax save costs ~0.2-0.5 s")
+    ap.add_argument("--compile-ahead", choices=["auto", "on", "off"], default="auto",
+                    help="with --stop-at-success, compile the next pool's programs in a background thread while the "
+                         "current pool trains. auto: on unless the backend is a CPU of at most 4 cores (an XLA compile "
+                         "here keeps ~1.5 of 2 cores busy, so overlapping it with training was no faster: Table 2 "
+                         "639 s without, 670 s with)")
+    ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--crash-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
 
 
 def _distributed_error(spec: str) -> str | None:
@@ -626,12 +661,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     rounds of ``s.n_src`` until enough pass the class check, at most ``s.source_rounds`` rounds) and the success
     thresholds (Table 1: calibrated from ``n_cal`` from-scratch runs per task, cached; otherwise the paper's), one
     vmapped program per architecture and round."""
-    import jax
-    import numpy as np
-
     import eieo_jax as ej
-    from experiments import sources
-    from experiments.runner import Group, RunSpec, run_group
 
     env = tdef.make_env()
     base = ej.PPOConfig(total_steps=s.budget, with_bss=False,
@@ -642,99 +672,162 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
         if method.from_source:
             net = method.network if method.network.kind == "mlp" else ej.NetworkConfig()
             archs[repr(net)] = net
-    src_keys = list(dict.fromkeys(tdef.source_key(c) for c in s.columns))
-    source_of, missing = {}, {}
     src_base = ej.PPOConfig(**{**base.__dict__, "total_steps": s.src_budget})
-    src_trainer = {a: ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
-                   for a, net in archs.items()}
-    todo = {}  # (arch, source key) -> digest of the sources still to train
-    for arch_key, net in archs.items():
-        trainer = src_trainer[arch_key]
-        for skey in src_keys:
-            d = sources.digest(repr(env), repr(trainer.config), "source", skey, tdef.source_class_name(skey), s.n_src,
-                               f"K{s.n_sources}", f"rounds{s.source_rounds}", *_hp_text(tdef),
-                               *([f"pick-{s.source_pick}"] if s.source_pick != "return" else []))
-            like = trainer.network.init(jax.random.key(0), env.obs_size)
-            found = sources.load_sources(s.cache / "sources" / d, like)
-            if found is not None:
-                source_of[(arch_key, skey)] = found
-                for j, src in enumerate(found):
-                    _log_source(log, skey, net, j, src.meta, cached=d)
-                continue
-            todo[(arch_key, skey)] = d
-
-    cal_trainer = ej.make_train(env, src_base)
-    thr_tasks = tdef.threshold_tasks(s.columns, s.methods)
-    thr_digest = sources.digest(repr(env), repr(cal_trainer.config), "thresholds", tdef.name, s.n_cal, *_hp_text(tdef))
-    thr_path = s.cache / "thresholds" / f"{thr_digest}.json"
-    calibrated = (sources.load_thresholds(thr_path) or {}) if s.calibrate else {}
-    cal_specs = []
-    if s.calibrate:
-        for name in thr_tasks:
-            if name in calibrated:
-                continue
-            for c in range(s.n_cal):
-                key = _key(f"calibration/{tdef.name}/{name}/c{c}")
-                cal_specs.append(RunSpec(f"calibration/{thr_digest}/{name}/c{c}",
-                                         {"kind": "calibration", "task": name, "seed": c}, key,
-                                         ej.make_run(cal_trainer, key, "random", tdef.task_of(env, name),
-                                                     base_hp=tdef.hp)))
-    mlp_key = repr(ej.NetworkConfig())
-    candidates = {k: [] for k in todo}
-    diverged = []  # calibration tasks of runs that diverged (left out of the thresholds)
+    phase = _Phase1(s=s, tdef=tdef, env=env, archs=archs, log=log, crash=crash,
+                    src_trainer={a: ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
+                                 for a, net in archs.items()},
+                    cal_trainer=ej.make_train(env, src_base))
+    phase.find_cached_sources()
+    calibrated, cal_specs, thr_path = phase.calibration()
     for rnd in range(s.source_rounds):
+        phase.train_round(rnd, cal_specs if rnd == 0 else [], calibrated)
+        phase.settle_sources(rnd)
+        if not phase.todo:
+            break
+    threshold = phase.thresholds(calibrated, cal_specs, thr_path)
+    return Prepared(env=env, base=base, source_of=phase.source_of, missing=phase.missing, threshold=threshold)
+
+
+@dataclasses.dataclass
+class _Phase1:
+    """The bookkeeping of :func:`prepare`: sources found or chosen (``source_of``), tasks with none
+    (``missing``), tasks still to train (``todo``: (arch, source key) → cache digest) and their candidates, and the
+    calibration runs that diverged."""
+
+    s: Settings
+    tdef: Any
+    env: Any
+    archs: dict
+    log: Any
+    crash: Any
+    src_trainer: dict
+    cal_trainer: Any
+    source_of: dict = dataclasses.field(default_factory=dict)
+    missing: dict = dataclasses.field(default_factory=dict)
+    todo: dict = dataclasses.field(default_factory=dict)
+    candidates: dict = dataclasses.field(default_factory=dict)
+    diverged: list = dataclasses.field(default_factory=list)
+
+    def find_cached_sources(self) -> None:
+        """Load the cached sources; every task without them goes to ``todo``."""
+        import jax
+
+        from experiments import sources
+
+        s, tdef = self.s, self.tdef
+        for arch_key, net in self.archs.items():
+            trainer = self.src_trainer[arch_key]
+            for skey in dict.fromkeys(tdef.source_key(c) for c in s.columns):
+                d = sources.digest(repr(self.env), repr(trainer.config), "source", skey, tdef.source_class_name(skey),
+                                   s.n_src, f"K{s.n_sources}", f"rounds{s.source_rounds}", *_hp_text(tdef),
+                                   *([f"pick-{s.source_pick}"] if s.source_pick != "return" else []))
+                like = trainer.network.init(jax.random.key(0), self.env.obs_size)
+                found = sources.load_sources(s.cache / "sources" / d, like)
+                if found is not None:
+                    self.source_of[(arch_key, skey)] = found
+                    for j, src in enumerate(found):
+                        _log_source(self.log, skey, net, j, src.meta, cached=d)
+                    continue
+                self.todo[(arch_key, skey)] = d
+        self.candidates = {k: [] for k in self.todo}
+
+    def calibration(self) -> tuple[dict, list, Path]:
+        """The cached thresholds, the calibration runs still to make, and the thresholds' cache file."""
+        import eieo_jax as ej
+        from experiments import sources
+        from experiments.runner import RunSpec
+
+        s, tdef, env = self.s, self.tdef, self.env
+        thr_digest = sources.digest(repr(env), repr(self.cal_trainer.config), "thresholds", tdef.name, s.n_cal,
+                                    *_hp_text(tdef))
+        thr_path = s.cache / "thresholds" / f"{thr_digest}.json"
+        calibrated = (sources.load_thresholds(thr_path) or {}) if s.calibrate else {}
+        cal_specs = []
+        if s.calibrate:
+            for name in tdef.threshold_tasks(s.columns, s.methods):
+                if name in calibrated:
+                    continue
+                for c in range(s.n_cal):
+                    key = _key(f"calibration/{tdef.name}/{name}/c{c}")
+                    cal_specs.append(RunSpec(f"calibration/{thr_digest}/{name}/c{c}",
+                                             {"kind": "calibration", "task": name, "seed": c}, key,
+                                             ej.make_run(self.cal_trainer, key, "random", tdef.task_of(env, name),
+                                                         base_hp=tdef.hp)))
+        return calibrated, cal_specs, thr_path
+
+    def train_round(self, rnd: int, cal_specs: list, calibrated: dict) -> None:
+        """One round of source candidates for every task in ``todo`` (and ``cal_specs`` beside the MLP's): one
+        program per architecture; candidates to ``candidates``, calibration returns to ``calibrated``."""
+        import eieo_jax as ej
+        from experiments.runner import Group, RunSpec, run_group
+
+        s, tdef = self.s, self.tdef
+        mlp_key = repr(ej.NetworkConfig())
         specs_of = {}
-        for (arch_key, skey), d in todo.items():
-            net, trainer = archs[arch_key], src_trainer[arch_key]
+        for (arch_key, skey), d in self.todo.items():
+            net, trainer = self.archs[arch_key], self.src_trainer[arch_key]
             scratch = dataclasses.replace(ej.get_method("random"), network=net)
             for c in range(rnd * s.n_src, (rnd + 1) * s.n_src):
                 # the seed depends on the task and candidate only (the digest is for caching, not for seeding)
                 key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{_arch_tag(net)}/c{c}")
                 specs_of.setdefault(arch_key, []).append(RunSpec(
                     f"source/{d}/c{c}", {"kind": "source", "key": skey, "seed": c, "digest": d}, key,
-                    ej.make_run(trainer, key, scratch, tdef.source_task(env, skey), base_hp=tdef.hp)))
-        if rnd == 0 and cal_specs:
+                    ej.make_run(trainer, key, scratch, tdef.source_task(self.env, skey), base_hp=tdef.hp)))
+        if cal_specs:
             specs_of[mlp_key] = specs_of.get(mlp_key, []) + cal_specs
         for arch_key, specs in specs_of.items():
-            net = archs.get(arch_key, ej.NetworkConfig())
-            trainer = src_trainer.get(arch_key) or cal_trainer
+            net = self.archs.get(arch_key, ej.NetworkConfig())
+            trainer = self.src_trainer.get(arch_key) or self.cal_trainer
             name = f"phase1-{_arch_tag(net)}" + (f"-round{rnd}" if rnd else "")
             result = run_group(Group(name, trainer, specs), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
-                               log=log, crash_after_chunks=crash, record_trajectories=False,
+                               log=self.log, crash_after_chunks=self.crash, record_trajectories=False,
                                ckpt_every_s=s.ckpt_every)
-            for i, spec in enumerate(specs):
-                if spec.meta["kind"] == "source":
-                    # on the host, like a cached source: not committed to the phase-1 program's devices
-                    params = jax.tree.map(lambda x: np.asarray(x[i]), result.final.best_params)
-                    skey = spec.meta["key"]
-                    check = sources.policy_check(trainer, params, tdef.source_task(env, skey), tdef.class_name)
-                    candidates[(arch_key, skey)].append(
-                        {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
-                         "best_return": float(result.final.best_return[i]),
-                         "diverged": bool(result.final.failed[i])})
-                elif bool(result.final.failed[i]) or not np.isfinite(float(result.final.best_return[i])):
-                    diverged.append(spec.meta["task"])  # a diverged run says nothing about the task's scale
-                else:
-                    calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
-        for (arch_key, skey), cands in list(candidates.items()):
-            want = tdef.source_class_name(skey)
+            self._collect(arch_key, trainer, specs, result, calibrated)
+
+    def _collect(self, arch_key, trainer, specs, result, calibrated: dict) -> None:
+        import jax
+        import numpy as np
+
+        from experiments import sources
+
+        for i, spec in enumerate(specs):
+            if spec.meta["kind"] == "source":
+                # on the host, like a cached source: not committed to the phase-1 program's devices
+                params = jax.tree.map(lambda x: np.asarray(x[i]), result.final.best_params)
+                skey = spec.meta["key"]
+                check = sources.policy_check(trainer, params, self.tdef.source_task(self.env, skey),
+                                             self.tdef.class_name)
+                self.candidates[(arch_key, skey)].append(
+                    {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
+                     "best_return": float(result.final.best_return[i]), "diverged": bool(result.final.failed[i])})
+            elif bool(result.final.failed[i]) or not np.isfinite(float(result.final.best_return[i])):
+                self.diverged.append(spec.meta["task"])  # a diverged run says nothing about the task's scale
+            else:
+                calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
+
+    def settle_sources(self, rnd: int) -> None:
+        """After round ``rnd``: every task with enough passing candidates (or out of rounds) picks and caches its
+        sources (or is reported missing) and leaves ``todo``."""
+        from experiments import sources
+
+        s = self.s
+        for (arch_key, skey), cands in list(self.candidates.items()):
+            want, hidden = self.tdef.source_class_name(skey), self.archs[arch_key].hidden
             passed = sum(sources.passes(c, want) for c in cands)
-            last = rnd == s.source_rounds - 1
-            if passed < s.n_sources and not last:
-                log(f"source {skey} ({archs[arch_key].hidden}): {passed} of {len(cands)} candidates pass on the "
-                    f"{want} side, {s.n_sources} wanted: another round of {s.n_src}")
+            if passed < s.n_sources and rnd < s.source_rounds - 1:
+                self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates pass on the {want} side, "
+                         f"{s.n_sources} wanted: another round of {s.n_src}")
                 continue
-            d = todo.pop((arch_key, skey))
-            del candidates[(arch_key, skey)]
+            d = self.todo.pop((arch_key, skey))
+            del self.candidates[(arch_key, skey)]
             try:
                 chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick, by=s.source_pick)
             except RuntimeError as e:  # the other sources' columns go on; this one is reported, not run
-                missing[(arch_key, skey)] = str(e)
-                log(f"ERROR source {skey} ({archs[arch_key].hidden}): {e}; its columns are skipped for transfer "
-                    f"methods")
+                self.missing[(arch_key, skey)] = str(e)
+                self.log(f"ERROR source {skey} ({hidden}): {e}; its columns are skipped for transfer methods")
                 continue
-            log(f"source {skey} ({archs[arch_key].hidden}): {passed} of {len(cands)} candidates passed "
-                f"({rnd + 1} round(s) of {s.n_src}); keeping {len(chosen)} of the {s.n_sources} wanted")
+            self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates passed ({rnd + 1} round(s) of "
+                     f"{s.n_src}); keeping {len(chosen)} of the {s.n_sources} wanted")
             summary = [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]
             found = []
             for j, c in enumerate(chosen):
@@ -742,26 +835,33 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
                         "check": c["check"], "class_ok": c["class_ok"], "digest": f"{d}/s{j}", "candidates": summary,
                         "rounds": rnd + 1}
                 found.append(sources.Source(c["params"], meta))
-                _log_source(log, skey, archs[arch_key], j, meta)
+                _log_source(self.log, skey, self.archs[arch_key], j, meta)
             sources.save_sources(s.cache / "sources" / d, found)
-            source_of[(arch_key, skey)] = found
-        if not todo:
-            break
-    if diverged:
-        log(f"WARNING {len(diverged)} calibration run(s) diverged (non-finite loss) and are left out of the "
-            f"thresholds: {sorted(set(diverged))}")
-    lost = sorted(n for n in thr_tasks if s.calibrate and n not in calibrated)
-    if lost:
-        raise SystemExit(f"error: every calibration run of {lost} diverged, so there is no threshold to calibrate; "
-                         f"check --hp (e.g. the learning rate) or use --paper-thresholds")
-    if cal_specs:
-        calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
-        sources.save_thresholds(thr_path, calibrated)
-    threshold = {name: (calibrated[name] if s.calibrate else tdef.paper_threshold(name)) for name in thr_tasks}
-    log("thresholds" + (f" (success at −{tdef.margin:g})" if tdef.margin else "") + ": " + ", ".join(
-        f"{k} {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})" if s.calibrate and _has_paper(tdef, k) else "")
-        for k, v in threshold.items()))
-    return Prepared(env=env, base=base, source_of=source_of, missing=missing, threshold=threshold)
+            self.source_of[(arch_key, skey)] = found
+
+    def thresholds(self, calibrated: dict, cal_specs: list, thr_path: Path) -> dict:
+        """The success thresholds (calibrated means, cached; or the paper's), logged."""
+        import numpy as np
+
+        from experiments import sources
+
+        s, tdef = self.s, self.tdef
+        thr_tasks = tdef.threshold_tasks(s.columns, s.methods)
+        if self.diverged:
+            self.log(f"WARNING {len(self.diverged)} calibration run(s) diverged (non-finite loss) and are left out "
+                     f"of the thresholds: {sorted(set(self.diverged))}")
+        lost = sorted(n for n in thr_tasks if s.calibrate and n not in calibrated)
+        if lost:
+            raise SystemExit(f"error: every calibration run of {lost} diverged, so there is no threshold to "
+                             f"calibrate; check --hp (e.g. the learning rate) or use --paper-thresholds")
+        if cal_specs:
+            calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
+            sources.save_thresholds(thr_path, calibrated)
+        threshold = {name: (calibrated[name] if s.calibrate else tdef.paper_threshold(name)) for name in thr_tasks}
+        self.log("thresholds" + (f" (success at −{tdef.margin:g})" if tdef.margin else "") + ": " + ", ".join(
+            f"{k} {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})" if s.calibrate and _has_paper(tdef, k) else "")
+            for k, v in threshold.items()))
+        return threshold
 
 
 def _log_source(log, skey, net, j: int, meta: dict, cached: str | None = None) -> None:
@@ -944,7 +1044,8 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
     import jax
 
     from experiments import autobarrier
-    from experiments.runner import Group, run_group, run_pool, split_batches
+    from experiments.pool import run_pool
+    from experiments.runner import Group, run_group, split_batches
 
     finished = store.finished()
     skipped = len(set(plan.wanted) & finished)
@@ -983,7 +1084,7 @@ def _compiled_ahead(pools: list, s: Settings, finished, log):
     cores busy). A failed background compile is logged and the pool compiles its own."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from experiments.runner import compile_pool_programs, pool_size
+    from experiments.pool import compile_pool_programs, pool_size
 
     if not s.compile_ahead:
         yield from ((group, None) for group in pools)
