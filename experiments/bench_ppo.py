@@ -37,7 +37,8 @@ TABLE_ENVS = {"lunar": ("table3", 250.0, "L"), "ant": ("table5", 1200.0, "Up"), 
               "feeding": ("table5_feeding", 80.0, "Down")}
 
 
-def main(argv=None):
+def _parse_args(argv):
+    """The command line, checked, with the defaults that depend on it filled in."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", choices=["nav1", *TABLE_ENVS], default="nav1")
     ap.add_argument("--runs", type=int, nargs="+", default=[1, 8, 32, 128])
@@ -66,6 +67,11 @@ def main(argv=None):
     args.steps = args.steps or (PEERS_STEPS if args.config == "peers" else 256_000)
     suffix = ("" if args.env == "nav1" else "_" + args.env) + ("_peers" if args.config == "peers" else "")
     args.out = args.out or f"bench_results/bench_ppo{suffix}.json"
+    return args
+
+
+def main(argv=None):
+    args = _parse_args(argv)
     use_host_devices(args.devices)
 
     import jax
@@ -73,7 +79,7 @@ def main(argv=None):
 
     import eieo_jax as ej
     import envs
-    from experiments.benchlib import (Timer, machine_info, matmul_gflops, mlp_matmul_gflops, print_table, watchdog,
+    from experiments.benchlib import (Timer, machine_info, mlp_matmul_gflops, watchdog,
                                       write_json)
     from experiments.hostdevices import init_distributed
     from experiments.runner import fetch, per_device, put, run_mesh
@@ -151,6 +157,30 @@ def main(argv=None):
         })
         print(f"runs={n_runs}: {rows[-1]['steps_per_s']:,.0f} env steps/s, compile {tc.seconds:.1f}s, "
               f"run {tr.seconds:.1f}s, solved {rows[-1]['solved']}/{n_runs}", flush=True)
+    flops, peak, shaped, table = _report(rows, trainer, threshold)
+    if process != 0:  # one process writes
+        return
+    payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "hp": hp, "rows": rows, "table": table,
+               "flops_per_env_step": flops, "matmul_gflops": peak,
+               "matmul_at_shapes_gflops": {f"{n} runs, {d} devices": g for (n, d), g in shaped.items()},
+               "machine": machine_info(), "argv": vars(args)}
+    if args.profile:
+        with watchdog(args.timeout, "bench_ppo profile"):
+            whole = [r for r in rows if r["runs"] == args.profile_runs]
+            whole_ms = whole[0]["run_s"] / config.n_updates * 1e3 if whole else None
+            payload["profile"] = profile(trainer, target, args.profile_runs, mesh, n_dev, threshold, hp=hp,
+                                         whole_ms=whole_ms)
+    write_json(args.out, payload)
+
+
+def _report(rows: list, trainer, threshold: float):
+    """Each row's FLOP rate against the matmul ceilings, printed with the table; ``(flops, peak, shaped, table)``."""
+    from experiments.benchlib import matmul_gflops, print_table
+
+    config = trainer.config
+    widths = (trainer.env.obs_size, *config.network.hidden)
+    towers = [(*widths, trainer.network.action_size), (*widths, 1)]
+    probe_steps = max(160, config.n_epochs * config.n_minibatches)
     flops = ppo_flops_per_env_step(trainer)
     peak = matmul_gflops()
     shaped = {(r["runs"], r["devices"]): r["shaped_gflops"] for r in rows}
@@ -171,19 +201,7 @@ def main(argv=None):
         ("temp_mib", "XLA temp (MiB)", ".1f"), ("peak_rss_mib", "peak RSS (MiB)", ".0f"),
         ("solved", f"runs ≥ {threshold:g}", "d"), ("gflops", "GFLOP/s", ".2f"), ("of_matmul", "of matmul", ".1%"),
         ("shaped_gflops", "matmul at its shapes (GFLOP/s)", ".1f"), ("of_shaped", "of that", ".1%")])
-    if process != 0:  # one process writes
-        return
-    payload = {"benchmark": "ppo", "env": repr(env), "config": repr(config), "hp": hp, "rows": rows, "table": table,
-               "flops_per_env_step": flops, "matmul_gflops": peak,
-               "matmul_at_shapes_gflops": {f"{n} runs, {d} devices": g for (n, d), g in shaped.items()},
-               "machine": machine_info(), "argv": vars(args)}
-    if args.profile:
-        with watchdog(args.timeout, "bench_ppo profile"):
-            whole = [r for r in rows if r["runs"] == args.profile_runs]
-            whole_ms = whole[0]["run_s"] / config.n_updates * 1e3 if whole else None
-            payload["profile"] = profile(trainer, target, args.profile_runs, mesh, n_dev, threshold, hp=hp,
-                                         whole_ms=whole_ms)
-    write_json(args.out, payload)
+    return flops, peak, shaped, table
 
 
 def ppo_flops_per_env_step(trainer) -> float:
