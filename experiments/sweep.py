@@ -566,7 +566,8 @@ class Prepared:
     base: Any
     source_of: dict
     missing: dict
-    threshold: dict
+    threshold: dict  # task name (TaskKey.name) -> threshold
+    tasks: dict  # task name -> TaskKey
 
 
 def run_table(args, tdef) -> dict:
@@ -684,8 +685,9 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
         phase.settle_sources(rnd)
         if not phase.todo:
             break
-    threshold = phase.thresholds(calibrated, cal_specs, thr_path)
-    return Prepared(env=env, base=base, source_of=phase.source_of, missing=phase.missing, threshold=threshold)
+    threshold, tasks = phase.thresholds(calibrated, cal_specs, thr_path)
+    return Prepared(env=env, base=base, source_of=phase.source_of, missing=phase.missing, threshold=threshold,
+                    tasks=tasks)
 
 
 @dataclasses.dataclass
@@ -744,14 +746,15 @@ class _Phase1:
         calibrated = (sources.load_thresholds(thr_path) or {}) if s.calibrate else {}
         cal_specs = []
         if s.calibrate:
-            for name in tdef.threshold_tasks(s.columns, s.methods):
+            for task in tdef.threshold_tasks(s.columns, s.methods):
+                name = task.name
                 if name in calibrated:
                     continue
                 for c in range(s.n_cal):
                     key = _key(f"calibration/{tdef.name}/{name}/c{c}")
                     cal_specs.append(RunSpec(f"calibration/{thr_digest}/{name}/c{c}",
                                              {"kind": "calibration", "task": name, "seed": c}, key,
-                                             ej.make_run(self.cal_trainer, key, "random", tdef.task_of(env, name),
+                                             ej.make_run(self.cal_trainer, key, "random", tdef.task_of(env, task),
                                                          base_hp=tdef.hp)))
         return calibrated, cal_specs, thr_path
 
@@ -839,29 +842,31 @@ class _Phase1:
             sources.save_sources(s.cache / "sources" / d, found)
             self.source_of[(arch_key, skey)] = found
 
-    def thresholds(self, calibrated: dict, cal_specs: list, thr_path: Path) -> dict:
-        """The success thresholds (calibrated means, cached; or the paper's), logged."""
+    def thresholds(self, calibrated: dict, cal_specs: list, thr_path: Path) -> tuple[dict, dict]:
+        """The success thresholds by task name (calibrated means, cached; or the paper's), logged; and the tasks
+        by name."""
         import numpy as np
 
         from experiments import sources
 
         s, tdef = self.s, self.tdef
-        thr_tasks = tdef.threshold_tasks(s.columns, s.methods)
+        tasks = {t.name: t for t in tdef.threshold_tasks(s.columns, s.methods)}
         if self.diverged:
             self.log(f"WARNING {len(self.diverged)} calibration run(s) diverged (non-finite loss) and are left out "
                      f"of the thresholds: {sorted(set(self.diverged))}")
-        lost = sorted(n for n in thr_tasks if s.calibrate and n not in calibrated)
+        lost = sorted(n for n in tasks if s.calibrate and n not in calibrated)
         if lost:
             raise SystemExit(f"error: every calibration run of {lost} diverged, so there is no threshold to "
                              f"calibrate; check --hp (e.g. the learning rate) or use --paper-thresholds")
         if cal_specs:
             calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
             sources.save_thresholds(thr_path, calibrated)
-        threshold = {name: (calibrated[name] if s.calibrate else tdef.paper_threshold(name)) for name in thr_tasks}
+        threshold = {n: (calibrated[n] if s.calibrate else tdef.paper_threshold(t)) for n, t in tasks.items()}
         self.log("thresholds" + (f" (success at −{tdef.margin:g})" if tdef.margin else "") + ": " + ", ".join(
-            f"{k} {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})" if s.calibrate and _has_paper(tdef, k) else "")
-            for k, v in threshold.items()))
-        return threshold
+            f"{n} {v:.2f}" + (f" (paper {tdef.paper_threshold(tasks[n]):.2f})"
+                              if s.calibrate and _has_paper(tdef, tasks[n]) else "")
+            for n, v in threshold.items()))
+        return threshold, tasks
 
 
 def _log_source(log, skey, net, j: int, meta: dict, cached: str | None = None) -> None:
@@ -934,7 +939,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
         method = ej.get_method(m)
         for col in s.columns:
             target = tdef.target_task(env, col)
-            success = prep.threshold[tdef.success_task(col)] - tdef.margin
+            success = prep.threshold[tdef.success_task(col).name] - tdef.margin
             src_arch = repr(method.network if method.network.kind == "mlp" else ej.NetworkConfig())
             if method.from_source and (src_arch, tdef.source_key(col)) in prep.missing:
                 continue
@@ -1121,8 +1126,8 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
     letters = {(m, _tag(c)): v for (m, c), v in tdef.paper_letters.items()}
     fmt = dict(column_name=lambda c: label[c], paper=paper, paper_letters=letters)
     md = tables.markdown(table, s.methods, cols, title=tdef.title, **fmt)
-    thr_line = ", ".join(f"{k}: {v:.2f}" + (f" (paper {tdef.paper_threshold(k):.2f})"
-                                            if s.calibrate and _has_paper(tdef, k) else "")
+    thr_line = ", ".join(f"{k}: {v:.2f}" + (f" (paper {tdef.paper_threshold(prep.tasks[k]):.2f})"
+                                            if s.calibrate and _has_paper(tdef, prep.tasks[k]) else "")
                          for k, v in prep.threshold.items())
     margin = tdef.margin
     rule_text = ("return ≥ threshold" + (f" − {margin:g}" if margin else "") + " (the reference's rule)"
@@ -1165,7 +1170,7 @@ def score_null_policies(s: Settings, tdef, prep: Prepared) -> dict:
     for col in s.columns:
         target_code = None if s.return_only else tdef.class_codes(col)[0]
         rows[_tag(col)] = sources.sanity_check(
-            prep.env, tdef.target_task(prep.env, col), prep.threshold[tdef.success_task(col)] - tdef.margin,
+            prep.env, tdef.target_task(prep.env, col), prep.threshold[tdef.success_task(col).name] - tdef.margin,
             target_code, prep.base.eval_episodes, _key(f"{tdef.name}/sanity/{_tag(col)}"), tdef.class_name,
             extra=tdef.sanity_policies(prep.env, col))
     return rows
@@ -1200,9 +1205,9 @@ def _tag(column) -> str:
     return TableDef.tag(column)
 
 
-def _has_paper(tdef, name) -> bool:
+def _has_paper(tdef, task) -> bool:
     try:
-        tdef.paper_threshold(name)
+        tdef.paper_threshold(task)
         return True
     except ValueError:
         return False

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import envs
 from envs.core import CLASS_NAMES
-from experiments.tabledef import StagePlan, TableDef
+from experiments.tabledef import StagePlan, TableDef, TaskKey
 
 NAME = "nav1"
 TITLE = "Table 1 — Navigation 1, barrier sizes, Right → Left (steps ×1000 to reach the threshold)"
@@ -54,30 +54,38 @@ def schedule(size: float) -> tuple[float, ...]:
     return SCHEDULES.get(size, (float(size),))
 
 
-def threshold_tasks(sizes) -> list[str]:
+RELAXED = TaskKey("relaxed")
+
+
+def size_task(size: float) -> TaskKey:
+    """The task of one barrier size."""
+    return TaskKey(size=float(size))
+
+
+def threshold_tasks(sizes) -> list[TaskKey]:
     """Every task whose threshold the sweep calibrates: the relaxed task and each barrier size any stage uses."""
     stage_sizes = sorted({s for size in sizes for s in schedule(size)} | set(map(float, sizes)))
-    return ["relaxed"] + [f"size{s:g}" for s in stage_sizes]
+    return [RELAXED] + [size_task(s) for s in stage_sizes]
 
 
-def task_of(env, name: str, homotopy: str):
-    if name == "relaxed":
+def task_of(env, key: TaskKey, homotopy: str):
+    if key.role == "relaxed":
         return task(env, 1.0, homotopy, relaxed=True)
-    return task(env, float(name.removeprefix("size")), homotopy)
+    return task(env, key.size, homotopy)
 
 
-def paper_threshold(name: str) -> float:
+def paper_threshold(key: TaskKey) -> float:
     """The paper's value for a task, for ``--paper-thresholds``. The paper gives none for the relaxed task and
     the intermediate size 4: we use its size-1 value for the relaxed task (no barrier) and the mean of its
     sizes 3 and 5 for size 4 (documented approximations)."""
-    if name == "relaxed":
+    if key.role == "relaxed":
         return PAPER_THRESHOLDS[1]
-    size = float(name.removeprefix("size"))
+    size = key.size
     if int(size) in PAPER_THRESHOLDS and size == int(size):
         return PAPER_THRESHOLDS[int(size)]
     if size == 4.0:
         return (PAPER_THRESHOLDS[3] + PAPER_THRESHOLDS[5]) / 2
-    raise ValueError(f"the paper has no threshold for {name}; calibrate it instead")
+    raise ValueError(f"the paper has no threshold for {key.name}; calibrate it instead")
 
 
 #: automatic curricula: rows of the auto-reward table (its budget share is budget / rows), and Algorithm 2's
@@ -143,29 +151,29 @@ class Table1(TableDef):
         return [codes[TARGET_CLASS]], [codes[SOURCE_CLASS]]
 
     def success_task(self, column):
-        return f"size{float(column):g}"
+        return size_task(column)
 
     def threshold_tasks(self, columns, methods):
         return threshold_tasks(columns)
 
-    def task_of(self, env, name):
-        return task_of(env, name, TARGET_CLASS)
+    def task_of(self, env, key):
+        return task_of(env, key, TARGET_CLASS)
 
-    def paper_threshold(self, name):
-        return paper_threshold(name)
+    def paper_threshold(self, key):
+        return paper_threshold(key)
 
     def plan(self, column, kind, budget):
-        target = self.success_task(column)
+        target = self.success_task(column).name
         if kind == "paper":
             sched = schedule(column)
             return StagePlan("scale", tuple(sched), "barrier_size",
-                             ("relaxed",) + tuple(f"size{s:g}" for s in sched), len(sched) + 1)
+                             (RELAXED.name,) + tuple(size_task(s).name for s in sched), len(sched) + 1)
         if kind == "auto-reward":
-            return StagePlan("reward", (1.0,), threshold_names=("relaxed", target), rows=AUTO_REWARD_ROWS,
+            return StagePlan("reward", (1.0,), threshold_names=(RELAXED.name, target), rows=AUTO_REWARD_ROWS,
                              stage_budget=budget // AUTO_REWARD_ROWS)
         if kind == "auto-barrier":
             n = AUTO_BARRIER_STAGES
-            return StagePlan("auto-barrier", threshold_names=("relaxed",) + (target,) * n, rows=n + 1, n_stages=n)
+            return StagePlan("auto-barrier", threshold_names=(RELAXED.name,) + (target,) * n, rows=n + 1, n_stages=n)
         raise ValueError(f"Table 1 has no {kind!r} schedule")
 
     def describe_column(self, column):

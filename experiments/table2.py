@@ -11,7 +11,7 @@ from __future__ import annotations
 import itertools
 
 import envs
-from experiments.tabledef import PairTable, StagePlan
+from experiments.tabledef import PairTable, StagePlan, TaskKey
 
 NAME = "nav2"
 TITLE = "Table 2 — Navigation 2, four homotopy classes, source → target (steps ×1000 to reach 3000)"
@@ -120,10 +120,10 @@ class Table2(PairTable):
         return codes(column[1]), codes(column[0])
 
     def threshold_tasks(self, columns, methods):
-        return sorted({c[1] for c in columns})
+        return [TaskKey(target=t) for t in sorted({c[1] for c in columns})]
 
-    def task_of(self, env, name):
-        return env.make_params(homotopy=name)
+    def task_of(self, env, key):
+        return env.make_params(homotopy=key.target)
 
     def paper_threshold(self, name):
         return THRESHOLD

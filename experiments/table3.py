@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import envs
 from envs.core import LEFT, RIGHT
-from experiments.tabledef import PairTable, StagePlan
+from experiments.tabledef import PairTable, StagePlan, TaskKey
 
 NAME = "lunar"
 TITLE = "Table 3 — Lunar Lander, one obstacle, classes L / R (steps ×1000 to reach 250)"
@@ -86,14 +86,13 @@ class Table3(PairTable):
 
     def threshold_tasks(self, columns, methods):
         targets = sorted({c[1] for c in columns})
-        return targets + [f"relaxed-{t}" for t in targets]
+        return [TaskKey(target=t) for t in targets] + [TaskKey("relaxed", t) for t in targets]
 
-    def task_of(self, env, name):
+    def task_of(self, env, key):
         import jax.numpy as jnp
 
-        relaxed = name.startswith("relaxed-")
-        params = env.make_params(homotopy=name.removeprefix("relaxed-"))
-        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if relaxed else params
+        params = env.make_params(homotopy=key.target)
+        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if key.role == "relaxed" else params
 
     def paper_threshold(self, name):
         return THRESHOLD
@@ -101,13 +100,14 @@ class Table3(PairTable):
     def plan(self, column, kind, budget):
         tgt = column[1]
         if kind == "paper":  # the obstacle's sizes
-            return StagePlan("scale", SIZES, "barrier_scale", (f"relaxed-{tgt}",) + (tgt,) * len(SIZES),
+            return StagePlan("scale", SIZES, "barrier_scale", (TaskKey("relaxed", tgt).name,) + (tgt,) * len(SIZES),
                              len(SIZES) + 1)
         if kind == "reward":
-            names = (f"relaxed-{tgt}",) + (tgt,) * len(REWARD_WEIGHTS)
+            names = (TaskKey("relaxed", tgt).name,) + (tgt,) * len(REWARD_WEIGHTS)
             return StagePlan("reward", REWARD_WEIGHTS, threshold_names=names, rows=len(REWARD_WEIGHTS) + 1)
         if kind == "auto-reward":
-            return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{tgt}", tgt), rows=AUTO_REWARD_ROWS,
+            return StagePlan("reward", (1.0,), threshold_names=(TaskKey("relaxed", tgt).name, tgt),
+                             rows=AUTO_REWARD_ROWS,
                              stage_budget=budget // AUTO_REWARD_ROWS)
         raise ValueError(f"Table 3 has no {kind!r} schedule")
 

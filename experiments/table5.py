@@ -42,7 +42,7 @@ above). Note the paper's counting: ``compute_iter_num.py`` multiplies iterations
 from __future__ import annotations
 
 from envs.core import LEFT, RIGHT
-from experiments.tabledef import PairTable, StagePlan, auto_reward_plan, reward_plan
+from experiments.tabledef import PairTable, StagePlan, TaskKey, auto_reward_plan, reward_plan
 
 NAME = "ant"
 TITLE = "Table 5 (Ant) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 2200)"
@@ -131,13 +131,14 @@ class Table5Ant(PairTable):
         raise ValueError("the Ant reference ran every stage until its threshold (no fixed steps per stage); "
                          "use --protocol online or threshold")
 
-    def paper_threshold(self, name):
-        return THRESHOLD if name in CLASSES else STAGE_THRESHOLD
+    def paper_threshold(self, key):
+        return THRESHOLD if key.role == "target" else STAGE_THRESHOLD
 
     def plan(self, column, kind, budget):
         tgt = column[1]
         if kind == "paper":  # the band's widths
-            names = (f"relaxed-{tgt}",) + (f"stage-{tgt}",) * (len(BAND_RATIOS) - 1) + (tgt,)
+            names = ((TaskKey("relaxed", tgt).name,) + (TaskKey("stage", tgt).name,) * (len(BAND_RATIOS) - 1)
+                     + (tgt,))
             return StagePlan("scale", BAND_RATIOS, "barrier_scale", names, len(BAND_RATIOS) + 1)
         if kind == "reward":
             return reward_plan(tgt, REWARD_WEIGHTS)

@@ -29,7 +29,7 @@ the CPU defaults are ``SEEDS`` and ``BUDGET`` below.
 from __future__ import annotations
 
 from envs.core import LEFT, RIGHT
-from experiments.tabledef import PairTable, auto_reward_plan, reward_plan
+from experiments.tabledef import PairTable, TaskKey, auto_reward_plan, reward_plan, schedule_kind
 
 NAME = "feeding"
 TITLE = "Table 5 (Feeding) — Assistive Feeding, spoon-roll band, Up → Down (steps ×1000 to the threshold)"
@@ -90,9 +90,12 @@ class Table5Feeding(PairTable):
     def threshold_tasks(self, columns, methods):
         """The targets and the relaxed tasks; the intermediate stages' (the same task as the target, calibrated
         apart) only when a multi-stage Ours variant runs, since each costs from-scratch calibration runs."""
+        from eieo_jax import get_method
+
         targets = sorted({c[1] for c in columns})
-        kinds = ("relaxed", "stage") if {"ours-reward", "ours-auto-reward"} & set(methods) else ("relaxed",)
-        return targets + [f"{kind}-{t}" for t in targets for kind in kinds]
+        multi = any(schedule_kind(m) in ("reward", "auto-reward") for m in methods if get_method(m).curriculum)
+        roles = ("relaxed", "stage") if multi else ("relaxed",)
+        return [TaskKey(target=t) for t in targets] + [TaskKey(role, t) for t in targets for role in roles]
 
     def paper_threshold(self, name):
         return 80.0

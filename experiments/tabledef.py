@@ -59,17 +59,48 @@ class StagePlan:
     n_stages: int = 0
 
 
+@dataclasses.dataclass(frozen=True)
+class TaskKey:
+    """A task whose threshold a table calibrates (or takes from the paper).
+
+    role: ``"target"`` (a target task), ``"relaxed"`` (its barrier's penalty off) or ``"stage"`` (an intermediate
+    curriculum stage: the target's task with its threshold calibrated apart). target: the target class (pair
+    tables; None on Navigation 1). size: Navigation 1's barrier size (None elsewhere). ``name`` is the key's text
+    in the threshold caches, ``StagePlan.threshold_names`` and the run ids (``relaxed``, ``size7``, ``L``,
+    ``relaxed-L``, ``stage-L``); code reads the fields, never the name."""
+
+    role: str = "target"
+    target: str | None = None
+    size: float | None = None
+
+    def __post_init__(self):
+        if self.role not in ("target", "relaxed", "stage"):
+            raise ValueError(f"TaskKey.role must be target, relaxed or stage, got {self.role!r}")
+
+    @property
+    def name(self) -> str:
+        if self.size is not None:
+            return f"size{self.size:g}"
+        if self.target is None:
+            return self.role
+        return self.target if self.role == "target" else f"{self.role}-{self.target}"
+
+    def __str__(self) -> str:
+        return self.name
+
+
 def reward_plan(target: str, weights: tuple) -> StagePlan:
-    """Relaxed, then one stage per barrier weight α in ``weights``: the last at ``target``'s threshold, the earlier
-    ones at ``stage-<target>``'s, the relaxed one at ``relaxed-<target>``'s (the one-barrier tables' names)."""
-    names = (f"relaxed-{target}",) + (f"stage-{target}",) * (len(weights) - 1) + (target,)
+    """Relaxed, then one stage per barrier weight α in ``weights``: the last at the target's threshold, the earlier
+    ones at the ``stage`` task's, the relaxed one at the ``relaxed`` task's (:class:`TaskKey`)."""
+    names = ((TaskKey("relaxed", target).name,) + (TaskKey("stage", target).name,) * (len(weights) - 1)
+             + (TaskKey(target=target).name,))
     return StagePlan("reward", tuple(weights), threshold_names=names, rows=len(weights) + 1)
 
 
 def auto_reward_plan(target: str, rows: int, budget: int) -> StagePlan:
     """``ours-auto-reward``: relaxed, then α = 1, midpoints inserted while the table has fewer than ``rows``."""
-    return StagePlan("reward", (1.0,), threshold_names=(f"relaxed-{target}", target), rows=rows,
-                     stage_budget=budget // rows)
+    return StagePlan("reward", (1.0,), threshold_names=(TaskKey("relaxed", target).name, TaskKey(target=target).name),
+                     rows=rows, stage_budget=budget // rows)
 
 
 class TableDef:
@@ -177,17 +208,17 @@ class TableDef:
         """(target class codes, source class codes), one per barrier."""
         raise NotImplementedError
 
-    def success_task(self, column) -> str:
-        """Name of the task whose threshold decides success in ``column``."""
+    def success_task(self, column) -> TaskKey:
+        """The task whose threshold decides success in ``column``."""
         raise NotImplementedError
 
-    def threshold_tasks(self, columns, methods) -> list[str]:
+    def threshold_tasks(self, columns, methods) -> list[TaskKey]:
         raise NotImplementedError
 
-    def task_of(self, env, name: str) -> Any:
+    def task_of(self, env, key: TaskKey) -> Any:
         raise NotImplementedError
 
-    def paper_threshold(self, name: str) -> float:
+    def paper_threshold(self, key: TaskKey) -> float:
         raise NotImplementedError
 
     def plan(self, column, kind: str, budget: int) -> StagePlan:
@@ -238,14 +269,14 @@ class PairTable(TableDef):
 
     def threshold_tasks(self, columns, methods):
         targets = sorted({c[1] for c in columns})
-        return targets + [f"{kind}-{t}" for t in targets for kind in self.threshold_kinds]
+        return ([TaskKey(target=t) for t in targets]
+                + [TaskKey(role, t) for t in targets for role in self.threshold_kinds])
 
-    def task_of(self, env, name):
+    def task_of(self, env, key):
         import jax.numpy as jnp
 
-        kind, _, cls = name.rpartition("-")
-        params = env.make_params(homotopy=cls)
-        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if kind == "relaxed" else params
+        params = env.make_params(homotopy=key.target)
+        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if key.role == "relaxed" else params
 
     def parse_column(self, text):
         if text == "all":
@@ -272,7 +303,7 @@ class PairTable(TableDef):
         return env.make_params(homotopy=column[1])
 
     def success_task(self, column):
-        return column[1]
+        return TaskKey(target=column[1])
 
     def describe_column(self, column):
         return {"pair": f"{column[0]}-{column[1]}", "source_class": column[0], "target_class_name": column[1]}

@@ -7,6 +7,7 @@ import pytest
 from envs.core import LEFT, RIGHT
 from experiments import regularisers, sweep, table3
 from experiments.table3 import TABLE
+from experiments.tabledef import TaskKey
 
 
 def test_pairs_classes_and_tasks():
@@ -16,15 +17,15 @@ def test_pairs_classes_and_tasks():
         with pytest.raises(SystemExit):
             sweep.parse_args(bad)
     assert TABLE.class_codes(("L", "R")) == ([RIGHT], [LEFT])
-    assert TABLE.threshold_tasks(TABLE.columns, TABLE.methods) == ["L", "R", "relaxed-L", "relaxed-R"]
-    assert all(TABLE.paper_threshold(n) == 250.0 for n in ("L", "relaxed-R"))
+    assert [t.name for t in TABLE.threshold_tasks(TABLE.columns, TABLE.methods)] == ["L", "R", "relaxed-L", "relaxed-R"]
+    assert all(TABLE.paper_threshold(k) == 250.0 for k in (TaskKey(target="L"), TaskKey("relaxed", "R")))
 
 
 def test_the_curricula_relax_then_grow_the_obstacle_with_the_walls_on():
     env = TABLE.make_env()
     target = TABLE.target_task(env, ("L", "R"))
     assert float(target.homotopy) == -1.0 and bool(np.all(target.barrier_mask))
-    relaxed = TABLE.task_of(env, "relaxed-R")
+    relaxed = TABLE.task_of(env, TaskKey("relaxed", "R"))
     assert not np.any(relaxed.barrier_mask)  # no obstacle and no walls (the reference's HomotopyLunarLanderR)
     size_plan = TABLE.plan(("L", "R"), "paper", TABLE.budget)
     cur = sweep._curriculum(size_plan, target, [250.0] * size_plan.rows)

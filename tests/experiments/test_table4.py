@@ -7,14 +7,16 @@ import pytest
 from envs.core import LEFT, RIGHT
 from experiments import sweep, table4
 from experiments.table4 import TABLE
+from experiments.tabledef import TaskKey
 
 
 def test_pairs_classes_and_thresholds():
     assert sweep.parse_args(["fetch"]).columns == [("L", "R"), ("R", "L")]
     assert TABLE.class_codes(("L", "R")) == ([RIGHT], [LEFT])
-    assert sorted(TABLE.threshold_tasks(TABLE.columns, TABLE.methods)) == ["L", "R", "relaxed-L", "relaxed-R",
-                                                                           "stage-L", "stage-R"]
-    assert {TABLE.paper_threshold(n) for n in ("L", "relaxed-R", "stage-L")} == {10.0}
+    names = sorted(t.name for t in TABLE.threshold_tasks(TABLE.columns, TABLE.methods))
+    assert names == ["L", "R", "relaxed-L", "relaxed-R", "stage-L", "stage-R"]
+    keys = (TaskKey(target="L"), TaskKey("relaxed", "R"), TaskKey("stage", "L"))
+    assert {TABLE.paper_threshold(k) for k in keys} == {10.0}
     s = sweep.resolve(sweep.parse_args(["fetch"]), TABLE)
     assert s.budget == 512_000 and s.seeds == 5
     with pytest.raises(ValueError, match="no fixed steps"):
@@ -32,7 +34,7 @@ def test_ours_follows_the_papers_schedule_per_direction():
     cur = sweep._curriculum(rl, target, [10.0] * 4)
     assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
     np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table4.SCHEDULES[("R", "L")])
-    assert not np.any(TABLE.task_of(env, "relaxed-L").barrier_mask)
+    assert not np.any(TABLE.task_of(env, TaskKey("relaxed", "L")).barrier_mask)
     assert TABLE.ppo_options["normalize_obs"] and TABLE.ppo_options["eval_every"] == table4.EVAL_EVERY
 
 
@@ -46,7 +48,7 @@ def test_feeding_column_one_stage_and_calibrated_threshold():
     s = sweep.resolve(sweep.parse_args(["feeding"]), FEEDING)
     assert s.calibrate and FEEDING.margin == 5.0
     env = FEEDING.make_env()
-    assert not np.any(FEEDING.task_of(env, "relaxed-Down").barrier_mask)
+    assert not np.any(FEEDING.task_of(env, TaskKey("relaxed", "Down")).barrier_mask)
     assert float(FEEDING.target_task(env, ("Up", "Down")).homotopy) == -1.0
 
 

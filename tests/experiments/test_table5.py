@@ -8,13 +8,15 @@ import eieo_jax as ej
 from envs.core import LEFT, RIGHT
 from experiments import sweep, table5
 from experiments.table5 import TABLE
+from experiments.tabledef import TaskKey
 
 
 def test_pair_classes_and_stage_thresholds():
     assert sweep.parse_args(["ant"]).columns == [("Down", "Up")]
     assert TABLE.class_codes(("Down", "Up")) == ([RIGHT], [LEFT])
-    assert TABLE.threshold_tasks(TABLE.columns, TABLE.methods) == ["Up", "relaxed-Up", "stage-Up"]
-    assert TABLE.paper_threshold("Up") == 2200.0 and TABLE.paper_threshold("relaxed-Up") == 2000.0
+    assert [t.name for t in TABLE.threshold_tasks(TABLE.columns, TABLE.methods)] == ["Up", "relaxed-Up", "stage-Up"]
+    assert TABLE.paper_threshold(TaskKey(target="Up")) == 2200.0
+    assert TABLE.paper_threshold(TaskKey("relaxed", "Up")) == 2000.0
     band = TABLE.plan(("Down", "Up"), "paper", TABLE.budget)
     assert band.threshold_names == ("relaxed-Up", "stage-Up", "stage-Up", "Up")
     with pytest.raises(ValueError, match="no fixed steps"):
@@ -25,8 +27,8 @@ def test_the_curricula_relax_then_grow_the_band_or_its_weight():
     env = TABLE.make_env()
     target = TABLE.target_task(env, ("Down", "Up"))
     assert float(target.homotopy) == 1.0 and bool(np.all(target.barrier_mask))
-    assert not np.any(TABLE.task_of(env, "relaxed-Up").barrier_mask)
-    assert np.all(TABLE.task_of(env, "stage-Up").barrier_mask)
+    assert not np.any(TABLE.task_of(env, TaskKey("relaxed", "Up")).barrier_mask)
+    assert np.all(TABLE.task_of(env, TaskKey("stage", "Up")).barrier_mask)
     band = TABLE.plan(("Down", "Up"), "paper", TABLE.budget)
     cur = sweep._curriculum(band, target, [1000.0] * 3 + [1200.0])
     np.testing.assert_allclose(cur.stages.barrier_scale[1:], table5.BAND_RATIOS)
