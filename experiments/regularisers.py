@@ -36,9 +36,9 @@ def parse_args(argv):
     return args, rest
 
 
-def main(argv) -> dict:
-    from experiments import sweep
-
+def main(argv, run_part) -> dict:
+    """The composite's sweeps and its merged table. ``run_part(argv) -> summary``: one table's sweep
+    (``experiments.sweep.main``, which calls this; the composite does not import the sweep)."""
     args, rest = parse_args(argv)
     out = Path(args.out)
     summaries = {}
@@ -49,7 +49,7 @@ def main(argv) -> dict:
                 *(["--quick"] if args.quick else []),
                 *(["--max-batch", str(args.max_batch)] if args.max_batch else []),
                 *(["--reuse", args.reuse_lunar] if table == "lunar" and args.reuse_lunar else []), *rest]
-        summaries[table] = sweep.main(part)
+        summaries[table] = run_part(part)
     md = merged_markdown(summaries, args.methods)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(md)

@@ -320,10 +320,10 @@ def _columns(tdef, given) -> list:
 def main(argv=None) -> dict:
     from_command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv) or DEFAULT_ARGS
-    if argv[0] == "regularisers":  # a composite of two tables
+    if argv[0] == "regularisers":  # a composite table: sweeps of two tables (run by this function), merged
         from experiments import regularisers
 
-        return regularisers.main(argv[1:])
+        return regularisers.main(argv[1:], run_part=main)
     args = parse_args(argv)
     use_host_devices(args.devices)
     from experiments.hostdevices import init_distributed
