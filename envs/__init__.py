@@ -6,6 +6,9 @@ from envs.core import (
     RIGHT,
     THROUGH,
     AutoReset,
+    BarrierOracles,
+    MDP,
+    Wrapper,
     Environment,
     EpisodeSummary,
     State,
@@ -54,8 +57,8 @@ def __getattr__(name):
 
 
 __all__ = [
-    "LEFT", "NOT_REACHED", "RIGHT", "THROUGH", "Ant", "AntParams", "AutoReset", "Box", "Discrete", "Environment", "EpisodeSummary",
-    "Feeding", "FeedingParams", "FetchParams", "FetchReach", "LanderParams", "LunarLander", "NavParams", "env_class",
-    "Nav2Params", "Navigation1", "Navigation2", "State", "ToyNavigation", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode",
-    "REGISTRY",
+    "LEFT", "NOT_REACHED", "RIGHT", "THROUGH", "Ant", "AntParams", "AutoReset", "BarrierOracles", "Box", "Discrete",
+    "Environment", "EpisodeSummary", "MDP", "Wrapper", "Feeding", "FeedingParams", "FetchParams", "FetchReach",
+    "LanderParams", "LunarLander", "NavParams", "env_class", "Nav2Params", "Navigation1", "Navigation2", "State",
+    "ToyNavigation", "StepMetrics", "Trajectory", "batch_reset", "make", "rollout", "run_episode", "REGISTRY",
 ]

@@ -152,8 +152,9 @@ def signed_target(value, names: dict, what: str = "homotopy target"):
     return value
 
 
-class Environment(abc.ABC):
-    """Static environment configuration plus pure ``reset``/``step``; see the module docstring."""
+class MDP(abc.ABC):
+    """The MDP half of the contract: static configuration (value semantics), validated traced params, pure
+    ``reset``/``step``; see the module docstring."""
 
     #: dimension of the observation vector
     obs_size: int
@@ -161,17 +162,9 @@ class Environment(abc.ABC):
     action_size: int
     #: episode time limit (steps)
     max_steps: int
-    #: number of barrier cells (length of ``EnvParams.barrier_mask``)
-    n_cells: int
-    #: number of separate barriers (length of ``StepMetrics.homotopy_class``)
-    n_barriers: int
     #: action bounds, broadcast to ``[action_size]``; the policy's actions are clipped to them (``Box`` envs)
     action_low: float
     action_high: float
-    #: homotopy-class code -> name (what "left" means in this env)
-    class_names: dict = CLASS_NAMES
-    #: dimension of :meth:`feature`
-    feature_size: int = 3
 
     @property
     def action_space(self) -> Box | Discrete:
@@ -256,7 +249,20 @@ class Environment(abc.ABC):
             raise ValueError(
                 f"{type(self).__name__}.step: action must have shape {shape}, got {jnp.shape(action)}")
 
-    # ---- barriers and oracles ----------------------------------------------------------------------------
+
+class BarrierOracles(abc.ABC):
+    """The barrier half of the contract: where the barriers are in a feature space, which cells a trajectory
+    visits, which side of each barrier it passed (the oracles Algorithm 2, the class gates and the metrics use)."""
+
+    #: number of barrier cells (length of ``EnvParams.barrier_mask``)
+    n_cells: int
+    #: number of separate barriers (length of ``StepMetrics.homotopy_class``)
+    n_barriers: int
+    #: homotopy-class code -> name (what "left" means in this env)
+    class_names: dict = CLASS_NAMES
+    #: dimension of :meth:`feature`
+    feature_size: int = 3
+
     def barrier(self, params: Any) -> BarrierParams:
         """The shared barrier view of ``params`` (``barrier_alpha``, ``barrier_mask`` and the env's scale field,
         ``barrier_scale`` or ``barrier_size``)."""
@@ -301,6 +307,11 @@ class Environment(abc.ABC):
         cells) ``traj`` passed, as the codes ``NOT_REACHED``/``LEFT``/``RIGHT``/``THROUGH``."""
 
 
+class Environment(MDP, BarrierOracles):
+    """An eieo-jax environment: an :class:`MDP` whose params carry barriers, with the :class:`BarrierOracles`. What
+    every env subclasses (the module docstring has the contract)."""
+
+
 class NamedTargetEnv(Environment):
     """An env whose ``homotopy`` is a ±1 target given by name (:attr:`homotopy_targets`) and whose ``barrier_scale``
     must be positive (the relaxed task is the mask off): the physics and arm envs."""
@@ -316,47 +327,42 @@ class NamedTargetEnv(Environment):
         return super()._convert_param(name, value)
 
 
-class AutoReset(Environment):
-    """Wraps an env so that a finished episode restarts inside ``step``.
-
-    The returned ``State`` keeps the finished step's ``reward``, ``terminated``, ``truncated``, ``metrics``
-    and ``final_obs``; ``obs`` and ``env_state`` are those of the new episode (passed through
-    ``env.carry_over``). Every other attribute is forwarded to the wrapped env.
-
-    Cost: the reset runs under ``lax.cond(done, …)``, so an unbatched step pays it only when the episode ended.
-    Under ``vmap`` XLA evaluates both branches and selects, so envs keep ``reset`` cheap (the MJX envs reset
-    without a physics call: :mod:`envs.mjx_base`)."""
+class Wrapper:
+    """An env around an env (Brax's ``Wrapper``): every attribute not defined here is the wrapped env's, so a
+    wrapper overrides only what it changes. Registered as a virtual :class:`Environment` (``isinstance`` holds)
+    without inheriting its defaults, which would shadow the wrapped env's own methods."""
 
     def __init__(self, env: Environment):
         self.env = env
-
-    static_fields = ("env",)
 
     def __getattr__(self, name):
         if name == "env":  # not set yet (e.g. during unpickling)
             raise AttributeError(name)
         return getattr(self.env, name)
 
-    @property
-    def action_space(self):
-        return self.env.action_space
+    def __repr__(self):
+        return f"{type(self).__name__}(env={self.env!r})"
 
-    @property
-    def class_names(self):
-        return self.env.class_names
+    def __eq__(self, other):
+        return type(self) is type(other) and self.env == other.env
 
-    @property
-    def feature_size(self):
-        return self.env.feature_size
+    def __hash__(self):
+        return hash((type(self).__name__, self.env))
 
-    def default_params(self):
-        return self.env.default_params()
 
-    def make_params(self, **overrides):
-        return self.env.make_params(**overrides)
+Environment.register(Wrapper)
 
-    def reset(self, key, params):
-        return self.env.reset(key, params)
+
+class AutoReset(Wrapper):
+    """Wraps an env so that a finished episode restarts inside ``step``.
+
+    The returned ``State`` keeps the finished step's ``reward``, ``terminated``, ``truncated``, ``metrics``
+    and ``final_obs``; ``obs`` and ``env_state`` are those of the new episode (passed through
+    ``env.carry_over``). Everything else is the wrapped env's.
+
+    Cost: the reset runs under ``lax.cond(done, …)``, so an unbatched step pays it only when the episode ended.
+    Under ``vmap`` XLA evaluates both branches and selects, so envs keep ``reset`` cheap (the MJX envs reset
+    without a physics call: :mod:`envs.mjx_base`)."""
 
     def step(self, state, action, params):
         stepped = self.env.step(state, action, params)
@@ -368,33 +374,6 @@ class AutoReset(Environment):
 
         obs, env_state = jax.lax.cond(stepped.done, restart, lambda _: (stepped.obs, stepped.env_state), None)
         return stepped.replace(obs=obs, env_state=env_state, key=key)
-
-    def carry_over(self, previous, fresh):
-        return self.env.carry_over(previous, fresh)
-
-    def barrier(self, params):
-        return self.env.barrier(params)
-
-    def feature(self, state):
-        return self.env.feature(state)
-
-    def pose(self, state):
-        return self.env.pose(state)
-
-    def barrier_hits(self, feature, params):
-        return self.env.barrier_hits(feature, params)
-
-    def trajectory_collides(self, traj, params, mask=None):
-        return self.env.trajectory_collides(traj, params, mask)
-
-    def homotopy_class(self, traj, params, mask=None):
-        return self.env.homotopy_class(traj, params, mask)
-
-    def cell_centers(self, params):
-        return self.env.cell_centers(params)
-
-    def cell_neighbors(self):
-        return self.env.cell_neighbors()
 
 
 # ---- rollout helpers ---------------------------------------------------------------------------------------
