@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-TASKS = {"nav1": ["nav1", "--sizes", "7"], "nav2": ["nav2", "--pairs", "LL-RL"], "fetch": ["fetch", "--pairs", "L-R"]}
+#: the sweeps it compares the policies on (Navigation 2 with the pick by return it was measured with)
+TASKS = {"nav1": ["nav1", "--sizes", "7"], "nav2": ["nav2", "--pairs", "LL-RL", "--source-pick", "return"],
+         "fetch": ["fetch", "--pairs", "L-R"]}
 POLICIES = ("tanh", "bounded", "capg", "gaussian")
 METHODS = ("ours", "finetune", "random")
 

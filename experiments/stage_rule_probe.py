@@ -36,7 +36,8 @@ SETTINGS = (
     ("threshold only (earlier rule)", ["--protocol", "threshold"]),
 )
 TASKS = (
-    ("nav2 LL→LR", ["nav2", "--pairs", "LL-LR", "--methods", "ours-backward", "ours-reward"]),
+    ("nav2 LL→LR", ["nav2", "--pairs", "LL-LR", "--source-pick", "return", "--methods", "ours-backward",
+                    "ours-reward"]),
     ("nav1 size 7", ["nav1", "--sizes", "7", "--methods", "ours"]),
 )
 

@@ -223,11 +223,12 @@ def _add_source_args(ap) -> None:
     ap.add_argument("--source-rounds", type=int, default=None,
                     help="rounds of --source-candidates trained until K candidates pass the source-class check "
                          "(3); a task with none after the last round has no source and its transfer cells stay empty")
-    ap.add_argument("--source-pick", choices=["return", "steerable"], default="return",
+    ap.add_argument("--source-pick", choices=["return", "steerable"], default=None,
                     help="which of the candidates that pass the source-class check become the K sources: return "
-                         "(default: the best returns) or steerable (the least saturated first: the smallest share of "
-                         "steps with an action pinned at its bound, then the best return; a saturated source gives "
-                         "fine-tuning no gradient toward the inside of the box)")
+                         "(the best returns) or steerable (the least saturated first: the smallest share of steps "
+                         "with an action pinned at its bound, then the best return; a saturated source gives "
+                         "fine-tuning no gradient toward the inside of the box). Default: the table's (nav2 "
+                         "steerable, the others return; --protocol reference: return)")
 
 
 def _add_run_args(ap) -> None:
@@ -554,7 +555,7 @@ def resolve(args, tdef) -> Settings:
                                                          ("normalize_reward", args.reward_norm)) if value},
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3),
-        source_pick=args.source_pick,
+        source_pick=args.source_pick or ("return" if args.protocol == "reference" else tdef.source_pick),
         relax_gate=args.relax_gate or tdef.relax_gate)
 
 

@@ -80,6 +80,7 @@ class Table2(PairTable):
     classes, env_label, example = CLASSES, "Navigation 2", "LL-LR"
     source_budget_factor, source_candidates = 4, 6
     n_sources = 3  # transfer results that do not hang on one source (seed i uses source i mod 3)
+    source_pick = "steerable"  # the least saturated passing candidates (why: experiments/results/table2_online_30*)
     #: the critic and the advantages see rewards ×1e-3 (returns 3–4.5 instead of 3000–4500, the heading penalty
     #: −100 instead of −100 000 per step): at the reference's scale the value clip of 0.2 and the gradient-norm
     #: clip of 0.5 (global, so the value loss's huge gradient shrinks the policy's) leave PPO from scratch solving

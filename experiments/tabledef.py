@@ -125,6 +125,9 @@ class TableDef:
     source_budget_factor: int = 1  # sources train for this many × the budget
     source_candidates: int = 2  # source candidates per round and source task (the best passing ones kept)
     n_sources: int = 1  # independent sources per source task (--sources); transfer seeds are spread over them
+    #: which passing candidates become the sources (``--source-pick``): "return" (the best returns) or "steerable"
+    #: (the least pinned at an action bound first; ``experiments.sources.PICK_ORDERS``)
+    source_pick: str = "return"
     #: the reference protocol (``--protocol reference``, SPEC §1.3): fixed env steps of the relaxed stage and of
     #: every later stage, and the counting rule's margin (first checkpoint with return > stage max − margin or
     #: ≥ the stage's threshold)

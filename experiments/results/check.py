@@ -3,6 +3,7 @@
     python -m experiments.results.check table2_online            # rerun into results/check/table2_online
     python -m experiments.results.check table1_online --out DIR  # elsewhere (a rerun there resumes)
     python -m experiments.results.check table1_online --compare DIR   # compare a finished sweep, run nothing
+    python -m experiments.results.check table2_online --with='--source-pick return'  # a default changed since
 
 The snapshot's ``<name>_summary.json`` holds the command that made it (``command``, written by
 ``snapshot.py``) and its cells. The rerun uses that command with its own ``--out`` (sources and thresholds come
@@ -98,6 +99,9 @@ def main(argv=None) -> int:
     ap.add_argument("--compare", default=None, metavar="DIR", help="compare this finished sweep instead of rerunning")
     ap.add_argument("--successes", type=int, default=None, help="allowed difference in a cell's success count")
     ap.add_argument("--alpha", type=float, default=0.01, help="Welch test level for the means (0.01)")
+    ap.add_argument("--with", dest="extra", default="", metavar="OPTIONS",
+                    help="sweep options appended to the snapshot's command, for a default that changed since it was "
+                         "made (its label says which), e.g. --with='--source-pick return'")
     args = ap.parse_args(argv)
     snap = load_snapshot(args.name)
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -111,7 +115,7 @@ def main(argv=None) -> int:
     if not args.compare:
         from experiments import sweep
 
-        sweep_argv = rerun_argv(snap["command"], out)
+        sweep_argv = rerun_argv(snap["command"], out) + shlex.split(args.extra)
         print(f"  rerun: python -m experiments.sweep {shlex.join(sweep_argv)}", flush=True)
         sweep.main(sweep_argv)
     summary_path = out / "summary.json"

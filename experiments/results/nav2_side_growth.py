@@ -65,7 +65,8 @@ def main(argv=None) -> None:
     from experiments.runner import Group, RunSpec, run_group
 
     t0 = time.perf_counter()
-    args = sweep.parse_args(["nav2", "--pairs", *[f"{s}-{t}" for s, t in PAIRS], "--seeds", str(a.seeds),
+    args = sweep.parse_args(["nav2", "--pairs", *[f"{s}-{t}" for s, t in PAIRS], "--source-pick", "return",
+                             "--seeds", str(a.seeds),
                              "--methods", "ours-backward", "--cache-dir", a.cache_dir, "--out", "/tmp/side-probe"])
     tdef = sweep.table_def("nav2")
     s = sweep.resolve(args, tdef)
