@@ -1,6 +1,6 @@
 """Contact-free kinematic arms on MJX: the shared module of the manipulation envs (Fetch Reach, Assistive Feeding).
 
-MJX steps serial-chain arms with contacts or meshes at 10–300 env steps/s on this CPU (``../shared/PHYSICS.md``),
+MJX steps serial-chain arms with contacts or meshes at 10–300 env steps/s on this CPU (``docs/physics.md``),
 so these arms have **no dynamics and no contacts**: a chain of hinge joints with capsule links, whose joint angles
 the env sets directly. The chain is written as MJCF (:func:`arm_xml`, ``contype``/``conaffinity`` 0: the model for
 viewers and for validation), and its forward kinematics is evaluated by :meth:`KinematicArm.pose`, a pure-JAX

@@ -1,7 +1,7 @@
 """Base class of the MJX environments: a static ``mjx.Model`` on the env object, ``n_substeps`` physics steps
 by ``lax.scan``, and a tiny traced physics state.
 
-Design rules (``../shared/PHYSICS.md``, measured on a 2-core CPU):
+Design rules (``docs/physics.md``, measured on a 2-core CPU):
 
 * **The barrier is never in the model.** Barriers are reward/oracle functions of the state, so every α, mask and
   scale shares one compiled program (a colliding barrier also halves MJX throughput).
