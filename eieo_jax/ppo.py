@@ -99,18 +99,10 @@ class PPOConfig:
     adam_eps: float = 1e-5
     normalize_obs: bool = False
     policy: str = distributions.DEFAULT_BOX_POLICY
-    init_std: str = dataclasses.field(default="box", repr=False)
-    lr_decay: bool = dataclasses.field(default=False, repr=False)
-    normalize_reward: bool = dataclasses.field(default=False, repr=False)
-    eval_stochastic: bool = dataclasses.field(default=False, repr=False)
-
-    def __repr__(self) -> str:
-        """The dataclass repr (run ids and caches are keyed by it), with the fields added later (``repr=False``:
-        ``init_std``, ``lr_decay``, ``normalize_reward``, ``eval_stochastic``) only when they are not their
-        defaults, so the ids of every run made before they existed stay valid."""
-        shown = [f for f in dataclasses.fields(self) if f.repr or getattr(self, f.name) != f.default]
-        text = ", ".join(f"{f.name}={getattr(self, f.name)!r}" for f in shown)
-        return f"{type(self).__qualname__}({text})"
+    init_std: str = "box"
+    lr_decay: bool = False
+    normalize_reward: bool = False
+    eval_stochastic: bool = False
 
     def __post_init__(self):
         for name in ("bootstrap_truncation", "with_bss", "normalize_obs", "lr_decay", "normalize_reward",

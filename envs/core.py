@@ -179,13 +179,8 @@ class MDP(abc.ABC):
         """The static options that define this env (equal envs share compiled programs and caches)."""
         return tuple(getattr(self, name) for name in self.static_fields)
 
-    #: static fields left out of ``repr`` (which names run ids and cache digests) while they hold this value: options
-    #: added after results were recorded, so the default env's records and caches stay valid
-    repr_quiet: dict = {}
-
     def __repr__(self):
-        args = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.static_fields
-                         if not (name in self.repr_quiet and getattr(self, name) == self.repr_quiet[name]))
+        args = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.static_fields)
         return f"{type(self).__name__}({args})"
 
     def __eq__(self, other):

@@ -94,7 +94,6 @@ class FetchReach(NamedTargetEnv):
     class_names = CLASS_NAMES
     homotopy_targets = HOMOTOPY_TARGETS
     static_fields = ("max_steps", "wall_blocks", "ik_iters", "time_obs")
-    repr_quiet = {"time_obs": False}  # the ids of runs made before the option existed stay as they were
 
     WALL_BLOCKS = (True, False, "masked")
 

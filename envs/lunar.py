@@ -182,9 +182,6 @@ class LunarLander(MJXEnv):
     class_names = CLASS_NAMES
     action_low, action_high = 0.0, 3.0
     static_fields = ("max_steps", "legs", "iterations", "ls_iterations", "eulerdamp")
-    #: the solver settings the records before the switch to 2 / 4 were made with: left out of ``repr`` so those
-    #: records and caches keep their names (and the new default's name differs from them)
-    repr_quiet = {"iterations": 4, "ls_iterations": 8, "eulerdamp": True}
     homotopy_targets = HOMOTOPY_TARGETS
     #: legs -> (spring stiffness, Newton iterations, line-search steps, eulerdamp): the defaults
     LEGS = {"rigid": (0.0, 2, 4, True), "spring": (400.0, 2, 4, False)}

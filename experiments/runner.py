@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import sys
 import time
 from pathlib import Path
@@ -64,8 +63,11 @@ class Group:
 
     @property
     def digest(self) -> str:
-        text = repr(self.trainer.config) + repr(self.trainer.env) + "|".join(s.run_id for s in self.specs)
-        return hashlib.sha1(text.encode()).hexdigest()[:12]
+        """Names the group's checkpoints: its program (env and config, :mod:`experiments.runkey`) and its runs."""
+        from experiments import runkey
+
+        return runkey.digest({"env": runkey.env_key(self.trainer.env), "config": runkey.config_key(self.trainer.config),
+                              "runs": [s.run_id for s in self.specs]})[:12]
 
 
 @dataclasses.dataclass

@@ -3,7 +3,7 @@
 * Sources (SPEC §2.5): PPO from scratch on the *source* class, the best evaluation checkpoint kept, checked by
   the homotopy-class oracle to really pass on the source side without colliding, saved with orbax under
   ``<cache>/sources/<digest>/`` with a ``meta.json``. The digest covers everything that determines the source
-  (env, PPO config, task, seeds, code version), so sweeps reuse saved ones.
+  (its key, :func:`experiments.runkey.source_key`: env, PPO config, task, seeds, pick), so sweeps reuse saved ones.
 * Thresholds (SPEC §2.4, the paper's rule): the mean of the best evaluation returns of ``n`` from-scratch runs on
   a task; a run has converged at the first evaluation with return ≥ threshold − margin (margin 2). Cached as
   JSON under ``<cache>/thresholds/``.
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -26,13 +25,6 @@ import orbax.checkpoint as ocp
 from eieo_jax import distributions
 from envs.core import CLASS_NAMES, run_episode
 from envs.spaces import Discrete
-
-CODE_VERSION = "sources-v1"
-
-
-def digest(*parts: Any) -> str:
-    return hashlib.sha1("|".join(map(str, (CODE_VERSION,) + parts)).encode()).hexdigest()[:16]
-
 
 @dataclasses.dataclass
 class Source:

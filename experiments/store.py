@@ -74,6 +74,19 @@ class ResultStore:
             os.fsync(fh.fileno())
 
 
+    def rewrite(self, records: list[dict]) -> None:
+        """Replace the store's contents with ``records`` (a temporary file, fsynced, then renamed over the store:
+        a crash leaves the old store or the new one, never a mix)."""
+        if self.read_only:
+            return
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("wb") as fh:
+            fh.write("".join(json.dumps(r, default=_jsonable) + "\n" for r in records).encode())
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+
+
 def _ends_with_newline(path: Path) -> bool:
     with path.open("rb") as fh:
         fh.seek(-1, os.SEEK_END)

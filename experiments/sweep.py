@@ -441,11 +441,6 @@ HP_RANGES = {"learning_rate": (0.0, 1.0, True), "gamma": (0.0, 1.0, True), "gae_
 MAX_BUDGET = 2**31 - 2**20
 
 
-def _hp_text(tdef) -> list:
-    """The table's hyperparameters for digests (nothing when it has none, so older ids and caches stay valid)."""
-    return [repr(sorted(tdef.hp.items()))] if tdef.hp else []
-
-
 def _group_of(method, base, n_stages, budget=None, merge=False):
     """(group name, PPOConfig) of a method: one compiled program per architecture / loss set / env / budget
     (``merge``: every reference-MLP method in one program, ``TableDef.merge_groups``)."""
@@ -643,7 +638,8 @@ def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
     if store.torn:
         log(f"WARNING {store.path}: skipped {len(store.torn)} torn line(s) (line {store.torn}; a crash mid-write): "
             f"those runs are redone; {n_done} records kept")
-    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log)
+    migrate_store(store, plan.renames, log)
+    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.renames)
     run_grid(s, tdef, plan, store, log, crash, prep.base)
     if rank:  # process 0 writes the records, the table and the figures
         return {"process": rank, "n_records": len(store.load())}
@@ -717,33 +713,43 @@ class _Phase1:
 
         from experiments import sources
 
+        from experiments import runkey, runkey_v1
+
         s, tdef = self.s, self.tdef
         for arch_key, net in self.archs.items():
             trainer = self.src_trainer[arch_key]
             for skey in dict.fromkeys(tdef.source_key(c) for c in s.columns):
-                d = sources.digest(repr(self.env), repr(trainer.config), "source", skey, tdef.source_class_name(skey),
-                                   s.n_src, f"K{s.n_sources}", f"rounds{s.source_rounds}", *_hp_text(tdef),
-                                   *([f"pick-{s.source_pick}"] if s.source_pick != "return" else []))
+                spec = (self.env, trainer.config, skey, tdef.source_class_name(skey), s.n_src, s.n_sources,
+                        s.source_rounds, tdef.hp, s.source_pick)
+                d, d1 = runkey.digest(runkey.source_key(*spec)), runkey_v1.source_digest(*spec)
                 like = trainer.network.init(jax.random.key(0), self.env.obs_size)
                 found = sources.load_sources(s.cache / "sources" / d, like)
+                if found is None:
+                    found = _migrate_sources(s.cache / "sources", d1, d, like, self.log)
                 if found is not None:
                     self.source_of[(arch_key, skey)] = found
                     for j, src in enumerate(found):
                         _log_source(self.log, skey, net, j, src.meta, cached=d)
                     continue
-                self.todo[(arch_key, skey)] = d
+                self.todo[(arch_key, skey)] = (d, d1)
         self.candidates = {k: [] for k in self.todo}
 
     def calibration(self) -> tuple[dict, list, Path]:
         """The cached thresholds, the calibration runs still to make, and the thresholds' cache file."""
+        import shutil
+
         import eieo_jax as ej
-        from experiments import sources
+        from experiments import runkey, runkey_v1, sources
         from experiments.runner import RunSpec
 
         s, tdef, env = self.s, self.tdef, self.env
-        thr_digest = sources.digest(repr(env), repr(self.cal_trainer.config), "thresholds", tdef.name, s.n_cal,
-                                    *_hp_text(tdef))
+        spec = (env, self.cal_trainer.config, tdef.name, s.n_cal, tdef.hp)
+        thr_digest = runkey.digest(runkey.threshold_key(*spec))
         thr_path = s.cache / "thresholds" / f"{thr_digest}.json"
+        old = s.cache / "thresholds" / f"{runkey_v1.threshold_digest(*spec)}.json"
+        if not thr_path.exists() and old.exists():  # the one-time migration from schema 1
+            shutil.copyfile(old, thr_path)
+            self.log(f"thresholds cache {old.name} (schema 1) copied to {thr_path.name}")
         calibrated = (sources.load_thresholds(thr_path) or {}) if s.calibrate else {}
         cal_specs = []
         if s.calibrate:
@@ -768,7 +774,7 @@ class _Phase1:
         s, tdef = self.s, self.tdef
         mlp_key = repr(ej.NetworkConfig())
         specs_of = {}
-        for (arch_key, skey), d in self.todo.items():
+        for (arch_key, skey), (d, _) in self.todo.items():
             net, trainer = self.archs[arch_key], self.src_trainer[arch_key]
             scratch = dataclasses.replace(ej.get_method("random"), network=net)
             for c in range(rnd * s.n_src, (rnd + 1) * s.n_src):
@@ -822,7 +828,7 @@ class _Phase1:
                 self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates pass on the {want} side, "
                          f"{s.n_sources} wanted: another round of {s.n_src}")
                 continue
-            d = self.todo.pop((arch_key, skey))
+            d, d1 = self.todo.pop((arch_key, skey))
             del self.candidates[(arch_key, skey)]
             try:
                 chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick, by=s.source_pick)
@@ -836,8 +842,8 @@ class _Phase1:
             found = []
             for j, c in enumerate(chosen):
                 meta = {"key": _tag(skey), "index": j, "seed": c["seed"], "best_return": c["best_return"],
-                        "check": c["check"], "class_ok": c["class_ok"], "digest": f"{d}/s{j}", "candidates": summary,
-                        "rounds": rnd + 1}
+                        "check": c["check"], "class_ok": c["class_ok"], "digest": f"{d}/s{j}",
+                        "digest_v1": f"{d1}/s{j}", "candidates": summary, "rounds": rnd + 1}
                 found.append(sources.Source(c["params"], meta))
                 _log_source(self.log, skey, self.archs[arch_key], j, meta)
             sources.save_sources(s.cache / "sources" / d, found)
@@ -870,6 +876,21 @@ class _Phase1:
         return threshold, tasks
 
 
+def _migrate_sources(root: Path, old: str, new: str, like, log) -> list | None:
+    """The sources cached under their schema-1 name ``old``, saved again under ``new`` (their digests renamed, the
+    old kept as ``digest_v1``); None when there are none."""
+    from experiments import sources
+
+    found = sources.load_sources(root / old, like)
+    if found is None:
+        return None
+    found = [sources.Source(src.params, {**src.meta, "digest": f"{new}/s{j}", "digest_v1": src.meta["digest"]})
+             for j, src in enumerate(found)]
+    sources.save_sources(root / new, found)
+    log(f"sources cache {old} (schema 1) copied to {new}")
+    return found
+
+
 def _log_source(log, skey, net, j: int, meta: dict, cached: str | None = None) -> None:
     """One line per source (and a warning line when its actions are pinned at a bound)."""
     from experiments import sources
@@ -890,6 +911,8 @@ class GridPlan:
     groups: dict
     auto_specs: list
     wanted: list
+    #: schema-1 run id -> run id, for the runs whose old name can be rebuilt (the one-time migration)
+    renames: dict = dataclasses.field(default_factory=dict)
 
 
 def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
@@ -925,7 +948,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
     """Every run of the grid columns × methods × seeds, grouped by compiled program."""
     import eieo_jax as ej
     from eieo_jax.curriculum import StageRule
-    from experiments import autobarrier, sources
+    from experiments import autobarrier, runkey, runkey_v1
     from experiments.runner import RunSpec
     from experiments.tabledef import schedule_kind
 
@@ -935,7 +958,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
     n_stages = max([p.rows for p in plans.values() if p.kind != "auto-barrier"] or [1])
     rule_name = "return" if s.return_only else "return+class"
     groups: dict[str, tuple] = {}
-    auto_specs, wanted = [], []
+    auto_specs, wanted, renames = [], [], {}
     for m in s.methods:
         method = ej.get_method(m)
         for col in s.columns:
@@ -958,16 +981,20 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
             trainer, specs = groups[gname]
             for seed in range(s.seeds):
                 src = srcs[seed % len(srcs)] if srcs else None  # seeds spread over the column's sources
-                setting = sources.digest(repr(cfg), repr(env), src.meta["digest"] if src else "-", stage_thr,
-                                         rule_name, plan, s.protocol, caps, rule_id_text(rule), *_hp_text(tdef))
-                rid = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}/{setting}"
+                spec = (env, cfg, src.meta["digest"] if src else None, stage_thr, rule_name, plan, s.protocol, caps,
+                        rule, tdef.hp)
+                head = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}"
+                rid = f"{head}/{runkey.digest(runkey.run_key(*spec))}"
+                if src is None or "digest_v1" in src.meta:  # the run's schema-1 name, for the one-time migration
+                    v1 = (src.meta["digest_v1"] if src else None,) + spec[3:]
+                    renames[f"{head}/{runkey_v1.run_setting(env, cfg, *v1)}"] = rid
                 wanted.append(rid)
                 key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
                 meta = {"table": tdef.name, **tdef.describe_column(col), "column": _tag(col), "method": m,
                         "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule_name,
                         "protocol": s.protocol, "stage_thresholds": stage_thr, "stage_caps": caps,
                         "count_thresholds": count_thr,
-                        "stage_rule": rule_fields_v1(rule), "source": src.meta["digest"] if src else None,
+                        "stage_rule": jax_tree_dict(rule), "source": src.meta["digest"] if src else None,
                         "source_index": src.meta.get("index", 0) if src else None,
                         "curriculum": dataclasses.asdict(plan) if plan else None}
                 if plan and plan.kind == "auto-barrier":
@@ -984,18 +1011,32 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                                   stage_budget=plan.stage_budget if plan else 0,
                                   max_stages=plan.rows if plan else None, rule=rule, base_hp=tdef.hp)
                 specs.append(RunSpec(rid, meta, key, run))
-    return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted)
+    return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted, renames=renames)
 
 
-def reuse_records(store, dirs: list, wanted: list, log) -> int:
+def migrate_store(store, renames: dict, log) -> int:
+    """The one-time migration of a result store from schema 1 (:mod:`experiments.runkey`): its records found under
+    their old run ids get their new ones (the store is rewritten once; the old id is kept as ``run_id_v1``)."""
+    from experiments.runkey import migrate_records
+
+    records, n = migrate_records(store.load(), renames)
+    if n:
+        store.rewrite(records)
+        log(f"{store.path}: {n} record(s) renamed from their schema-1 run ids")
+    return n
+
+
+def reuse_records(store, dirs: list, wanted: list, log, renames: dict | None = None) -> int:
     """Copy into ``store`` the records of ``dirs``' stores whose run ids this sweep wants and has not recorded
-    (a run id pins every input of the run, so the record is the one this sweep would compute)."""
+    (a run id pins every input of the run, so the record is the one this sweep would compute); a record under
+    its schema-1 id (``renames``) is copied under its new one."""
+    from experiments.runkey import migrate_records
     from experiments.store import ResultStore
 
     have, want = store.finished(), set(wanted)
     copied = []
     for d in dirs:
-        for r in ResultStore(d / "results.jsonl").load():
+        for r in migrate_records(ResultStore(d / "results.jsonl").load(), renames or {})[0]:
             if r["run_id"] in want and r["run_id"] not in have:
                 copied.append({**r, "reused_from": str(d)})
                 have.add(r["run_id"])
@@ -1012,36 +1053,6 @@ def jax_tree_dict(tree) -> dict:
 
 def jax_tree_text(tree) -> str:
     return json.dumps(jax_tree_dict(tree), sort_keys=True)
-
-
-#: StageRule fields added after records were made, with the value that behaves as before: left out of run ids
-#: at that value, so the earlier records (Tables 1 and 2, the regulariser table's Navigation 1 part) stay reusable
-RULE_FIELDS_SINCE = {"relax_left": False, "relax_streak": 0}
-
-
-def rule_fields_v1(rule) -> dict:
-    """The stage rule in the fields it had when run ids and records were first made: its three gates as the four
-    booleans they replaced (``stage_class``, ``relax_class``, ``watch_target``, ``relax_left``), the other fields
-    as they are, in the old order. Records and run ids keep this form, so the records of every earlier sweep stay
-    valid. (One case maps differently: a rule with the relaxed gate off and ``relax_left`` on behaved as with it
-    off; it now reads ``relax_left: false``.)"""
-    from eieo_jax.curriculum import PLATEAU_WATCHES, RELAX_GATES, STAGE_GATES
-
-    d = jax_tree_dict(rule)
-    relax = d.pop("relax_gate")
-    return {"plateau_window": d["plateau_window"], "plateau_delta": d["plateau_delta"],
-            "rollback_window": d["rollback_window"], "rollback_drop": d["rollback_drop"],
-            "from_best": d["from_best"], "stage_class": d["stage_gate"] == STAGE_GATES["left"],
-            "relax_class": relax != RELAX_GATES["none"],
-            "watch_target": d["plateau_watch"] == PLATEAU_WATCHES["stage+target"], "scale": d["scale"],
-            "relax_left": relax == RELAX_GATES["left"], "relax_streak": d["relax_streak"]}
-
-
-def rule_id_text(rule) -> str:
-    """The stage rule as it enters run ids: :func:`rule_fields_v1`, less the fields of :data:`RULE_FIELDS_SINCE`
-    at their old behaviour."""
-    d = rule_fields_v1(rule)
-    return json.dumps({k: v for k, v in d.items() if RULE_FIELDS_SINCE.get(k, object()) != v}, sort_keys=True)
 
 
 def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None:

@@ -74,22 +74,20 @@ def test_reuse_copies_only_wanted_unrecorded_runs(tmp_path):
     assert mine.load()[-1]["reused_from"] == str(tmp_path / "a") and logs
 
 
-def test_run_ids_keep_the_stage_rule_in_its_first_form():
-    """Run ids and records carry the stage rule as it first was (four booleans where the rule now has three named
-    gates; ``relax_left`` and ``relax_streak`` left out at their older behaviour), so every earlier record keeps
-    its id. The texts below are those the code made before the gates were renamed (fad2ef2)."""
+def test_schema_1_names_the_stage_rule_in_its_first_form():
+    """The one-time migration rebuilds schema-1 run ids, which carried the stage rule as it first was (four booleans
+    where the rule now has three named gates; ``relax_left`` and ``relax_streak`` left out at their older
+    behaviour). The texts below are those the code made before the gates were renamed (fad2ef2)."""
     from eieo_jax.curriculum import StageRule
+    from experiments import runkey_v1
 
-    assert sweep.rule_id_text(StageRule.online(scale=50.0)) == (
+    assert runkey_v1.rule_text(StageRule.online(scale=50.0)) == (
         '{"from_best": true, "plateau_delta": 0.009999999776482582, "plateau_window": 20, "relax_class": true, '
         '"rollback_drop": 0.25, "rollback_window": 0, "scale": 50.0, "stage_class": false, "watch_target": false}')
-    assert sweep.rule_id_text(StageRule.threshold_only(scale=3000.0, plateau_watch="stage+target")) == (
+    assert runkey_v1.rule_text(StageRule.threshold_only(scale=3000.0, plateau_watch="stage+target")) == (
         '{"from_best": false, "plateau_delta": 0.0, "plateau_window": 0, "relax_class": false, "rollback_drop": 0.0, '
         '"rollback_window": 0, "scale": 3000.0, "stage_class": true, "watch_target": true}')
-    assert sweep.rule_id_text(StageRule.reference(scale=60.0, relax_gate="left", relax_streak=3)) == (
+    assert runkey_v1.rule_text(StageRule.reference(scale=60.0, relax_gate="left", relax_streak=3)) == (
         '{"from_best": true, "plateau_delta": 0.0, "plateau_window": 0, "relax_class": true, "relax_left": true, '
         '"relax_streak": 3, "rollback_drop": 0.0, "rollback_window": 0, "scale": 60.0, "stage_class": false, '
         '"watch_target": false}')
-    assert list(sweep.rule_fields_v1(StageRule.online(scale=50.0, relax_gate="left"))) == [
-        "plateau_window", "plateau_delta", "rollback_window", "rollback_drop", "from_best", "stage_class",
-        "relax_class", "watch_target", "scale", "relax_left", "relax_streak"]
