@@ -9,7 +9,7 @@ changing barrier's cells on one by one from the source side (an LL source crossi
 and an LR target: its cells from left to right), so what the growing barrier pushes, it pushes toward the target.
 
 Beside it, in the same program and from the same sources, keys, stage rule and hyperparameters (those the sweep
-builds for ``ours-backward``, taken from ``experiments.sweep.plan_grid``): the backward width schedule on the
+builds for ``ours-backward``, taken from ``experiments.pipeline.plan_grid``): the backward width schedule on the
 same cell-split env. Prints successes and steps per pair and writes JSON next to this file. Sources come from the
 sweep's cache (trained there when missing, as the sweep trains them).
 """
@@ -61,7 +61,7 @@ def main(argv=None) -> None:
     import eieo_jax as ej
     import envs
     from eieo_jax import curriculum
-    from experiments import sweep
+    from experiments import pipeline, sweep
     from experiments.runner import Group, RunSpec, run_group
 
     t0 = time.perf_counter()
@@ -69,9 +69,9 @@ def main(argv=None) -> None:
                              "--seeds", str(a.seeds),
                              "--methods", "ours-backward", "--cache-dir", a.cache_dir, "--out", "/tmp/side-probe"])
     tdef = sweep.table_def("nav2")
-    s = sweep.resolve(args, tdef)
-    prep = sweep.prepare(s, tdef, log=lambda m: print(m, flush=True), crash=None)
-    grid = sweep.plan_grid(s, tdef, prep)
+    s = pipeline.resolve(args, tdef)
+    prep = pipeline.prepare(s, tdef, log=lambda m: print(m, flush=True), crash=None)
+    grid = pipeline.plan_grid(s, tdef, prep)
     (_, (base_trainer, base_specs)), = grid.groups.items()
     env = envs.Navigation2(cells_per_barrier=a.cells)
     trainer = ej.make_train(env, base_trainer.config)
@@ -83,7 +83,7 @@ def main(argv=None) -> None:
         masks = side_masks(col[0], col[1], a.cells)
         side_thr = [thr[0]] + [thr[-1]] * len(masks)
         schedules = {
-            "backward": sweep._curriculum(tdef.plan(col, "backward", s.budget), target, thr).with_caps(caps),
+            "backward": pipeline._curriculum(tdef.plan(col, "backward", s.budget), target, thr).with_caps(caps),
             "side": curriculum.barrier_set(target, masks, side_thr).with_caps([caps[0]] * (len(masks) + 1)),
         }
         for name, cur in schedules.items():

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from experiments import sweep
+from experiments import pipeline, sweep
 from experiments.store import Locked, OutLock, ResultStore
 
 
@@ -59,7 +59,7 @@ def test_a_second_sweep_on_the_same_out_is_refused_with_the_holders_pid(tmp_path
 
 def test_duplicate_methods_run_once():
     args = sweep.parse_args(["nav1", "--methods", "random", "random", "finetune"])
-    assert sweep.resolve(args, sweep.table_def("nav1")).methods == ["random", "finetune"]
+    assert pipeline.resolve(args, sweep.table_def("nav1")).methods == ["random", "finetune"]
 
 
 BAD_INPUTS = [(["nav1", *extra], message) for extra, message in [
@@ -112,8 +112,8 @@ def test_a_results_file_that_cannot_be_appended_to_is_refused_before_any_trainin
 
 
 def test_unappendable_names_the_reason(tmp_path):
-    assert sweep._unappendable(tmp_path / "results.jsonl") == ""
-    assert "cannot append to" in sweep._unappendable(tmp_path / "no-such-dir" / "results.jsonl")
+    assert pipeline._unappendable(tmp_path / "results.jsonl") == ""
+    assert "cannot append to" in pipeline._unappendable(tmp_path / "no-such-dir" / "results.jsonl")
 
 
 def test_distributed_auto_outside_a_cluster_is_refused(capsys, monkeypatch, tmp_path):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from envs.core import LEFT, RIGHT
-from experiments import regularisers, sweep, table3
+from experiments import pipeline, regularisers, sweep, table3
 from experiments.table3 import TABLE
 from experiments.tabledef import TaskKey
 
@@ -28,11 +28,11 @@ def test_the_curricula_relax_then_grow_the_obstacle_with_the_walls_on():
     relaxed = TABLE.task_of(env, TaskKey("relaxed", "R"))
     assert not np.any(relaxed.barrier_mask)  # no obstacle and no walls (the reference's HomotopyLunarLanderR)
     size_plan = TABLE.plan(("L", "R"), "paper", TABLE.budget)
-    cur = sweep._curriculum(size_plan, target, [250.0] * size_plan.rows)
+    cur = pipeline._curriculum(size_plan, target, [250.0] * size_plan.rows)
     np.testing.assert_allclose(cur.stages.barrier_scale[1:], table3.SIZES)
     assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
     reward_plan = TABLE.plan(("R", "L"), "reward", TABLE.budget)
-    cur = sweep._curriculum(reward_plan, TABLE.target_task(env, ("R", "L")), [250.0] * reward_plan.rows)
+    cur = pipeline._curriculum(reward_plan, TABLE.target_task(env, ("R", "L")), [250.0] * reward_plan.rows)
     np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table3.REWARD_WEIGHTS)
     np.testing.assert_allclose(cur.stages.barrier_scale, 1.0)
     with pytest.raises(ValueError, match="no 'forward' schedule"):
@@ -40,10 +40,10 @@ def test_the_curricula_relax_then_grow_the_obstacle_with_the_walls_on():
 
 
 def test_settings_follow_the_reference_learner():
-    s = sweep.resolve(sweep.parse_args(["lunar"]), TABLE)
+    s = pipeline.resolve(sweep.parse_args(["lunar"]), TABLE)
     assert (s.seeds, s.budget, s.src_budget) == (10, 300_000, 300_000)
     assert TABLE.ppo_options == {"eval_episodes": 2, "eval_every": 20}
-    quick = sweep.resolve(sweep.parse_args(["lunar", "--quick"]), TABLE)
+    quick = pipeline.resolve(sweep.parse_args(["lunar", "--quick"]), TABLE)
     assert quick.budget >= 128 * 20  # at least one evaluation period
 
 
@@ -69,7 +69,7 @@ def test_reuse_copies_only_wanted_unrecorded_runs(tmp_path):
     mine = ResultStore(tmp_path / "b" / "results.jsonl")
     mine.append([{"run_id": "y", "v": 20}])
     logs = []
-    n = sweep.reuse_records(mine, [tmp_path / "a"], ["x", "y"], logs.append)
+    n = pipeline.reuse_records(mine, [tmp_path / "a"], ["x", "y"], logs.append)
     assert n == 1 and {r["run_id"]: r["v"] for r in mine.load()} == {"y": 20, "x": 1}
     assert mine.load()[-1]["reused_from"] == str(tmp_path / "a") and logs
 
