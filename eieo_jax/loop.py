@@ -178,8 +178,8 @@ class CurriculumTrainer:
     anything that keeps the :class:`Learner` contract), whose attributes (``config``, ``env``, ``network``,
     ``evaluate``, the policies …) it forwards.
 
-    ``train(key, run)`` runs the whole budget as ``init`` then ``updates(…, n_updates)``: the host-chunked path
-    of the sweep's runner (``init`` and ``updates`` in chunks, for progress reporting) is the same code.
+    ``train(key, run)`` runs the whole budget; ``init`` and ``updates`` split it into chunks (the sweep's runner,
+    for progress reporting) without changing the result. All three are steps of :meth:`_step`.
     """
 
     ppo: Learner
@@ -191,6 +191,34 @@ class CurriculumTrainer:
 
     def init(self, key: jax.Array, run: Run) -> tuple[TrainState, UpdateRecord]:
         """Initial state and the record of the evaluation before any training (``steps = 0``)."""
+        (state, _, _), record = self._step(run, self._fresh(key, run), train=False)
+        return state, record
+
+    def updates(self, state: TrainState, run: Run, n: int) -> tuple[TrainState, UpdateRecord]:
+        """``n`` (static, a multiple of ``eval_every``) PPO updates; one record per evaluation, ``[n // E]``."""
+        e = self.ppo.config.eval_every
+        if n % e:
+            raise ValueError(f"updates: n = {n} is not a multiple of eval_every = {e}")
+        return jax.lax.scan(lambda s, _: self.period(s, run), state, None, length=n // e)
+
+    def period(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
+        """``eval_every`` training updates on the current stage, then one evaluation and the stage rule."""
+        (state, _, _), record = self._step(run, (state, None, None), train=True)
+        return state, record
+
+    def train(self, key: jax.Array, run: Run) -> TrainOutput:
+        """The whole budget, history ``[n_evals + 1]``: the same steps as ``init`` then ``updates(…, n_updates)``
+        (:meth:`_step`), as one scan whose first step skips its training by a ``cond`` on the scan index (the same
+        for every run, so under ``vmap`` it stays a branch): the program holds one copy of the evaluation and the
+        stage rule, not two (half the episode code to compile)."""
+        state, eval_key, terms = self._fresh(key, run)
+        carry = (state, eval_key, batched_like(terms, key))
+        (state, _, _), history = jax.lax.scan(lambda c, i: self._step(run, c, train=i > 0), carry,
+                                              jnp.arange(self.ppo.config.n_evals + 1))
+        return TrainOutput(history=history, final=state)
+
+    def _fresh(self, key: jax.Array, run: Run) -> tuple[TrainState, jax.Array, losses.LossTerms]:
+        """The state before any training, the key of the first evaluation, and its (zero) loss terms."""
         key, env_key, eval_key = jax.random.split(key, 3)
         k = self.ppo.config.n_stages
         state = TrainState(
@@ -208,27 +236,25 @@ class CurriculumTrainer:
             inserted=jnp.zeros((), jnp.int32),
             rollbacks=jnp.zeros((), jnp.int32),
         )
-        return self._evaluate_and_advance(batched_like(state, key), run, eval_key, no_losses(), may_advance=False)
+        return batched_like(state, key), eval_key, no_losses()
 
-    def updates(self, state: TrainState, run: Run, n: int) -> tuple[TrainState, UpdateRecord]:
-        """``n`` (static, a multiple of ``eval_every``) PPO updates; one record per evaluation, ``[n // E]``."""
-        e = self.ppo.config.eval_every
-        if n % e:
-            raise ValueError(f"updates: n = {n} is not a multiple of eval_every = {e}")
-        return jax.lax.scan(lambda s, _: self.period(s, run), state, None, length=n // e)
+    def _step(self, run: Run, carry, train) -> tuple[tuple, UpdateRecord]:
+        """One step of the loop: ``eval_every`` PPO updates on the current stage, then an evaluation and the stage
+        rule. ``carry``: (state, the key of the evaluation, its loss terms), the last two read only where nothing
+        is trained. ``train``: a Python bool (static: ``init`` trains nothing, ``period`` always trains) or a traced
+        flag (``train``'s scan: a ``cond``)."""
+        state, eval_key, terms = carry
 
-    def period(self, state: TrainState, run: Run) -> tuple[TrainState, UpdateRecord]:
-        """``eval_every`` training updates on the current stage, then one evaluation and the stage rule."""
-        learner, eval_key, terms = self.ppo.train_period(state.learner, state.curriculum.row(state.stage), run.hp,
-                                                         run.anchor_params)
-        return self._evaluate_and_advance(state.replace(learner=learner), run, eval_key, terms, may_advance=True)
+        def trained(_):
+            return self.ppo.train_period(state.learner, state.curriculum.row(state.stage), run.hp, run.anchor_params)
 
-    def train(self, key: jax.Array, run: Run) -> TrainOutput:
-        """The whole budget: ``init`` then ``updates(…, n_updates)``; history ``[n_evals + 1]``."""
-        state, first = self.init(key, run)
-        state, rest = self.updates(state, run, self.ppo.config.n_updates)
-        history = jax.tree.map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), first, rest)
-        return TrainOutput(history=history, final=state)
+        if train is True or train is False:  # static
+            learner, eval_key, terms = trained(None) if train else (state.learner, eval_key, terms)
+        else:
+            learner, eval_key, terms = jax.lax.cond(train, trained, lambda _: (state.learner, eval_key, terms), None)
+        state, record = self._evaluate_and_advance(state.replace(learner=learner), run, eval_key, terms,
+                                                   may_advance=train)
+        return (state, eval_key, terms), record
 
     # -- one evaluation --
     def _evaluate_and_advance(self, state: TrainState, run: Run, key, terms, may_advance: bool):
