@@ -421,14 +421,12 @@ def test_every_box_policy_trains_and_keeps_env_actions_in_the_box(policy):
     assert bool(sat.pinned[0, 0])  # every policy reports a head this far out as pinned
 
 
-def test_init_std_reference_starts_at_one_env_unit_and_keeps_default_ids():
+def test_init_std_reference_starts_at_one_env_unit():
     key = jax.random.key(0)
     log_std = lambda **kw: float(ej.make_train(ENV, ej.PPOConfig(**kw)).network.init(key, 7)["log_std"][0])  # noqa: E731
     assert log_std(policy="capg") == 0.0  # half the steering box of ±0.04
     assert log_std(policy="capg", init_std="reference") == pytest.approx(math.log(1 / 0.04), rel=1e-6)
     assert log_std(policy="gaussian", init_std="reference") == 0.0  # the reference's own σ = 1
-    assert "init_std" not in repr(ej.PPOConfig())  # run ids of the default are those of before the option
-    assert "init_std='reference'" in repr(ej.PPOConfig(init_std="reference"))
     with pytest.raises(ValueError, match="init_std must be"):
         ej.PPOConfig(init_std="wide")
 
@@ -471,7 +469,6 @@ def test_lr_decay_and_reward_normalisation_train_and_keep_default_ids():
         grads, trainer.optimizer(run.hp).init(run.init_params), run.init_params)[0]
     np.testing.assert_allclose(step(0.5)["pi_head"]["bias"], 0.5 * step(0.0)["pi_head"]["bias"], rtol=1e-6)
     for name in ("lr_decay", "normalize_reward"):
-        assert name not in repr(ej.PPOConfig()) and f"{name}=True" in repr(ej.PPOConfig(**{name: True}))
         with pytest.raises(ValueError, match=name):
             ej.PPOConfig(**{name: 1})
 
@@ -485,4 +482,3 @@ def test_stochastic_evaluation_samples_the_policy_inside_the_box():
     assert len(np.unique(acts)) > 1 and np.all(np.abs(acts) <= ENV.action_high + 1e-7)
     mode = ej.make_train(ENV, ej.PPOConfig()).evaluation_policy(params)
     assert len({float(mode(obs, jax.random.key(k))[0]) for k in range(4)}) == 1  # the default: the mode
-    assert "eval_stochastic=True" in repr(trainer.config) and "eval_stochastic" not in repr(ej.PPOConfig())

@@ -159,7 +159,7 @@ def test_time_obs_appends_the_elapsed_fraction_and_changes_nothing_else():
         np.testing.assert_array_equal(st.obs[:16], sp.obs)
         assert float(st.reward) == float(sp.reward) and bool(st.truncated) == bool(sp.truncated)
     assert bool(st.truncated)  # the limit: the last observation reads 1
-    assert repr(plain) == "FetchReach(max_steps=12, wall_blocks=True, ik_iters=2)"  # old run ids unchanged
-    assert "time_obs=True" in repr(timed)
+    assert "time_obs=False" in repr(plain) and "time_obs=True" in repr(timed)  # static options: in its identity
+    assert plain != timed
     with pytest.raises(ValueError, match="time_obs"):
         envs.make("fetch", time_obs="yes")

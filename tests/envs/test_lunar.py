@@ -160,13 +160,13 @@ def test_step_metrics_class_matches_the_oracle_on_a_rollout():
 
 
 def test_solver_options_reach_the_model_and_name_the_env():
-    """The default solver (2 / 4, eulerdamp off) names itself; the old default (4 / 8, eulerdamp on) keeps the name
-    its records and caches were made under; set options reach MuJoCo's model."""
+    """The solver options are part of the env's identity (its repr names every static option); set options reach
+    MuJoCo's model. (The schema-1 name that left the old default out: ``experiments.runkey_v1``.)"""
     import mujoco
 
     assert repr(ENV) == "LunarLander(max_steps=1000, legs='spring', iterations=2, ls_iterations=4, eulerdamp=False)"
     old = LunarLander(iterations=4, ls_iterations=8, eulerdamp=True)
-    assert repr(old) == "LunarLander(max_steps=1000, legs='spring')"
+    assert repr(old) == "LunarLander(max_steps=1000, legs='spring', iterations=4, ls_iterations=8, eulerdamp=True)"
     assert old != ENV and hash(old) != hash(ENV)
     damp = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
     assert (old.mj_model.opt.iterations, old.mj_model.opt.ls_iterations) == (4, 8)
