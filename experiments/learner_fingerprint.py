@@ -29,6 +29,30 @@ FINAL_FIELDS = ("params", "failed", "steps", "best_params", "best_return", "solv
 ENV_NAMES = ("nav1", "nav2", "fetch")
 
 
+def _tasks(envs, cur) -> dict:
+    """Per env name, a builder of ``(env, target task, barrier table, reward table, target class, source class)``."""
+
+    def nav1():
+        env = envs.Navigation1()
+        target = env.make_params(barrier_size=7.0, homotopy="left")
+        return (env, target, cur.barrier_scale(target, [4.0, 7.0], [math.inf, -math.inf, math.inf]),
+                cur.reward_weight(target, [0.5, 1.0], [math.inf, math.inf, math.inf]), envs.LEFT, envs.RIGHT)
+
+    def nav2():
+        env = envs.Navigation2()
+        target = env.make_params()
+        return (env, target, cur.barrier_widths(target, [(4.5, 4.5), (9.0, 9.0)], [math.inf, -math.inf, math.inf]),
+                cur.reward_weight(target, [0.5, 1.0], [math.inf, math.inf, math.inf]), None, None)
+
+    def fetch():
+        env = envs.make("fetch")
+        target = env.default_params()
+        table = cur.reward_weight(target, [0.5, 1.0], [math.inf, -math.inf, math.inf])
+        return env, target, table, table, None, None
+
+    return {"nav1": nav1, "nav2": nav2, "fetch": fetch}
+
+
 def _rules():
     """The stage rules of the batch, by name (each a :class:`~eieo_jax.curriculum.StageRule`)."""
     from eieo_jax.curriculum import StageRule
@@ -53,25 +77,9 @@ def _batch(name: str):
     import envs
     from eieo_jax import curriculum as cur
 
-    if name == "nav1":
-        env = envs.Navigation1()
-        target = env.make_params(barrier_size=7.0, homotopy="left")
-        table = cur.barrier_scale(target, [4.0, 7.0], [math.inf, -math.inf, math.inf])
-        reward = cur.reward_weight(target, [0.5, 1.0], [math.inf, math.inf, math.inf])
-        tgt_code, src_code = envs.LEFT, envs.RIGHT
-    elif name == "nav2":
-        env = envs.Navigation2()
-        target = env.make_params()
-        table = cur.barrier_widths(target, [(4.5, 4.5), (9.0, 9.0)], [math.inf, -math.inf, math.inf])
-        reward = cur.reward_weight(target, [0.5, 1.0], [math.inf, math.inf, math.inf])
-        tgt_code, src_code = None, None
-    elif name == "fetch":
-        env = envs.make("fetch")
-        target = env.default_params()
-        table = reward = cur.reward_weight(target, [0.5, 1.0], [math.inf, -math.inf, math.inf])
-        tgt_code, src_code = None, None
-    else:
+    if name not in ENV_NAMES:
         raise ValueError(f"unknown env {name!r}; choose from {ENV_NAMES}")
+    env, target, table, reward, tgt_code, src_code = _tasks(envs, cur)[name]()
     # stages that end at once by threshold: the class-gated rule's first, and the refinement's relaxed stage
     early = table.replace(thresholds=table.thresholds.at[:2].set(-jnp.inf))
     early_reward = reward.replace(thresholds=reward.thresholds.at[0].set(-jnp.inf))

@@ -16,7 +16,8 @@ from pathlib import Path
 
 METHODS = ("ours", "pnn", "l2sp", "bss", "finetune", "random", "deeper", "dropout", "entropy")
 SEEDS = 5
-PARTS = (("lunar", ["--pairs", "L-R", "R-L"]), ("nav1", ["--sizes", "7"]))
+#: (table, its columns, whether a finished table's identical runs are reused: --reuse-lunar)
+PARTS = (("lunar", ["--pairs", "L-R", "R-L"], True), ("nav1", ["--sizes", "7"], False))
 
 
 def parse_args(argv):
@@ -26,7 +27,7 @@ def parse_args(argv):
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
     ap.add_argument("--out", default="results/regularisers")
     ap.add_argument("--quick", action="store_true", help="tiny budgets for smoke tests (not a result)")
-    ap.add_argument("--parts", nargs="+", choices=[p for p, _ in PARTS], default=[p for p, _ in PARTS])
+    ap.add_argument("--parts", nargs="+", choices=[p for p, *_ in PARTS], default=[p for p, *_ in PARTS])
     ap.add_argument("--max-batch", type=int, default=None)
     ap.add_argument("--reuse-lunar", default="results/lunar",
                     help="a Table 3 result directory whose identical runs (seeds < --seeds) are reused")
@@ -42,13 +43,13 @@ def main(argv, run_part) -> dict:
     args, rest = parse_args(argv)
     out = Path(args.out)
     summaries = {}
-    for table, cols in PARTS:
+    for table, cols, reuses in PARTS:
         if table not in args.parts:
             continue
         part = [table, *cols, "--methods", *args.methods, "--seeds", str(args.seeds), "--out", str(out / table),
                 *(["--quick"] if args.quick else []),
                 *(["--max-batch", str(args.max_batch)] if args.max_batch else []),
-                *(["--reuse", args.reuse_lunar] if table == "lunar" and args.reuse_lunar else []), *rest]
+                *(["--reuse", args.reuse_lunar] if reuses and args.reuse_lunar else []), *rest]
         summaries[table] = run_part(part)
     md = merged_markdown(summaries, args.methods)
     out.mkdir(parents=True, exist_ok=True)
