@@ -455,7 +455,7 @@ def test_reward_normaliser_is_vecnormalize_step_by_step():
     assert float(norm.stats["count"]) == pytest.approx(count)
 
 
-def test_lr_decay_and_reward_normalisation_train_and_keep_default_ids():
+def test_lr_decay_and_reward_normalisation_train():
     cfg = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=64, with_bss=False, lr_decay=True,
                        normalize_reward=True)
     trainer = ej.make_train(ENV, cfg)
