@@ -122,7 +122,7 @@ def nav2_trajectories(records: list[dict], columns: list, path: Path, methods: l
     """Navigation 2: first panel, the four source classes (each class's source policy as the ``initial``
     trajectory of a run transferring from it); then one panel per pair with the source, relaxed and final
     trajectories of the first Ours variant present (first seed), other seeds' finals thin."""
-    from experiments.tables import is_ours
+    from experiments.tables import is_ours, starts_from_source
 
     ours = [m for m in methods if is_ours(m)]
     fig, axes = plt.subplots(1, len(columns) + 1, figsize=(2.4 * (len(columns) + 1), 4.2), squeeze=False)
@@ -144,7 +144,7 @@ def nav2_trajectories(records: list[dict], columns: list, path: Path, methods: l
     for cls, color in colors.items():
         # the source is the initial policy of methods that start from it unchanged (not Random, not PNN's new heads)
         rec = next((r for r in records if r.get("source_class") == cls and "trajectories" in r
-                    and (r["method"] in ("finetune", "l2sp", "bss") or is_ours(r["method"]))), None)
+                    and starts_from_source(r["method"])), None)
         if rec is not None:
             xy = np.asarray(rec["trajectories"]["initial"])
             if xy.size:

@@ -113,7 +113,19 @@ def significance(cells: Mapping[str, Cell], ours: str = "ours") -> str:
 
 
 def is_ours(method: str) -> bool:
-    return method == "ours" or method.startswith("ours-")
+    """A curriculum method (Ours and its variants), by the method registry (``Method.curriculum``)."""
+    from eieo_jax.methods import METHODS
+
+    return method in METHODS and METHODS[method].curriculum
+
+
+def starts_from_source(method: str) -> bool:
+    """A method whose initial policy is the source unchanged (not Random, not PNN's fresh column, not a reset
+    head): its first evaluation is the source's."""
+    from eieo_jax.methods import METHODS
+
+    m = METHODS.get(method)
+    return bool(m and m.from_source and not m.reset_head and m.network.kind == "mlp")
 
 
 def build(records: list[dict], methods: list[str], columns: list, column_of, threshold_of) -> dict:
