@@ -22,3 +22,17 @@ def test_the_index_shows_every_cell_and_sanity_verdict(tmp_path):
     assert "| ours | > 1 (0/2) |" in text and "| random | – |" in text  # a missing cell is a dash
     assert "zero -3.90 (fails)" in text and "uniform 11.00 (PASSES)" in text
     assert "*Stale (labelled today)*" in text
+
+
+def test_the_benchmark_page_is_current_and_shows_each_file(tmp_path, monkeypatch):
+    from experiments.results import bench_index
+
+    assert bench_index.main(["--check"]) == 0, "run python -m experiments.results.bench_index"
+    (tmp_path / "bench_x_abc1234.json").write_text(json.dumps(
+        {"benchmark": "ppo", "argv": {"runs": [8], "out": "x.json"}, "table": "| a |\n|---|\n| 1 |",
+         "machine": {"backend": "cpu", "devices": ["d0", "d1"], "cpu_count": 2, "jax": "0.9.2"}}))
+    monkeypatch.setattr(bench_index, "BENCH", tmp_path)
+    page = bench_index.render("# Benchmarks\n\nprose\n")
+    assert page.startswith("# Benchmarks\n\nprose\n") and "#### bench_x_abc1234.json" in page
+    assert "commit abc1234" in page and "`runs=[8]`" in page and "out=" not in page and "| 1 |" in page
+    assert bench_index.render(page) == page  # the section is replaced, not appended again
