@@ -41,6 +41,8 @@ TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Le
                           "directions) and Navigation 1 size 7"}
 CURRICULA = ("auto-reward", "auto-barrier")
 PROTOCOLS = ("online", "threshold", "reference")
+#: composite tables: name -> the module whose ``main(argv, run_part)`` runs its parts' sweeps and merges them
+COMPOSITES = {"regularisers": "experiments.regularisers"}
 DEFAULT_ARGS = ["nav1", "--sizes", "1", "7", "--seeds", "3", "--out", "results/default"]
 
 
@@ -71,8 +73,8 @@ def _check_table_args(ap, args) -> None:
     unknown = sorted(set(args.methods or []) - set(METHODS))
     if unknown:
         ap.error(f"unknown method(s) {unknown}; known: {sorted(METHODS)}")
-    if args.table == "regularisers":
-        ap.error("regularisers is a composite table: give its name first (python -m experiments.sweep regularisers "
+    if args.table in COMPOSITES:
+        ap.error(f"{args.table} is a composite table: give its name first (python -m experiments.sweep {args.table} "
                  "[options])")
     tdef = table_def(args.table)
     tdef.hp = {**type(tdef).hp, **(type(tdef).online_hp if args.protocol != "reference" else {}),
@@ -300,8 +302,8 @@ def _unwritable(path: Path) -> str | None:
 def table_def(name: str):
     from experiments import table1, table2, table3, table4, table5, table5_feeding
 
-    if name == "regularisers":
-        raise ValueError("regularisers is a composite of the lunar and nav1 tables (experiments.regularisers)")
+    if name in COMPOSITES:
+        raise ValueError(f"{name} is a composite of other tables ({COMPOSITES[name]})")
     return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE, "fetch": table4.TABLE,
             "ant": table5.TABLE, "feeding": table5_feeding.TABLE}[name]
 
@@ -318,10 +320,10 @@ def _columns(tdef, given) -> list:
 def main(argv=None) -> dict:
     from_command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv) or DEFAULT_ARGS
-    if argv[0] == "regularisers":  # a composite table: sweeps of two tables (run by this function), merged
-        from experiments import regularisers
+    if argv[0] in COMPOSITES:  # sweeps of other tables (each run by this function), merged
+        import importlib
 
-        return regularisers.main(argv[1:], run_part=main)
+        return importlib.import_module(COMPOSITES[argv[0]]).main(argv[1:], run_part=main)
     args = parse_args(argv)
     use_host_devices(args.devices)
     from experiments.hostdevices import init_distributed
