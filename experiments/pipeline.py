@@ -553,20 +553,20 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
             trainer, specs = groups[gname]
             for seed in range(s.seeds):
                 src = srcs[seed % len(srcs)] if srcs else None  # seeds spread over the column's sources
-                spec = (env, cfg, src.meta["digest"] if src else None, stage_thr, rule_name, plan, s.protocol, caps,
-                        rule, tdef.hp)
+                run_spec = (stage_thr, rule_name, plan, s.protocol, caps, rule, tdef.hp)
                 head = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}"
-                rid = f"{head}/{runkey.digest(runkey.run_key(*spec))}"
+                source = src.meta["digest"] if src else None
+                rid = f"{head}/{runkey.digest(runkey.run_key(env, cfg, source, *run_spec))}"
                 if src is None or "digest_v1" in src.meta:  # the run's schema-1 name, for the one-time migration
-                    v1 = (src.meta["digest_v1"] if src else None,) + spec[3:]
-                    renames[f"{head}/{runkey_v1.run_setting(env, cfg, *v1)}"] = rid
+                    v1 = runkey_v1.run_setting(env, cfg, src.meta["digest_v1"] if src else None, *run_spec)
+                    renames[f"{head}/{v1}"] = rid
                 wanted.append(rid)
                 key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
                 meta = {"table": tdef.name, **tdef.describe_column(col), "column": _tag(col), "method": m,
                         "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule_name,
                         "protocol": s.protocol, "stage_thresholds": stage_thr, "stage_caps": caps,
                         "count_thresholds": count_thr,
-                        "stage_rule": jax_tree_dict(rule), "source": src.meta["digest"] if src else None,
+                        "stage_rule": runkey.canonical(rule), "source": src.meta["digest"] if src else None,
                         "source_index": src.meta.get("index", 0) if src else None,
                         "curriculum": dataclasses.asdict(plan) if plan else None}
                 if plan and plan.kind == "auto-barrier":
@@ -613,15 +613,6 @@ def reuse_records(store, dirs: list, wanted: list, log, renames: dict | None = N
         store.append(copied)
         log(f"reused {len(copied)} finished run(s) from {[str(d) for d in dirs]}")
     return len(copied)
-
-
-def jax_tree_dict(tree) -> dict:
-    """A flax struct of scalars as a JSON-able dict (for records and digests)."""
-    return {f.name: getattr(tree, f.name).item() for f in dataclasses.fields(tree)}
-
-
-def jax_tree_text(tree) -> str:
-    return json.dumps(jax_tree_dict(tree), sort_keys=True)
 
 
 def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None:

@@ -50,8 +50,9 @@ def hp_text(hp: dict) -> list:
 def rule_fields(rule) -> dict:
     """The stage rule in its first form: the three gates as the four booleans they replaced, in the old order."""
     from eieo_jax.curriculum import PLATEAU_WATCHES, RELAX_GATES, STAGE_GATES
+    from experiments.runkey import canonical
 
-    d = {f.name: getattr(rule, f.name).item() for f in dataclasses.fields(rule)}
+    d = canonical(rule)
     relax = d["relax_gate"]
     return {"plateau_window": d["plateau_window"], "plateau_delta": d["plateau_delta"],
             "rollback_window": d["rollback_window"], "rollback_drop": d["rollback_drop"],

@@ -7,6 +7,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from flax import struct
 
@@ -38,7 +39,7 @@ class CountingLearner:
     config: ej.PPOConfig
 
     def optimizer(self, hp):
-        return type("Opt", (), {"init": staticmethod(lambda params: jnp.zeros((), jnp.int32))})
+        return optax.GradientTransformation(lambda params: jnp.zeros((), jnp.int32), None)
 
     def reset_envs(self, key, task):
         return task.rate
