@@ -32,26 +32,26 @@ test-slow: $(STAMP)
 
 ## benchmarks (print a table, write JSON under bench_results/)
 bench: $(STAMP)
-	$(PY) -m experiments.bench_env
-	$(PY) -m experiments.bench_ppo
-	$(PY) -m experiments.bench_env --env lunar
-	$(PY) -m experiments.bench_ppo --env lunar --runs 64 --steps 25600
+	$(PY) -m experiments.bench.env
+	$(PY) -m experiments.bench.ppo
+	$(PY) -m experiments.bench.env --env lunar
+	$(PY) -m experiments.bench.ppo --env lunar --runs 64 --steps 25600
 
 ## each physics table's own PPO program beside its env alone: throughput, compile, and the profile of one update
 ## (rollout / optimisation / evaluation / the rest); JSON under bench_results/
 bench-physics: $(STAMP)
-	$(PY) -m experiments.bench_ppo --env lunar --runs 64 --steps 25600 --profile --profile-runs 64
-	$(PY) -m experiments.bench_ppo --env fetch --runs 8 --steps 32768 --profile --profile-runs 8
-	$(PY) -m experiments.bench_ppo --env feeding --runs 4 --steps 64000 --profile --profile-runs 4
-	$(PY) -m experiments.bench_ppo --env ant --runs 4 --steps 40960 --profile --profile-runs 4
-	$(PY) -m experiments.bench_env --env lunar --envs 64 256 --steps 1000
-	$(PY) -m experiments.bench_env --env fetch --envs 128 256 --steps 200
-	$(PY) -m experiments.bench_env --env feeding --envs 32 256 --steps 200
-	$(PY) -m experiments.bench_env --env ant --envs 128 256 --steps 200
+	$(PY) -m experiments.bench.ppo --env lunar --runs 64 --steps 25600 --profile --profile-runs 64
+	$(PY) -m experiments.bench.ppo --env fetch --runs 8 --steps 32768 --profile --profile-runs 8
+	$(PY) -m experiments.bench.ppo --env feeding --runs 4 --steps 64000 --profile --profile-runs 4
+	$(PY) -m experiments.bench.ppo --env ant --runs 4 --steps 40960 --profile --profile-runs 4
+	$(PY) -m experiments.bench.env --env lunar --envs 64 256 --steps 1000
+	$(PY) -m experiments.bench.env --env fetch --envs 128 256 --steps 200
+	$(PY) -m experiments.bench.env --env feeding --envs 32 256 --steps 200
+	$(PY) -m experiments.bench.env --env ant --envs 128 256 --steps 200
 
 ## on a lent accelerator: MJX env and PPO throughput, projected table times (prints a table, writes JSON)
 gpu-check: $(STAMP)
-	$(PY) -m experiments.gpu_check
+	$(PY) -m experiments.bench.gpu_check
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -18,7 +18,7 @@ numbers where they matter:
 * **Engines**: gym's impulses (main 13, side 0.6, dispersion noise uniform ±1/30, the same application points),
   applied as forces and torques on the hull's centre of mass over the env step (``xfrc_applied``), so the
   impulse per step is gym's. 50 Hz: 2 Euler substeps of 0.01 s; Newton solver iterations / line-search steps
-  2 / 4 with MuJoCo's implicit joint damping (``eulerdamp``) off: ``experiments.bench_lander_solver`` measured it
+  2 / 4 with MuJoCo's implicit joint damping (``eulerdamp``) off: ``experiments.bench.lander_solver`` measured it
   1.55× faster than 4 / 8 with ``eulerdamp`` on (the setting every record before the switch was made with, still
   available as ``iterations=4, ls_iterations=8, eulerdamp=True``) with the same pilot landings at rest and
   free-fall crashes; 1 / 4 breaks the spring legs (no landing comes to rest).

@@ -3,7 +3,7 @@
 Tables: ``nav1`` (Table 1: Navigation 1, barrier sizes 1/3/5/7, Right → Left) and ``nav2`` (Table 2 and its
 appendix: Navigation 2, the twelve ordered class pairs; ``--pairs LL-LR LL-RL LL-RR`` is Table 2 itself).
 
-This module is the command line (parsed and checked before JAX starts); :mod:`experiments.pipeline` runs it.
+This module is the command line (parsed and checked before JAX starts); :mod:`experiments.pipeline.execute` runs it.
 
 Pipeline (DESIGN §5): (1) source policies per source task (PPO from scratch on the source class, best
 checkpoint, verified by the homotopy oracle, cached with orbax) and success thresholds (Table 1: the paper's
@@ -15,7 +15,7 @@ checkpoint after every chunk; (3) one record per run appended to ``<out>/results
 finished runs), the Markdown/LaTeX table beside the paper's numbers, and PNG plots.
 
 Curricula (``--curriculum``): ``auto-reward`` and ``auto-barrier`` add the automatic Ours variants
-(``experiments.tabledef``) to the methods.
+(``experiments.tables.tabledef``) to the methods.
 
 With no arguments it runs the README's default job: a reduced Table 1 (sizes 1 and 7, 3 seeds).
 """
@@ -28,7 +28,7 @@ import os
 import sys
 from pathlib import Path
 
-from experiments.hostdevices import use_host_devices
+from experiments.pipeline.hostdevices import use_host_devices
 
 TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Left",
           "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)",
@@ -42,7 +42,7 @@ TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Le
 CURRICULA = ("auto-reward", "auto-barrier")
 PROTOCOLS = ("online", "threshold", "reference")
 #: composite tables: name -> the module whose ``main(argv, run_part)`` runs its parts' sweeps and merges them
-COMPOSITES = {"regularisers": "experiments.regularisers"}
+COMPOSITES = {"regularisers": "experiments.tables.regularisers"}
 DEFAULT_ARGS = ["nav1", "--sizes", "1", "7", "--seeds", "3", "--out", "results/default"]
 
 
@@ -248,7 +248,7 @@ def _add_run_args(ap) -> None:
                          "'auto' under SLURM / Open MPI; --devices is then per process")
     ap.add_argument("--stop-at-success", action="store_true",
                     help="early stop: a run leaves its vmapped batch at its first success (or failure) and a queued "
-                         "run of the same program takes the slot (experiments.pool.run_pool); steps-to-threshold "
+                         "run of the same program takes the slot (experiments.pipeline.pool.run_pool); steps-to-threshold "
                          "are unchanged, learning curves end where runs stopped")
     ap.add_argument("--reuse", nargs="+", default=[],
                     help="result directories whose records of identical runs (same run id: table, column, method, "
@@ -300,7 +300,7 @@ def _unwritable(path: Path) -> str | None:
 
 
 def table_def(name: str):
-    from experiments import table1, table2, table3, table4, table5, table5_feeding
+    from experiments.tables import table1, table2, table3, table4, table5, table5_feeding
 
     if name in COMPOSITES:
         raise ValueError(f"{name} is a composite of other tables ({COMPOSITES[name]})")
@@ -326,21 +326,21 @@ def main(argv=None) -> dict:
         return importlib.import_module(COMPOSITES[argv[0]]).main(argv[1:], run_part=main)
     args = parse_args(argv)
     use_host_devices(args.devices)
-    from experiments.hostdevices import init_distributed
+    from experiments.pipeline.hostdevices import init_distributed
 
     init_distributed(args.distributed)
     xla_cache = args.xla_cache or (str(Path(args.cache_dir) / "xla") if from_command_line else None)
     if xla_cache and not args.no_xla_cache:
         use_compilation_cache(xla_cache)
-    from experiments import pipeline  # JAX's programs start here, on the devices set above
+    from experiments.pipeline import execute  # JAX's programs start here, on the devices set above
 
     if not from_command_line:
-        return pipeline.run_table(args, table_def(args.table))
+        return execute.run_table(args, table_def(args.table))
     import signal
 
-    signal.signal(signal.SIGTERM, pipeline.request_stop)  # a scheduler's SIGTERM ends the sweep like Ctrl-C
+    signal.signal(signal.SIGTERM, execute.request_stop)  # a scheduler's SIGTERM ends the sweep like Ctrl-C
     try:
-        return pipeline.run_table(args, table_def(args.table))
+        return execute.run_table(args, table_def(args.table))
     except KeyboardInterrupt:
         out = args.out or "the output directory"
         print(f"\ninterrupted: every finished run is in {out}/results.jsonl and unfinished batches keep their last "

@@ -85,7 +85,7 @@ def test_relaxed_never_shrinks_the_geometry():
 
 def test_navigation2_forward_and_backward_schedules():
     """SPEC §3.5 lists [upper, lower]; our barrier_scale is (lower, upper). Forward grows the upper first."""
-    from experiments import table2
+    from experiments.tables import table2
 
     env = envs.Navigation2()
     target = env.make_params(homotopy="LR")

@@ -102,7 +102,7 @@ def test_l2sp_ignores_the_observation_statistics():
 
 
 def test_sources_save_and_restore_the_statistics(tmp_path):
-    from experiments import sources
+    from experiments.pipeline import sources
 
     net = ej.make_network(ej.NetworkConfig(normalize_obs=True), Gaussian(1, -1.0, 1.0))
     params = net.init(jax.random.key(0), 7)

@@ -161,7 +161,7 @@ def test_step_metrics_class_matches_the_oracle_on_a_rollout():
 
 def test_solver_options_reach_the_model_and_name_the_env():
     """The solver options are part of the env's identity (its repr names every static option); set options reach
-    MuJoCo's model. (The schema-1 name that left the old default out: ``experiments.runkey_v1``.)"""
+    MuJoCo's model. (The schema-1 name that left the old default out: ``experiments.pipeline.runkey_v1``.)"""
     import mujoco
 
     assert repr(ENV) == "LunarLander(max_steps=1000, legs='spring', iterations=2, ls_iterations=4, eulerdamp=False)"

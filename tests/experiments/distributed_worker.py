@@ -4,7 +4,7 @@ with the run axis over both processes' devices, and (process 0) write the record
 import json
 import sys
 
-from experiments.hostdevices import init_distributed, use_host_devices
+from experiments.pipeline.hostdevices import init_distributed, use_host_devices
 
 if __name__ == "__main__":
     address, index, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
@@ -13,7 +13,7 @@ if __name__ == "__main__":
     import jax
 
     from tests.experiments.test_distributed import make_group
-    from experiments.runner import run_group
+    from experiments.pipeline.runner import run_group
 
     assert jax.device_count() == 2 and jax.local_device_count() == 1
     records = run_group(make_group(), chunk_updates=1, log=lambda s: None, record_trajectories=False).records

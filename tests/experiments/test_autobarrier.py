@@ -5,7 +5,7 @@ import numpy as np
 
 import envs
 from envs import Trajectory
-from experiments import autobarrier
+from experiments.pipeline import autobarrier
 
 ENV = envs.Navigation2(cells_per_barrier=8)
 YS = np.linspace(5.0, 99.0, 189)

@@ -2,8 +2,8 @@
 
 import pytest
 
-from experiments.bench_peers import OURS, ceiling_rows
-from experiments.bench_sweep import phases
+from experiments.bench.peers import OURS, ceiling_rows
+from experiments.bench.sweep import phases
 
 
 def test_phases_time_each_program_from_the_end_of_what_ran_before_it():

@@ -11,7 +11,7 @@ import jax
 
 import eieo_jax as ej
 import envs
-from experiments.runner import Group, RunSpec, run_group
+from experiments.pipeline.runner import Group, RunSpec, run_group
 
 ROOT = Path(__file__).resolve().parents[2]
 

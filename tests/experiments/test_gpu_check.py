@@ -8,7 +8,7 @@ import pytest
 
 @pytest.mark.slow
 def test_gpu_check_quick_runs_every_mjx_env_and_writes_json(tmp_path):
-    from experiments import gpu_check
+    from experiments.bench import gpu_check
 
     out = tmp_path / "gpu.json"
     gpu_check.main(["--quick", "--out", str(out)])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envs import ToyNavigation
-from experiments import landscape
+from experiments.tables import landscape
 
 ENV = ToyNavigation()
 BARRIER = ENV.default_params()

@@ -7,8 +7,8 @@ import pytest
 
 import eieo_jax as ej
 import envs
-from experiments.pool import compile_pool_programs, pool_size, run_pool
-from experiments.runner import Group, Interrupted, RunSpec, run_group
+from experiments.pipeline.pool import compile_pool_programs, pool_size, run_pool
+from experiments.pipeline.runner import Group, Interrupted, RunSpec, run_group
 
 ENV = envs.Navigation1()
 CFG = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=32 * 8, with_bss=False)

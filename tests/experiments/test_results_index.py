@@ -2,11 +2,11 @@
 
 import json
 
-from experiments.results import index
+from experiments.report import index
 
 
 def test_the_committed_index_is_current():
-    assert index.main(["--check"]) == 0, "run python -m experiments.results.index"
+    assert index.main(["--check"]) == 0, "run python -m experiments.report.index"
 
 
 def test_the_index_shows_every_cell_and_sanity_verdict(tmp_path):
@@ -25,9 +25,9 @@ def test_the_index_shows_every_cell_and_sanity_verdict(tmp_path):
 
 
 def test_the_benchmark_page_is_current_and_shows_each_file(tmp_path, monkeypatch):
-    from experiments.results import bench_index
+    from experiments.report import bench_index
 
-    assert bench_index.main(["--check"]) == 0, "run python -m experiments.results.bench_index"
+    assert bench_index.main(["--check"]) == 0, "run python -m experiments.report.bench_index"
     (tmp_path / "bench_x_abc1234.json").write_text(json.dumps(
         {"benchmark": "ppo", "argv": {"runs": [8], "out": "x.json"}, "table": "| a |\n|---|\n| 1 |",
          "machine": {"backend": "cpu", "devices": ["d0", "d1"], "cpu_count": 2, "jax": "0.9.2"}}))

@@ -6,8 +6,8 @@ import math
 import eieo_jax as ej
 import envs
 from eieo_jax.curriculum import StageRule
-from experiments import runkey, runkey_v1
-from experiments.table1 import TABLE
+from experiments.pipeline import runkey, runkey_v1
+from experiments.tables.table1 import TABLE
 
 #: the `make sweep` run nav1 / size 1 / ours / seed 0 as fad2ef2 named it, and its inputs (from its record)
 V1_SOURCE, V1_SETTING = "94c108d4c3236084/s0", "496cfab3f82c1776"

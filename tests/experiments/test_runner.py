@@ -7,8 +7,8 @@ import pytest
 
 import eieo_jax as ej
 import envs
-from experiments.runner import Group, RunSpec, _chunk_size, run_group
-from experiments.store import Checkpoint, ResultStore
+from experiments.pipeline.runner import Group, RunSpec, _chunk_size, run_group
+from experiments.pipeline.store import Checkpoint, ResultStore
 
 ENV = envs.Navigation1()
 TINY = ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=96, with_bss=False)
@@ -62,12 +62,12 @@ def test_orbax_checkpoint_roundtrip_with_keys_keeps_only_the_latest_step(tmp_pat
 
 
 PROBE = """
-from experiments.hostdevices import use_host_devices
+from experiments.pipeline.hostdevices import use_host_devices
 use_host_devices(2)
 import re, jax, jax.numpy as jnp
 from jax.sharding import NamedSharding, PartitionSpec as P
 import eieo_jax as ej, envs
-from experiments.runner import per_device, run_mesh
+from experiments.pipeline.runner import per_device, run_mesh
 env = envs.Navigation1()
 trainer = ej.make_train(env, ej.PPOConfig(n_steps=32, n_minibatches=2, n_epochs=1, total_steps=96, with_bss=False))
 target = env.make_params(barrier_size=3.0)
@@ -115,7 +115,7 @@ def test_a_damaged_chunk_checkpoint_is_discarded_and_the_batch_restarts(tmp_path
 
 
 def test_a_damaged_cached_source_names_the_directory_to_delete(tmp_path):
-    from experiments import sources
+    from experiments.pipeline import sources
 
     net = ej.make_network(ej.NetworkConfig(), 1)
     params = net.init(jax.random.key(0), 7)

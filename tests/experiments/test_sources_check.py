@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from eieo_jax.networks import NetworkConfig, make_network
-from experiments import sources
-from experiments.results import check
+from experiments.pipeline import sources
+from experiments.report import check
 
 
 def _cand(seed, cls, ret, collided=False):
@@ -74,7 +74,7 @@ def test_check_reruns_the_snapshot_command_elsewhere(tmp_path):
     argv = check.rerun_argv(".venv/bin/python -m experiments.sweep nav1 --seeds 10 --out results/t1", tmp_path)
     assert argv == ["nav1", "--seeds", "10", "--out", str(tmp_path)]
     with pytest.raises(SystemExit, match="not a sweep"):
-        check.rerun_argv("python experiments/landscape.py", tmp_path)
+        check.rerun_argv("python experiments/tables/landscape.py", tmp_path)
     with pytest.raises(SystemExit, match="no snapshot 'nonexistent'"):
         check.load_snapshot("nonexistent")
 
@@ -88,8 +88,8 @@ def test_a_diverged_candidate_is_never_a_source():
 
 
 def test_null_policies_fail_fetchs_rule_and_a_rule_that_passes_them_is_flagged():
-    from experiments import tables
-    from experiments.table4 import TABLE
+    from experiments.report import scoring
+    from experiments.tables.table4 import TABLE
 
     env = TABLE.make_env()
     task = TABLE.target_task(env, ("L", "R"))
@@ -99,9 +99,9 @@ def test_null_policies_fail_fetchs_rule_and_a_rule_that_passes_them_is_flagged()
     assert rows["zero"]["class"] == "none"  # the zero action never reaches the wall's x
     lax = sources.sanity_check(env, task, -1e9, None, 1, jax.random.key(0))  # any return, any class
     assert all(r["success"] for r in lax.values())
-    md = tables.sanity_markdown({"L-R": lax}, episodes=1)
+    md = scoring.sanity_markdown({"L-R": lax}, episodes=1)
     assert "WARNING" in md and "L-R zero" in md
-    assert "WARNING" not in tables.sanity_markdown({"L-R": rows})
+    assert "WARNING" not in scoring.sanity_markdown({"L-R": rows})
 
 
 def test_null_policies_of_a_discrete_space_are_integer_actions():

@@ -7,8 +7,10 @@ import sys
 
 import pytest
 
-from experiments import pipeline, sweep
-from experiments.store import Locked, OutLock, ResultStore
+from experiments.pipeline import execute, plan
+
+from experiments import sweep
+from experiments.pipeline.store import Locked, OutLock, ResultStore
 
 
 def test_a_torn_last_line_does_not_swallow_the_next_record(tmp_path):
@@ -37,7 +39,7 @@ def test_a_second_sweep_on_the_same_out_is_refused_with_the_holders_pid(tmp_path
     held = OutLock(tmp_path).acquire()
     try:
         # another process: the lock is per open file, so a child process sees it held
-        code = ("import sys; from experiments.store import OutLock, Locked\n"
+        code = ("import sys; from experiments.pipeline.store import OutLock, Locked\n"
                 f"try:\n    OutLock({str(tmp_path)!r}).acquire()\nexcept Locked as e:\n    print(e); sys.exit(3)")
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         assert out.returncode == 3 and f"pid {held.path.read_text()}" in out.stdout
@@ -59,7 +61,7 @@ def test_a_second_sweep_on_the_same_out_is_refused_with_the_holders_pid(tmp_path
 
 def test_duplicate_methods_run_once():
     args = sweep.parse_args(["nav1", "--methods", "random", "random", "finetune"])
-    assert pipeline.resolve(args, sweep.table_def("nav1")).methods == ["random", "finetune"]
+    assert plan.resolve(args, sweep.table_def("nav1")).methods == ["random", "finetune"]
 
 
 BAD_INPUTS = [(["nav1", *extra], message) for extra, message in [
@@ -112,8 +114,8 @@ def test_a_results_file_that_cannot_be_appended_to_is_refused_before_any_trainin
 
 
 def test_unappendable_names_the_reason(tmp_path):
-    assert pipeline._unappendable(tmp_path / "results.jsonl") == ""
-    assert "cannot append to" in pipeline._unappendable(tmp_path / "no-such-dir" / "results.jsonl")
+    assert execute._unappendable(tmp_path / "results.jsonl") == ""
+    assert "cannot append to" in execute._unappendable(tmp_path / "no-such-dir" / "results.jsonl")
 
 
 def test_distributed_auto_outside_a_cluster_is_refused(capsys, monkeypatch, tmp_path):

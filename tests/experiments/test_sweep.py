@@ -8,8 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from experiments import runner, sweep, tables
-from experiments.runner import Interrupted
+from experiments.pipeline import runner
+
+from experiments import sweep
+
+from experiments.report import scoring
+from experiments.pipeline.runner import Interrupted
 
 ALL_METHODS = ["ours", "pnn", "l2sp", "bss", "finetune", "random", "entropy", "deeper", "dropout", "ours-auto-reward"]
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,7 +61,7 @@ def _check_quick_sweep(tmp_path, cache, methods, sizes):
     assert ours7 and all(len(r["stage_thresholds"]) == 3 for r in ours7)  # relaxed, size 4, size 7
     table = (tmp_path / "table.md").read_text()
     for m in set(methods) - {"ours-auto-reward"}:
-        assert f"| {tables.LABELS[m]} |" in table
+        assert f"| {scoring.LABELS[m]} |" in table
     assert "112.3 ± 111.3" in table  # the paper's numbers beside ours (Ours, size 7)
     assert (tmp_path / "table.tex").exists()
     assert (tmp_path / "learning_curves.png").stat().st_size > 10_000

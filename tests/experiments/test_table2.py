@@ -6,7 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import sweep, table2
+from experiments import sweep
+
+from experiments.tables import table2
 
 NAV2_METHODS = ["ours", "ours-forward", "ours-backward", "ours-reward", "ours-auto-reward", "pnn", "l2sp", "bss",
                 "finetune", "random"]
@@ -95,7 +97,7 @@ def test_reference_rows_carry_the_reference_bugs_in_reward_stages():
 def test_every_curriculum_method_names_a_schedule_kind_every_table_reads():
     from eieo_jax.methods import METHODS
     from experiments.sweep import table_def
-    from experiments.tabledef import schedule_kind
+    from experiments.tables.tabledef import schedule_kind
 
     kinds = {m.name: schedule_kind(m.name) for m in METHODS.values() if m.curriculum}
     assert kinds["ours"] == kinds["ours-head"] == "paper" and kinds["ours-backward"] == "backward"

@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 from envs.core import LEFT, RIGHT
-from experiments import pipeline, regularisers, sweep, table3
-from experiments.table3 import TABLE
-from experiments.tabledef import TaskKey
+from experiments.pipeline import execute, plan
+from experiments.tables import regularisers, table3
+from experiments import sweep
+from experiments.tables.table3 import TABLE
+from experiments.tables.tabledef import TaskKey
 
 
 def test_pairs_classes_and_tasks():
@@ -28,11 +30,11 @@ def test_the_curricula_relax_then_grow_the_obstacle_with_the_walls_on():
     relaxed = TABLE.task_of(env, TaskKey("relaxed", "R"))
     assert not np.any(relaxed.barrier_mask)  # no obstacle and no walls (the reference's HomotopyLunarLanderR)
     size_plan = TABLE.plan(("L", "R"), "paper", TABLE.budget)
-    cur = pipeline._curriculum(size_plan, target, [250.0] * size_plan.rows)
+    cur = plan._curriculum(size_plan, target, [250.0] * size_plan.rows)
     np.testing.assert_allclose(cur.stages.barrier_scale[1:], table3.SIZES)
     assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
     reward_plan = TABLE.plan(("R", "L"), "reward", TABLE.budget)
-    cur = pipeline._curriculum(reward_plan, TABLE.target_task(env, ("R", "L")), [250.0] * reward_plan.rows)
+    cur = plan._curriculum(reward_plan, TABLE.target_task(env, ("R", "L")), [250.0] * reward_plan.rows)
     np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table3.REWARD_WEIGHTS)
     np.testing.assert_allclose(cur.stages.barrier_scale, 1.0)
     with pytest.raises(ValueError, match="no 'forward' schedule"):
@@ -40,10 +42,10 @@ def test_the_curricula_relax_then_grow_the_obstacle_with_the_walls_on():
 
 
 def test_settings_follow_the_reference_learner():
-    s = pipeline.resolve(sweep.parse_args(["lunar"]), TABLE)
+    s = plan.resolve(sweep.parse_args(["lunar"]), TABLE)
     assert (s.seeds, s.budget, s.src_budget) == (10, 300_000, 300_000)
     assert TABLE.ppo_options == {"eval_episodes": 2, "eval_every": 20}
-    quick = pipeline.resolve(sweep.parse_args(["lunar", "--quick"]), TABLE)
+    quick = plan.resolve(sweep.parse_args(["lunar", "--quick"]), TABLE)
     assert quick.budget >= 128 * 20  # at least one evaluation period
 
 
@@ -62,14 +64,14 @@ def test_regulariser_table_merges_its_parts():
 
 
 def test_reuse_copies_only_wanted_unrecorded_runs(tmp_path):
-    from experiments.store import ResultStore
+    from experiments.pipeline.store import ResultStore
 
     other = ResultStore(tmp_path / "a" / "results.jsonl")
     other.append([{"run_id": "x", "v": 1}, {"run_id": "y", "v": 2}, {"run_id": "z", "v": 3}])
     mine = ResultStore(tmp_path / "b" / "results.jsonl")
     mine.append([{"run_id": "y", "v": 20}])
     logs = []
-    n = pipeline.reuse_records(mine, [tmp_path / "a"], ["x", "y"], logs.append)
+    n = execute.reuse_records(mine, [tmp_path / "a"], ["x", "y"], logs.append)
     assert n == 1 and {r["run_id"]: r["v"] for r in mine.load()} == {"y": 20, "x": 1}
     assert mine.load()[-1]["reused_from"] == str(tmp_path / "a") and logs
 
@@ -79,7 +81,7 @@ def test_schema_1_names_the_stage_rule_in_its_first_form():
     where the rule now has three named gates; ``relax_left`` and ``relax_streak`` left out at their older
     behaviour). The texts below are those the code made before the gates were renamed (fad2ef2)."""
     from eieo_jax.curriculum import StageRule
-    from experiments import runkey_v1
+    from experiments.pipeline import runkey_v1
 
     assert runkey_v1.rule_text(StageRule.online(scale=50.0)) == (
         '{"from_best": true, "plateau_delta": 0.009999999776482582, "plateau_window": 20, "relax_class": true, '

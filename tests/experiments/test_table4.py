@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 from envs.core import LEFT, RIGHT
-from experiments import pipeline, sweep, table4
-from experiments.table4 import TABLE
-from experiments.tabledef import TaskKey
+from experiments.pipeline import plan
+from experiments import sweep
+from experiments.tables import table4
+from experiments.tables.table4 import TABLE
+from experiments.tables.tabledef import TaskKey
 
 
 def test_pairs_classes_and_thresholds():
@@ -17,7 +19,7 @@ def test_pairs_classes_and_thresholds():
     assert names == ["L", "R", "relaxed-L", "relaxed-R", "stage-L", "stage-R"]
     keys = (TaskKey(target="L"), TaskKey("relaxed", "R"), TaskKey("stage", "L"))
     assert {TABLE.paper_threshold(k) for k in keys} == {10.0}
-    s = pipeline.resolve(sweep.parse_args(["fetch"]), TABLE)
+    s = plan.resolve(sweep.parse_args(["fetch"]), TABLE)
     assert s.budget == 512_000 and s.seeds == 5
     with pytest.raises(ValueError, match="no fixed steps"):
         TABLE.reference_steps(2)
@@ -31,7 +33,7 @@ def test_ours_follows_the_papers_schedule_per_direction():
     assert rl.threshold_names == ("relaxed-L", "stage-L", "stage-L", "L") and rl.rows == 4
     target = TABLE.target_task(env, ("R", "L"))
     assert float(target.homotopy) == 1.0  # L = +y
-    cur = pipeline._curriculum(rl, target, [10.0] * 4)
+    cur = plan._curriculum(rl, target, [10.0] * 4)
     assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
     np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table4.SCHEDULES[("R", "L")])
     assert not np.any(TABLE.task_of(env, TaskKey("relaxed", "L")).barrier_mask)
@@ -39,13 +41,13 @@ def test_ours_follows_the_papers_schedule_per_direction():
 
 
 def test_feeding_column_one_stage_and_calibrated_threshold():
-    from experiments.table5_feeding import TABLE as FEEDING
+    from experiments.tables.table5_feeding import TABLE as FEEDING
 
     assert sweep.parse_args(["feeding"]).columns == [("Up", "Down")]
     assert FEEDING.class_codes(("Up", "Down")) == ([LEFT], [RIGHT])
-    plan = FEEDING.plan(("Up", "Down"), "paper", FEEDING.budget)
-    assert plan.threshold_names == ("relaxed-Down", "Down") and plan.rows == 2
-    s = pipeline.resolve(sweep.parse_args(["feeding"]), FEEDING)
+    feeding_plan = FEEDING.plan(("Up", "Down"), "paper", FEEDING.budget)
+    assert feeding_plan.threshold_names == ("relaxed-Down", "Down") and feeding_plan.rows == 2
+    s = plan.resolve(sweep.parse_args(["feeding"]), FEEDING)
     assert s.calibrate and FEEDING.margin == 5.0
     env = FEEDING.make_env()
     assert not np.any(FEEDING.task_of(env, TaskKey("relaxed", "Down")).barrier_mask)
@@ -63,10 +65,10 @@ def test_fetch_observes_its_time_limit_and_does_not_bootstrap_it():
 
 
 def test_feeding_uses_its_reference_learner_and_the_flags_turn_it_off():
-    from experiments.table5_feeding import TABLE as FEEDING
+    from experiments.tables.table5_feeding import TABLE as FEEDING
 
     assert FEEDING.ppo_options["lr_decay"] and not FEEDING.ppo_options.get("normalize_reward", False)
-    s = pipeline.resolve(sweep.parse_args(["feeding", "--lr-decay", "off", "--reward-norm", "off"]), FEEDING)
+    s = plan.resolve(sweep.parse_args(["feeding", "--lr-decay", "off", "--reward-norm", "off"]), FEEDING)
     assert s.learner == {"lr_decay": False, "normalize_reward": False}
-    assert pipeline.resolve(sweep.parse_args(["nav1", "--reward-norm", "on"]), sweep.table_def("nav1")).learner == {
+    assert plan.resolve(sweep.parse_args(["nav1", "--reward-norm", "on"]), sweep.table_def("nav1")).learner == {
         "normalize_reward": True}

@@ -6,9 +6,11 @@ import pytest
 
 import eieo_jax as ej
 from envs.core import LEFT, RIGHT
-from experiments import pipeline, sweep, table5
-from experiments.table5 import TABLE
-from experiments.tabledef import TaskKey
+from experiments.pipeline import plan
+from experiments import sweep
+from experiments.tables import table5
+from experiments.tables.table5 import TABLE
+from experiments.tables.tabledef import TaskKey
 
 
 def test_pair_classes_and_stage_thresholds():
@@ -30,16 +32,16 @@ def test_the_curricula_relax_then_grow_the_band_or_its_weight():
     assert not np.any(TABLE.task_of(env, TaskKey("relaxed", "Up")).barrier_mask)
     assert np.all(TABLE.task_of(env, TaskKey("stage", "Up")).barrier_mask)
     band = TABLE.plan(("Down", "Up"), "paper", TABLE.budget)
-    cur = pipeline._curriculum(band, target, [1000.0] * 3 + [1200.0])
+    cur = plan._curriculum(band, target, [1000.0] * 3 + [1200.0])
     np.testing.assert_allclose(cur.stages.barrier_scale[1:], table5.BAND_RATIOS)
     assert not np.any(cur.stages.barrier_mask[0]) and np.all(cur.stages.barrier_mask[1:])
     reward = TABLE.plan(("Down", "Up"), "reward", TABLE.budget)
-    cur = pipeline._curriculum(reward, target, [1000.0] * 4 + [1200.0])
+    cur = plan._curriculum(reward, target, [1000.0] * 4 + [1200.0])
     np.testing.assert_allclose(cur.stages.barrier_alpha[1:], table5.REWARD_WEIGHTS)
 
 
 def test_table_hyperparameters_sit_below_the_methods_and_hp_overrides_them():
-    s = pipeline.resolve(sweep.parse_args(["ant"]), TABLE)
+    s = plan.resolve(sweep.parse_args(["ant"]), TABLE)
     assert s.budget == table5.BUDGET and s.seeds == table5.SEEDS
     assert TABLE.hp["learning_rate"] == 3e-4
     sweep.parse_args(["ant", "--hp", "gamma=0.995", "gae_lambda=0.97"])

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from experiments import tables
+from experiments.report import scoring
 
 
 def _record(method, rets, budget=640, failed=False, size=1, threshold=60.0):
@@ -13,15 +13,15 @@ def _record(method, rets, budget=640, failed=False, size=1, threshold=60.0):
 
 def test_steps_to_threshold_first_hit_and_never():
     h = {"steps": [0, 128, 256, 384], "target_return": [-5.0, 59.9, 60.0, 70.0]}
-    assert tables.steps_to_threshold(h, 60.0) == 256
-    assert tables.steps_to_threshold(h, 80.0) is None
-    assert tables.steps_to_threshold({"steps": [0], "target_return": [None]}, 0.0) is None
+    assert scoring.steps_to_threshold(h, 60.0) == 256
+    assert scoring.steps_to_threshold(h, 80.0) is None
+    assert scoring.steps_to_threshold({"steps": [0], "target_return": [None]}, 0.0) is None
 
 
 def test_failed_and_unconverged_runs_count_as_budget():
     recs = [_record("finetune", [0, 61, 62]), _record("finetune", [0, 0, 0]),
             _record("finetune", [0, 61, 62], failed=True)]
-    c = tables.cell(recs, lambda r: r["threshold"])
+    c = scoring.cell(recs, lambda r: r["threshold"])
     np.testing.assert_array_equal(c.scores, [128, 640, 640])
     assert c.successes == 1 and c.over_budget
     assert c.diverged == 1 and c.text() == "> 0.64 (1/3, 1 diverged)"  # a diverged run is shown as such
@@ -29,7 +29,7 @@ def test_failed_and_unconverged_runs_count_as_budget():
 
 def test_cell_text_mean_std_and_count():
     recs = [_record("ours", [0, 61]), _record("ours", [0, 0, 61]), _record("ours", [0, 0, 0])]
-    c = tables.cell(recs, lambda r: 60.0)
+    c = scoring.cell(recs, lambda r: 60.0)
     assert not c.over_budget  # 2 of 3 succeeded
     scores = [128, 256, 640]
     assert c.text("lb") == f"{np.mean(scores) / 1000:.1f} ± {np.std(scores, ddof=1) / 1000:.1f} ^lb (2/3)"
@@ -37,44 +37,44 @@ def test_cell_text_mean_std_and_count():
 
 def test_welch_letters():
     rng = np.random.default_rng(0)
-    fast = tables.Cell(rng.normal(50_000, 5_000, 10), 10, 256_000)
-    slow = tables.Cell(rng.normal(150_000, 5_000, 10), 10, 256_000)
-    same = tables.Cell(rng.normal(50_000, 5_000, 10), 10, 256_000)
-    never = tables.Cell(np.full(10, 256_000.0), 0, 256_000)
+    fast = scoring.Cell(rng.normal(50_000, 5_000, 10), 10, 256_000)
+    slow = scoring.Cell(rng.normal(150_000, 5_000, 10), 10, 256_000)
+    same = scoring.Cell(rng.normal(50_000, 5_000, 10), 10, 256_000)
+    never = scoring.Cell(np.full(10, 256_000.0), 0, 256_000)
     cells = {"ours": fast, "pnn": same, "l2sp": slow, "bss": never, "finetune": fast}
-    assert tables.significance(cells) == "lb"
-    assert not tables.beats(slow, fast)
+    assert scoring.significance(cells) == "lb"
+    assert not scoring.beats(slow, fast)
 
 
 def test_markdown_and_latex_show_paper_values_beside_ours():
     recs = [_record(m, [0, 61], size=s) for m in ("ours", "bss") for s in (1, 7) for _ in range(2)]
-    t = tables.build(recs, ["ours", "bss"], [1, 7], lambda r: r["size"], lambda r: 60.0)
+    t = scoring.build(recs, ["ours", "bss"], [1, 7], lambda r: r["size"], lambda r: 60.0)
     paper = {"ours": {1: (117.4, 128.6), 7: (112.3, 111.3)}, "bss": {1: None, 7: None}}
-    md = tables.markdown(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper, paper_letters={("ours", 7): "lbf"})
+    md = scoring.markdown(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper, paper_letters={("ours", 7): "lbf"})
     assert "| Ours | 0.1 ± 0.0 (2/2) | 117.4 ± 128.6 | 0.1 ± 0.0 (2/2) | 112.3 ± 111.3 ^lbf |" in md
     assert "> budget" in md
-    tex = tables.latex(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper)
+    tex = scoring.latex(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper)
     assert r"\begin{tabular}" in tex and r"$\pm$" in tex
 
 
 def test_steps_to_threshold_with_a_class_per_barrier():
     h = {"steps": [0, 128, 256, 384], "target_return": [3100.0, 3200.0, 3300.0, 3400.0],
          "target_class": [[1, 1], [1, 3], [1, 2], [1, 2]]}
-    assert tables.steps_to_threshold(h, 3000.0, [1, 2]) == 256  # LR needed: LL and L-through do not count
-    assert tables.steps_to_threshold(h, 3000.0, [2, 2]) is None
-    assert tables.steps_to_threshold(h, 3000.0) == 0
+    assert scoring.steps_to_threshold(h, 3000.0, [1, 2]) == 256  # LR needed: LL and L-through do not count
+    assert scoring.steps_to_threshold(h, 3000.0, [2, 2]) is None
+    assert scoring.steps_to_threshold(h, 3000.0) == 0
 
 
 def test_every_ours_variant_gets_its_own_letters():
-    fast = tables.Cell(np.full(5, 40_000.0) + np.arange(5), 5, 300_000)
-    never = tables.Cell(np.full(5, 300_000.0), 0, 300_000)
+    fast = scoring.Cell(np.full(5, 40_000.0) + np.arange(5), 5, 300_000)
+    never = scoring.Cell(np.full(5, 300_000.0), 0, 300_000)
     cells = {"ours-reward": fast, "ours-forward": never, "bss": never, "finetune": fast}
-    assert tables.significance(cells, "ours-reward") == "b"
-    assert tables.significance(cells, "ours-forward") == ""
+    assert scoring.significance(cells, "ours-reward") == "b"
+    assert scoring.significance(cells, "ours-forward") == ""
 
 
 def test_learning_curves_accept_runs_of_different_lengths(tmp_path):
-    from experiments import plots
+    from experiments.report import plots
 
     long = _record("ours", [0.0, 10.0, 5.0, 30.0, 20.0])
     short = _record("ours", [0.0, 40.0])  # e.g. a two-phase run cut at the budget
@@ -95,19 +95,19 @@ def test_reference_count_sums_the_first_checkpoint_near_each_stage_max():
            "history": {"steps": [0, 128, 256, 384, 512, 640, 768, 896],
                        "stage": [0, 0, 0, 0, 1, 1, 1, 1],
                        "stage_return": [0.0, 30.0, 45.0, 50.0, 60.0, 20.0, 58.0, 99.0]}}
-    c = tables.reference_count(rec, margin=10.0)
+    c = scoring.reference_count(rec, margin=10.0)
     assert c["counted"] == 256 + 128 and c["spent"] == 384 + 128
     assert c["final_ok"] and c["stages_ok"] == 1 and c["n_stages"] == 2
     # the last stage only counts within its fixed steps: 99 at +512 is outside the 384-step cap
     rec["history"]["stage_return"][4] = 0.0
-    c = tables.reference_count(rec, margin=10.0)
+    c = scoring.reference_count(rec, margin=10.0)
     assert c["counted"] == 256 + 384  # within 10 of the in-window max 58 first at +384
     assert c["final_ok"]  # 58 ≥ 55
     # a plain run is one stage over its budget
     plain = _record("random", [0.0, 10.0, 54.0, 56.0])
     plain["history"]["stage"] = [0, 0, 0, 0]
     plain["history"]["stage_return"] = plain["history"]["target_return"]
-    assert tables.reference_count(plain, margin=100.0)["counted"] == 0  # within 100 of the max at once
+    assert scoring.reference_count(plain, margin=100.0)["counted"] == 0  # within 100 of the max at once
 
 
 def test_per_source_table_and_relaxed_crossing():
@@ -118,12 +118,12 @@ def test_per_source_table_and_relaxed_crossing():
                  history={**r["history"], "stage": [0] * len(rets), "target_class": [1] * len(rets),
                           "stage_class": [2] + [1] * (len(rets) - 1)})
         recs.append(r)
-    md = tables.per_source_markdown(recs, ["ours"], ["7"], lambda c: f"size {c}", lambda r: 60.0)
+    md = scoring.per_source_markdown(recs, ["ours"], ["7"], lambda c: f"size {c}", lambda r: 60.0)
     # source 0: seeds 0, 2 solved at 128 and 256; source 1: seed 1 never (budget 640), seed 3 at 128
     assert "| Ours | size 7 | 2/2 (0.2 k) | 1/2 (0.4 k) |" in md and "(3/4)" in md
-    assert tables.relaxed_crossing(recs[1]) == 128  # first stage-0 evaluation in class 1
-    cross = tables.relaxed_crossings(recs, fraction=0.2)  # 20 % of 1280 = 256
+    assert scoring.relaxed_crossing(recs[1]) == 128  # first stage-0 evaluation in class 1
+    cross = scoring.relaxed_crossings(recs, fraction=0.2)  # 20 % of 1280 = 256
     assert cross["n"] == 4 and cross["within"] == 4
     never = dict(recs[0], history={**recs[0]["history"], "stage_class": [2, 2]})
-    assert tables.relaxed_crossing(never) is None
-    assert tables.per_source_markdown(recs[:1], ["ours"], ["7"], str, lambda r: 60.0) == ""  # one source: no table
+    assert scoring.relaxed_crossing(never) is None
+    assert scoring.per_source_markdown(recs[:1], ["ours"], ["7"], str, lambda r: 60.0) == ""  # one source: no table

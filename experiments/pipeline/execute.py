@@ -1,0 +1,204 @@
+"""The sweep's execution: :func:`run_table` takes one table from the resolved settings through
+:func:`~experiments.pipeline.plan.prepare`, :func:`~experiments.pipeline.plan.plan_grid`, :func:`run_grid` (fixed
+batches, or pools with ``--stop-at-success``; records appended as runs finish) and
+:func:`~experiments.report.summary.report`. :mod:`experiments.sweep` parses the command line, sets the host devices,
+then imports this module (JAX starts here, once).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import jax
+
+from experiments.pipeline import autobarrier
+from experiments.pipeline.plan import GridPlan, Settings, plan_grid, prepare, resolve
+from experiments.pipeline.pool import compile_pool_programs, pool_size, run_pool
+from experiments.pipeline.runkey import migrate_records
+from experiments.pipeline.runner import Group, run_group, split_batches
+from experiments.pipeline.sources import CacheDamaged
+from experiments.pipeline.store import Locked, OutLock, ResultStore
+from experiments.report.summary import report
+
+
+_STOP = {"requested": False}
+
+
+def request_stop(signum=None, frame=None) -> None:
+    """SIGTERM's handler (:func:`experiments.sweep.main` installs it): ask the sweep to stop at its next log line
+    (after every chunk), which raises ``KeyboardInterrupt`` there. It does not raise itself: Python runs a handler
+    at the main thread's next bytecode, which can be a callback from native code (an XLA compile), and an exception
+    raised there is swallowed with an "Exception ignored" traceback while the sweep runs on (seen in CI)."""
+    _STOP["requested"] = True
+
+
+def run_table(args, tdef) -> dict:
+    """The whole sweep of one table: :func:`prepare` (sources, thresholds), :func:`plan_grid`, :func:`run_grid`,
+    :func:`report`."""
+    t_start = time.perf_counter()
+    s = resolve(args, tdef)
+    s.out.mkdir(parents=True, exist_ok=True)
+
+
+
+    lock = OutLock(s.out)
+    if jax.process_index() == 0:  # the process that writes the records holds the lock
+        try:
+            lock.acquire()
+        except Locked as e:
+            print(f"error: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+        why = _unappendable(s.out / "results.jsonl")
+        if why:
+            lock.release()
+            print(f"error: {why}; make it writable or give another --out (nothing was trained)", file=sys.stderr)
+            raise SystemExit(2)
+
+    try:
+        return _run_table(args, tdef, s, t_start)
+    except CacheDamaged as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    finally:
+        lock.release()
+
+
+def _unappendable(path: Path) -> str:
+    """Why the records cannot be appended to ``path`` ("" if they can), checked before any training."""
+    try:
+        with path.open("a"):
+            pass
+    except OSError as e:
+        return f"cannot append to {path} ({e.strerror or type(e).__name__})"
+    return ""
+
+
+def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
+
+    logfile = (s.out / "sweep.log").open("a")
+    rank = jax.process_index()
+
+    def log(msg: str) -> None:
+        if _STOP["requested"]:
+            raise KeyboardInterrupt
+        if rank:  # another process of a multi-process sweep: process 0 keeps the log
+            print(f"[process {rank}] {msg}", file=sys.stderr, flush=True)
+            return
+        print(msg, file=sys.stderr, flush=True)
+        logfile.write(msg + "\n")
+        logfile.flush()
+
+    crash = {"left": args.crash_after_chunks}
+    log(f"== sweep {tdef.name} ({s.protocol} protocol): columns {[tdef.column_label(c) for c in s.columns]}, "
+        f"methods {s.methods}, {s.seeds} seeds, budget {s.budget}, {jax.device_count()} device(s), out {s.out}")
+    prep = prepare(s, tdef, log, crash)
+    plan = plan_grid(s, tdef, prep)
+
+    store = ResultStore(s.out / "results.jsonl", read_only=rank > 0)
+    n_done = len(store.load())
+    if store.torn:
+        log(f"WARNING {store.path}: skipped {len(store.torn)} torn line(s) (line {store.torn}; a crash mid-write): "
+            f"those runs are redone; {n_done} records kept")
+    migrate_store(store, plan.renames, log)
+    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.renames)
+    run_grid(s, tdef, plan, store, log, crash, prep.base)
+    if rank:  # process 0 writes the records, the table and the figures
+        return {"process": rank, "n_records": len(store.load())}
+    summary = report(s, tdef, prep, plan, store, vars(args))
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    log(f"== done in {summary['wall_time_s']:.0f}s: {s.out / 'table.md'}, {s.out / 'results.jsonl'}")
+    return summary
+
+
+def migrate_store(store, renames: dict, log) -> int:
+    """The one-time migration of a result store from schema 1 (:mod:`experiments.pipeline.runkey`): its records found under
+    their old run ids get their new ones (the store is rewritten once; the old id is kept as ``run_id_v1``)."""
+
+    records, n = migrate_records(store.load(), renames)
+    if n:
+        store.rewrite(records)
+        log(f"{store.path}: {n} record(s) renamed from their schema-1 run ids")
+    return n
+
+
+def reuse_records(store, dirs: list, wanted: list, log, renames: dict | None = None) -> int:
+    """Copy into ``store`` the records of ``dirs``' stores whose run ids this sweep wants and has not recorded
+    (a run id pins every input of the run, so the record is the one this sweep would compute); a record under
+    its schema-1 id (``renames``) is copied under its new one."""
+
+    have, want = store.finished(), set(wanted)
+    copied = []
+    for d in dirs:
+        for r in migrate_records(ResultStore(d / "results.jsonl").load(), renames or {})[0]:
+            if r["run_id"] in want and r["run_id"] not in have:
+                copied.append({**r, "reused_from": str(d)})
+                have.add(r["run_id"])
+    if copied:
+        store.append(copied)
+        log(f"reused {len(copied)} finished run(s) from {[str(d) for d in dirs]}")
+    return len(copied)
+
+
+def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None:
+    """Run every group in fixed batches (finished runs skipped, records appended after each batch); ``base``:
+    phase 1's base ``PPOConfig`` (the two-phase auto-barrier runs build their programs from it)."""
+
+    finished = store.finished()
+    skipped = len(set(plan.wanted) & finished)
+    if skipped:
+        log(f"resuming: {skipped} of {len(plan.wanted)} runs already recorded in {store.path}")
+    n_dev = jax.device_count()
+    if s.stop_at_success:  # one pool per program: each record is stored as its run leaves
+        # the whole program with its recorded runs skipped, so a killed pool resumes its in-progress runs
+        pools = [Group(gname, trainer, specs) for gname, (trainer, specs) in plan.groups.items()
+                 if any(sp.run_id not in finished for sp in specs)]
+        for group, compiled in _compiled_ahead(pools, s, finished, log):
+            run_pool(group, slots=s.max_batch, ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk, log=log,
+                     crash_after_chunks=crash, on_record=lambda r: store.append([r]), skip=finished,
+                     ckpt_every_s=s.ckpt_every, compiled=compiled)
+    else:
+        for gname, (trainer, specs) in plan.groups.items():
+            # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
+            # results, the same across reruns; batches of at most --max-batch runs run faster than one huge batch.
+            batches, size = split_batches(specs, s.max_batch, n_dev)
+            for i, batch in enumerate(batches):
+                if all(sp.run_id in finished for sp in batch):
+                    continue
+                name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
+                run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
+                          log=log, crash_after_chunks=crash, pad_to=size, ckpt_every_s=s.ckpt_every,
+                          on_records=lambda recs: store.append([r for r in recs if r["run_id"] not in finished]))
+    if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
+        records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
+        store.append([r for r in records if r["run_id"] not in finished])
+
+
+def _compiled_ahead(pools: list, s: Settings, finished, log):
+    """Yield ``(group, PoolPrograms or None)`` for each pool in turn; with ``s.compile_ahead``, compiling the
+    *next* pool's programs in a background thread while the current one trains (worth it where the compute leaves
+    host cores idle: an accelerator, or many cores; not on this 2-core CPU, where a compile already keeps ~1.5
+    cores busy). A failed background compile is logged and the pool compiles its own."""
+
+    if not s.compile_ahead:
+        yield from ((group, None) for group in pools)
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile-ahead") as ex:
+        def submit(k):
+            return ex.submit(compile_pool_programs, pools[k], pool_size(pools[k], s.max_batch, finished), s.chunk)
+
+        ahead = {1: submit(1)} if len(pools) > 1 else {}  # beside the first pool's own compile
+        for k, group in enumerate(pools):
+            compiled = None
+            if k in ahead:
+                try:
+                    compiled = ahead.pop(k).result()
+                except Exception as e:  # noqa: BLE001  the pool compiles its own
+                    log(f"[{group.name}] compiling ahead failed ({type(e).__name__}: {e}); compiling in place")
+            if k + 1 < len(pools) and k + 1 not in ahead:
+                ahead[k + 1] = submit(k + 1)
+            yield group, compiled

@@ -1,0 +1,514 @@
+"""The sweep's plan: phase 1 (:func:`prepare`: the source policies and the success thresholds, cached) and the
+grid (:func:`plan_grid`: every run of columns × methods × seeds, grouped by compiled program).
+
+    resolve (CLI values -> Settings) -> prepare (-> Prepared) -> plan_grid (-> GridPlan)
+
+:mod:`experiments.pipeline.execute` runs the plan, :mod:`experiments.report.summary` writes its table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import sys
+import zlib
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+import eieo_jax as ej
+from eieo_jax import curriculum
+from eieo_jax.curriculum import RELAX_GATES, StageRule
+from experiments.pipeline import autobarrier, runkey, runkey_v1, sources
+from experiments.pipeline.runner import Group, RunSpec, run_group
+from experiments.tables.tabledef import TableDef, schedule_kind
+
+
+def _key(text: str):
+
+    return jax.random.key(zlib.crc32(text.encode()))
+
+
+def _group_of(method, base, n_stages, budget=None, merge=False):
+    """(group name, PPOConfig) of a method: one compiled program per architecture / loss set / env / budget
+    (``merge``: every reference-MLP method in one program, ``TableDef.merge_groups``)."""
+
+    if budget is not None and budget != base.total_steps:
+        name, cfg = _group_of(method, base, n_stages, merge=merge)
+        return f"{name}-{budget // 1000}k", ej.PPOConfig(**{**cfg.__dict__, "total_steps": budget})
+    if merge and method.network == ej.NetworkConfig():
+        # one program for every reference-MLP method (BSS term and K curriculum rows compiled in): on the lander
+        # an update costs about the same for 12 or 60 vmapped runs, so fewer, larger programs are faster
+        return "mlp-all", ej.PPOConfig(**{**base.__dict__, "with_bss": True, "n_stages": n_stages})
+    if method.hp.get("bss_eta", 0.0):  # only a program that needs the BSS eigendecompositions pays for them
+        return "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
+    if method.network != ej.NetworkConfig():
+        return method.name, ej.PPOConfig(**{**base.__dict__, "network": method.network})
+    if method.curriculum:
+        return "mlp-curriculum", ej.PPOConfig(**{**base.__dict__, "n_stages": n_stages})
+    # without a curriculum the stage evaluation would repeat the target's: a one-row program evaluates once
+    return "mlp", base
+
+
+@dataclasses.dataclass
+class Settings:
+    """The sweep's resolved options (CLI values with the table's and quick mode's defaults filled in)."""
+
+    columns: list
+    methods: list
+    seeds: int
+    budget: int
+    src_budget: int
+    n_cal: int
+    n_src: int
+    chunk: int
+    calibrate: bool
+    out: Path
+    cache: Path
+    protocol: str
+    return_only: bool
+    rule: dict
+    stage_cap: float
+    max_batch: int
+    stop_at_success: bool
+    quick: bool
+    plots: bool
+    ckpt_every: float = 0.0
+    compile_ahead: bool = False
+    policy: str = "capg"
+    init_std: str = "box"
+    #: PPOConfig fields set from the command line over the table's ``ppo_options`` (--lr-decay, --reward-norm)
+    learner: dict = dataclasses.field(default_factory=dict)
+    n_sources: int = 1
+    source_rounds: int = 3
+    source_pick: str = "return"
+    relax_gate: str = "class+return"
+
+
+def _compile_ahead(option: str) -> bool:
+    if option != "auto":
+        return option == "on"
+
+
+    return jax.default_backend() != "cpu" or (os.cpu_count() or 1) > 4
+
+
+def resolve(args, tdef) -> Settings:
+    quick = args.quick
+    budget = args.budget or (tdef.quick_budget if quick else tdef.budget)
+    methods = list(args.methods or tdef.methods)
+    methods += [f"ours-{c}" for c in args.curriculum if f"ours-{c}" not in methods]
+    if len(set(methods)) < len(methods):
+        dupes = sorted({m for m in methods if methods.count(m) > 1})
+        print(f"note: method(s) {dupes} given more than once; each runs once", file=sys.stderr)
+        methods = list(dict.fromkeys(methods))
+    rule = {**tdef.stage_rule,
+            **{k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
+                                 ("relax_streak", args.relax_streak),
+                                 ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
+               if v is not None}}
+    if args.relax_left:
+        rule["relax_gate"] = "left"
+    if args.relax_by_return or args.return_only:
+        rule["relax_gate"] = "none"
+    if args.watch_target:
+        rule["plateau_watch"] = "stage+target"
+    return Settings(
+        columns=list(args.columns), methods=methods, seeds=args.seeds or (2 if quick else tdef.seeds),
+        budget=budget,
+        src_budget=args.source_budget or (budget if tdef.source_budget_factor == 1 or quick
+                                          else tdef.source_budget_factor * budget),
+        n_cal=args.calibration_runs or (1 if quick else 3),
+        n_src=args.source_candidates or (1 if quick else tdef.source_candidates),
+        chunk=args.chunk or (2 if quick else 100), calibrate=tdef.calibrate and not args.paper_thresholds,
+        out=Path(args.out or f"results/{tdef.name}{'-' + args.protocol if args.protocol != 'online' else ''}"
+                 f"{'-quick' if quick else ''}"),
+        cache=Path(args.cache_dir), protocol=args.protocol, return_only=args.return_only, rule=rule,
+        stage_cap=args.stage_cap, max_batch=args.max_batch, stop_at_success=args.stop_at_success, quick=quick,
+        plots=not args.no_plots,
+        # the crash hook (tests) counts chunks after a checkpoint: keep one per chunk there
+        ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every,
+        compile_ahead=_compile_ahead(args.compile_ahead),
+        policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
+        init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
+        learner={name: value == "on" for name, value in (("lr_decay", args.lr_decay),
+                                                         ("normalize_reward", args.reward_norm)) if value},
+        n_sources=args.sources or (1 if quick else tdef.n_sources),
+        source_rounds=args.source_rounds or (1 if quick else 3),
+        source_pick=args.source_pick or ("return" if args.protocol == "reference" else tdef.source_pick),
+        relax_gate=args.relax_gate or tdef.relax_gate)
+
+
+@dataclasses.dataclass
+class Prepared:
+    """Phase 1's results: the env, the base config, the source policies and the success thresholds."""
+
+    env: Any
+    base: Any
+    source_of: dict
+    missing: dict
+    threshold: dict  # task name (TaskKey.name) -> threshold
+    tasks: dict  # task name -> TaskKey
+
+
+def _arch_tag(net) -> str:
+    return f"{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}"
+
+
+def prepare(s: Settings, tdef, log, crash) -> Prepared:
+    """Phase 1: ``s.n_sources`` source policies per source task and architecture (cached; candidates trained in
+    rounds of ``s.n_src`` until enough pass the class check, at most ``s.source_rounds`` rounds) and the success
+    thresholds (Table 1: calibrated from ``n_cal`` from-scratch runs per task, cached; otherwise the paper's), one
+    vmapped program per architecture and round."""
+
+    env = tdef.make_env()
+    base = ej.PPOConfig(total_steps=s.budget, with_bss=False,
+                        **{"policy": s.policy, "init_std": s.init_std, **tdef.ppo_options, **s.learner})
+    archs = {}
+    for m in s.methods:
+        method = ej.get_method(m)
+        if method.from_source:
+            net = method.network if method.network.kind == "mlp" else ej.NetworkConfig()
+            archs[repr(net)] = net
+    src_base = ej.PPOConfig(**{**base.__dict__, "total_steps": s.src_budget})
+    phase = _Phase1(s=s, tdef=tdef, env=env, archs=archs, log=log, crash=crash,
+                    src_trainer={a: ej.make_train(env, ej.PPOConfig(**{**src_base.__dict__, "network": net}))
+                                 for a, net in archs.items()},
+                    cal_trainer=ej.make_train(env, src_base))
+    phase.find_cached_sources()
+    calibrated, cal_specs, thr_path = phase.calibration()
+    for rnd in range(s.source_rounds):
+        phase.train_round(rnd, cal_specs if rnd == 0 else [], calibrated)
+        phase.settle_sources(rnd)
+        if not phase.todo:
+            break
+    threshold, tasks = phase.thresholds(calibrated, cal_specs, thr_path)
+    return Prepared(env=env, base=base, source_of=phase.source_of, missing=phase.missing, threshold=threshold,
+                    tasks=tasks)
+
+
+@dataclasses.dataclass
+class _Phase1:
+    """The bookkeeping of :func:`prepare`: sources found or chosen (``source_of``), tasks with none
+    (``missing``), tasks still to train (``todo``: (arch, source key) → cache digest) and their candidates, and the
+    calibration runs that diverged."""
+
+    s: Settings
+    tdef: Any
+    env: Any
+    archs: dict
+    log: Any
+    crash: Any
+    src_trainer: dict
+    cal_trainer: Any
+    source_of: dict = dataclasses.field(default_factory=dict)
+    missing: dict = dataclasses.field(default_factory=dict)
+    todo: dict = dataclasses.field(default_factory=dict)
+    candidates: dict = dataclasses.field(default_factory=dict)
+    diverged: list = dataclasses.field(default_factory=list)
+
+    def find_cached_sources(self) -> None:
+        """Load the cached sources; every task without them goes to ``todo``."""
+
+        s, tdef = self.s, self.tdef
+        for arch_key, net in self.archs.items():
+            trainer = self.src_trainer[arch_key]
+            for skey in dict.fromkeys(tdef.source_key(c) for c in s.columns):
+                spec = (self.env, trainer.config, skey, tdef.source_class_name(skey), s.n_src, s.n_sources,
+                        s.source_rounds, tdef.hp, s.source_pick)
+                d, d1 = runkey.digest(runkey.source_key(*spec)), runkey_v1.source_digest(*spec)
+                like = trainer.network.init(jax.random.key(0), self.env.obs_size)
+                found = sources.load_sources(s.cache / "sources" / d, like)
+                if found is None:
+                    found = _migrate_sources(s.cache / "sources", d1, d, like, self.log)
+                if found is not None:
+                    self.source_of[(arch_key, skey)] = found
+                    for j, src in enumerate(found):
+                        _log_source(self.log, skey, net, j, src.meta, cached=d)
+                    continue
+                self.todo[(arch_key, skey)] = (d, d1)
+        self.candidates = {k: [] for k in self.todo}
+
+    def calibration(self) -> tuple[dict, list, Path]:
+        """The cached thresholds, the calibration runs still to make, and the thresholds' cache file."""
+
+        s, tdef, env = self.s, self.tdef, self.env
+        spec = (env, self.cal_trainer.config, tdef.name, s.n_cal, tdef.hp)
+        thr_digest = runkey.digest(runkey.threshold_key(*spec))
+        thr_path = s.cache / "thresholds" / f"{thr_digest}.json"
+        old = s.cache / "thresholds" / f"{runkey_v1.threshold_digest(*spec)}.json"
+        if not thr_path.exists() and old.exists():  # the one-time migration from schema 1
+            shutil.copyfile(old, thr_path)
+            self.log(f"thresholds cache {old.name} (schema 1) copied to {thr_path.name}")
+        calibrated = (sources.load_thresholds(thr_path) or {}) if s.calibrate else {}
+        cal_specs = []
+        if s.calibrate:
+            for task in tdef.threshold_tasks(s.columns, s.methods):
+                name = task.name
+                if name in calibrated:
+                    continue
+                for c in range(s.n_cal):
+                    key = _key(f"calibration/{tdef.name}/{name}/c{c}")
+                    cal_specs.append(RunSpec(f"calibration/{thr_digest}/{name}/c{c}",
+                                             {"kind": "calibration", "task": name, "seed": c}, key,
+                                             ej.make_run(self.cal_trainer, key, "random", tdef.task_of(env, task),
+                                                         base_hp=tdef.hp)))
+        return calibrated, cal_specs, thr_path
+
+    def train_round(self, rnd: int, cal_specs: list, calibrated: dict) -> None:
+        """One round of source candidates for every task in ``todo`` (and ``cal_specs`` beside the MLP's): one
+        program per architecture; candidates to ``candidates``, calibration returns to ``calibrated``."""
+
+        s, tdef = self.s, self.tdef
+        mlp_key = repr(ej.NetworkConfig())
+        specs_of = {}
+        for (arch_key, skey), (d, _) in self.todo.items():
+            net, trainer = self.archs[arch_key], self.src_trainer[arch_key]
+            scratch = dataclasses.replace(ej.get_method("random"), network=net)
+            for c in range(rnd * s.n_src, (rnd + 1) * s.n_src):
+                # the seed depends on the task and candidate only (the digest is for caching, not for seeding)
+                key = _key(f"source/{tdef.name}/{_tag(skey)}/{tdef.source_class_name(skey)}/{_arch_tag(net)}/c{c}")
+                specs_of.setdefault(arch_key, []).append(RunSpec(
+                    f"source/{d}/c{c}", {"kind": "source", "key": skey, "seed": c, "digest": d}, key,
+                    ej.make_run(trainer, key, scratch, tdef.source_task(self.env, skey), base_hp=tdef.hp)))
+        if cal_specs:
+            specs_of[mlp_key] = specs_of.get(mlp_key, []) + cal_specs
+        for arch_key, specs in specs_of.items():
+            net = self.archs.get(arch_key, ej.NetworkConfig())
+            trainer = self.src_trainer.get(arch_key) or self.cal_trainer
+            name = f"phase1-{_arch_tag(net)}" + (f"-round{rnd}" if rnd else "")
+            result = run_group(Group(name, trainer, specs), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
+                               log=self.log, crash_after_chunks=self.crash, record_trajectories=False,
+                               ckpt_every_s=s.ckpt_every)
+            self._collect(arch_key, trainer, specs, result, calibrated)
+
+    def _collect(self, arch_key, trainer, specs, result, calibrated: dict) -> None:
+
+
+        for i, spec in enumerate(specs):
+            if spec.meta["kind"] == "source":
+                # on the host, like a cached source: not committed to the phase-1 program's devices
+                params = jax.tree.map(lambda x: np.asarray(x[i]), result.final.best_params)
+                skey = spec.meta["key"]
+                check = sources.policy_check(trainer, params, self.tdef.source_task(self.env, skey),
+                                             self.tdef.class_name)
+                self.candidates[(arch_key, skey)].append(
+                    {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
+                     "best_return": float(result.final.best_return[i]), "diverged": bool(result.final.failed[i])})
+            elif bool(result.final.failed[i]) or not np.isfinite(float(result.final.best_return[i])):
+                self.diverged.append(spec.meta["task"])  # a diverged run says nothing about the task's scale
+            else:
+                calibrated.setdefault(spec.meta["task"], []).append(float(result.final.best_return[i]))
+
+    def settle_sources(self, rnd: int) -> None:
+        """After round ``rnd``: every task with enough passing candidates (or out of rounds) picks and caches its
+        sources (or is reported missing) and leaves ``todo``."""
+
+        s = self.s
+        for (arch_key, skey), cands in list(self.candidates.items()):
+            want, hidden = self.tdef.source_class_name(skey), self.archs[arch_key].hidden
+            passed = sum(sources.passes(c, want) for c in cands)
+            if passed < s.n_sources and rnd < s.source_rounds - 1:
+                self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates pass on the {want} side, "
+                         f"{s.n_sources} wanted: another round of {s.n_src}")
+                continue
+            d, d1 = self.todo.pop((arch_key, skey))
+            del self.candidates[(arch_key, skey)]
+            try:
+                chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick, by=s.source_pick)
+            except RuntimeError as e:  # the other sources' columns go on; this one is reported, not run
+                self.missing[(arch_key, skey)] = str(e)
+                self.log(f"ERROR source {skey} ({hidden}): {e}; its columns are skipped for transfer methods")
+                continue
+            self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates passed ({rnd + 1} round(s) of "
+                     f"{s.n_src}); keeping {len(chosen)} of the {s.n_sources} wanted")
+            summary = [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]
+            found = []
+            for j, c in enumerate(chosen):
+                meta = {"key": _tag(skey), "index": j, "seed": c["seed"], "best_return": c["best_return"],
+                        "check": c["check"], "class_ok": c["class_ok"], "digest": f"{d}/s{j}",
+                        "digest_v1": f"{d1}/s{j}", "candidates": summary, "rounds": rnd + 1}
+                found.append(sources.Source(c["params"], meta))
+                _log_source(self.log, skey, self.archs[arch_key], j, meta)
+            sources.save_sources(s.cache / "sources" / d, found)
+            self.source_of[(arch_key, skey)] = found
+
+    def thresholds(self, calibrated: dict, cal_specs: list, thr_path: Path) -> tuple[dict, dict]:
+        """The success thresholds by task name (calibrated means, cached; or the paper's), logged; and the tasks
+        by name."""
+
+        s, tdef = self.s, self.tdef
+        tasks = {t.name: t for t in tdef.threshold_tasks(s.columns, s.methods)}
+        if self.diverged:
+            self.log(f"WARNING {len(self.diverged)} calibration run(s) diverged (non-finite loss) and are left out "
+                     f"of the thresholds: {sorted(set(self.diverged))}")
+        lost = sorted(n for n in tasks if s.calibrate and n not in calibrated)
+        if lost:
+            raise SystemExit(f"error: every calibration run of {lost} diverged, so there is no threshold to "
+                             f"calibrate; check --hp (e.g. the learning rate) or use --paper-thresholds")
+        if cal_specs:
+            calibrated = {k: (float(np.mean(v)) if isinstance(v, list) else v) for k, v in calibrated.items()}
+            sources.save_thresholds(thr_path, calibrated)
+        threshold = {n: (calibrated[n] if s.calibrate else tdef.paper_threshold(t)) for n, t in tasks.items()}
+        self.log("thresholds" + (f" (success at −{tdef.margin:g})" if tdef.margin else "") + ": " + ", ".join(
+            f"{n} {v:.2f}" + (f" (paper {tdef.paper_threshold(tasks[n]):.2f})"
+                              if s.calibrate and _has_paper(tdef, tasks[n]) else "")
+            for n, v in threshold.items()))
+        return threshold, tasks
+
+
+def _migrate_sources(root: Path, old: str, new: str, like, log) -> list | None:
+    """The sources cached under their schema-1 name ``old``, saved again under ``new`` (their digests renamed, the
+    old kept as ``digest_v1``); None when there are none."""
+
+    found = sources.load_sources(root / old, like)
+    if found is None:
+        return None
+    found = [sources.Source(src.params, {**src.meta, "digest": f"{new}/s{j}", "digest_v1": src.meta["digest"]})
+             for j, src in enumerate(found)]
+    sources.save_sources(root / new, found)
+    log(f"sources cache {old} (schema 1) copied to {new}")
+    return found
+
+
+def _log_source(log, skey, net, j: int, meta: dict, cached: str | None = None) -> None:
+    """One line per source (and a warning line when its actions are pinned at a bound)."""
+
+    where = f"cached {cached}, " if cached else ""
+    log(f"source {skey} #{j} ({net.hidden}): {where}seed {meta['seed']}, {meta['check']}"
+        + ("" if meta.get("class_ok", True) else "  [NOT in the source class: quick mode only]"))
+    warning = sources.saturation_warning(meta["check"])
+    if warning:
+        log(f"source {skey} #{j} ({net.hidden}): {warning}")
+
+
+@dataclasses.dataclass
+class GridPlan:
+    """Phase 2's runs: ``groups`` name → (trainer, specs) (one compiled program each), the auto-barrier runs
+    (two phases, planned later), and every run id the table wants."""
+
+    groups: dict
+    auto_specs: list
+    wanted: list
+    #: schema-1 run id -> run id, for the runs whose old name can be rebuilt (the one-time migration)
+    renames: dict = dataclasses.field(default_factory=dict)
+
+
+def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
+    """A curriculum method's stage thresholds, caps, rule and budget under the sweep's protocol.
+
+    online: the relaxed stage trains to a plateau (its threshold only gates the plateau, see
+    ``StageRule.relax_gate``), the other stages keep theirs; every stage is capped at ``stage_cap × budget``;
+    :meth:`~eieo_jax.curriculum.StageRule.online`.
+    threshold: every stage ends at its threshold only (earlier versions). reference: fixed steps per stage
+    (``tdef.reference_steps``), no thresholds, the run's budget is their sum. Returns
+    (thresholds, caps, rule, budget)."""
+
+    n = len(stage_thr)
+    scale = max(abs(success), 1e-6)
+    if s.protocol == "reference" and plan.kind == "auto-barrier":
+        raise ValueError("the reference protocol has no automatic barrier curriculum (the paper's code has none); "
+                         "drop --curriculum auto-barrier or use --protocol online")
+    if s.protocol == "reference":
+        caps = tdef.reference_steps(n) if not s.quick else [max(128, s.budget // n // 128 * 128)] * n
+        return [float("inf")] * n, caps, StageRule.reference(scale=scale), int(sum(caps))
+    if s.protocol == "threshold":
+        gate = "none" if s.return_only else "left"
+        return stage_thr, [0] * n, StageRule.threshold_only(stage_gate=gate, scale=scale), s.budget
+    cap = max(128, int(s.stage_cap * s.budget) // 128 * 128)
+    rule = StageRule.online(scale=scale, **s.rule)
+    gated = int(rule.relax_gate) != RELAX_GATES["none"] and s.relax_gate == "class+return"
+    relax_thr = stage_thr[0] if gated else float("inf")  # a gate of the relaxed plateau, +inf: none
+    return [relax_thr] + list(stage_thr[1:]), [cap] * n, rule, s.budget
+
+
+def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
+    """Every run of the grid columns × methods × seeds, grouped by compiled program."""
+
+    env = tdef.make_env(reference=s.protocol == "reference")
+    plans = {(c, m): tdef.plan(c, schedule_kind(m), s.budget) for c in s.columns
+             for m in s.methods if ej.get_method(m).curriculum}
+    n_stages = max([p.rows for p in plans.values() if p.kind != "auto-barrier"] or [1])
+    rule_name = "return" if s.return_only else "return+class"
+    groups: dict[str, tuple] = {}
+    auto_specs, wanted, renames = [], [], {}
+    for m in s.methods:
+        method = ej.get_method(m)
+        for col in s.columns:
+            target = tdef.target_task(env, col)
+            success = prep.threshold[tdef.success_task(col).name] - tdef.margin
+            src_arch = repr(method.network if method.network.kind == "mlp" else ej.NetworkConfig())
+            if method.from_source and (src_arch, tdef.source_key(col)) in prep.missing:
+                continue
+            srcs = prep.source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
+            plan = plans.get((col, m))
+            tgt_code, src_code = (None, None) if s.return_only else tdef.class_codes(col)
+            budget, rule, caps = s.budget, StageRule.online(scale=max(abs(success), 1e-6), **s.rule), None
+            stage_thr, count_thr = None, [success]
+            if plan:
+                count_thr = [prep.threshold[n] - tdef.margin for n in plan.threshold_names]
+                stage_thr, caps, rule, budget = stage_protocol(s, tdef, plan, count_thr, success)
+            gname, cfg = _group_of(method, prep.base, n_stages, budget, merge=tdef.merge_groups)
+            if gname not in groups:
+                groups[gname] = (ej.make_train(env, cfg), [])
+            trainer, specs = groups[gname]
+            for seed in range(s.seeds):
+                src = srcs[seed % len(srcs)] if srcs else None  # seeds spread over the column's sources
+                run_spec = (stage_thr, rule_name, plan, s.protocol, caps, rule, tdef.hp)
+                head = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}"
+                source = src.meta["digest"] if src else None
+                rid = f"{head}/{runkey.digest(runkey.run_key(env, cfg, source, *run_spec))}"
+                if src is None or "digest_v1" in src.meta:  # the run's schema-1 name, for the one-time migration
+                    v1 = runkey_v1.run_setting(env, cfg, src.meta["digest_v1"] if src else None, *run_spec)
+                    renames[f"{head}/{v1}"] = rid
+                wanted.append(rid)
+                key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
+                meta = {"table": tdef.name, **tdef.describe_column(col), "column": _tag(col), "method": m,
+                        "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule_name,
+                        "protocol": s.protocol, "stage_thresholds": stage_thr, "stage_caps": caps,
+                        "count_thresholds": count_thr,
+                        "stage_rule": runkey.canonical(rule), "source": src.meta["digest"] if src else None,
+                        "source_index": src.meta.get("index", 0) if src else None,
+                        "curriculum": dataclasses.asdict(plan) if plan else None}
+                if plan and plan.kind == "auto-barrier":
+                    auto_specs.append(autobarrier.Pending(rid, meta, key, col, plan, target, success, src,
+                                                          tgt_code, src_code, rule))
+                    continue
+                cur = None
+                if plan:
+                    cur = tdef.stage_rows(_curriculum(plan, target, stage_thr).with_caps(caps), col, plan,
+                                          reference=s.protocol == "reference")
+                run = ej.make_run(trainer, key, method, target, success,
+                                  source_params=src.params if src else None, curriculum=cur,
+                                  target_class=tgt_code, source_class=src_code,
+                                  stage_budget=plan.stage_budget if plan else 0,
+                                  max_stages=plan.rows if plan else None, rule=rule, base_hp=tdef.hp)
+                specs.append(RunSpec(rid, meta, key, run))
+    return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted, renames=renames)
+
+
+def _tag(column) -> str:
+
+    return TableDef.tag(column)
+
+
+def _has_paper(tdef, task) -> bool:
+    try:
+        tdef.paper_threshold(task)
+        return True
+    except ValueError:
+        return False
+
+
+def _curriculum(plan, target, stage_thr):
+
+    if plan.kind == "scale":
+        if getattr(target, plan.field).ndim == 0:
+            return curriculum.barrier_scale(target, plan.values, stage_thr, field=plan.field)
+        return curriculum.barrier_widths(target, plan.values, stage_thr, field=plan.field)
+    if plan.kind == "reward":
+        return curriculum.reward_weight(target, plan.values, stage_thr)
+    raise ValueError(f"no curriculum builder for plan kind {plan.kind!r}")

@@ -1,0 +1,253 @@
+"""Source policies and convergence thresholds, computed by the same machinery and cached on disk.
+
+* Sources (SPEC §2.5): PPO from scratch on the *source* class, the best evaluation checkpoint kept, checked by
+  the homotopy-class oracle to really pass on the source side without colliding, saved with orbax under
+  ``<cache>/sources/<digest>/`` with a ``meta.json``. The digest covers everything that determines the source
+  (its key, :func:`experiments.pipeline.runkey.source_key`: env, PPO config, task, seeds, pick), so sweeps reuse saved ones.
+* Thresholds (SPEC §2.4, the paper's rule): the mean of the best evaluation returns of ``n`` from-scratch runs on
+  a task; a run has converged at the first evaluation with return ≥ threshold − margin (margin 2). Cached as
+  JSON under ``<cache>/thresholds/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from eieo_jax import distributions
+from envs.core import CLASS_NAMES, run_episode
+from envs.spaces import Discrete
+
+@dataclasses.dataclass
+class Source:
+    """A saved source policy: ``params``, ``meta`` (task, seed, best return, class, digest)."""
+
+    params: Any
+    meta: dict
+
+
+#: a source is reported as saturated when some action dimension is pinned on more than this fraction of steps
+PINNED_WARN = 0.5
+#: a step is *stuck* when the policy's centre lies more than this many σ past the box's edge: fewer than 2.3 % of
+#: its samples then fall inside the box, so fine-tuning has next to no gradient toward the inside. A pinned step
+#: need not be stuck: where the task's optimum is a full-lock action (Navigation 1 steers at its bound for most of
+#: an episode), a policy sits at the bound by design and stays steerable while its centre is within ~2 σ of it.
+STUCK_SIGMA = 2.0
+
+
+@functools.lru_cache(maxsize=16)
+def _check_program(trainer):
+    """One jitted program: the deterministic episode's summary and, for a continuous policy, per action dimension
+    the fraction of live steps pinned at a bound and the mean σ past the box's edge
+    (:meth:`eieo_jax.distributions.Gaussian.saturation` and its siblings)."""
+    env, dist, net = trainer.env, trainer.distribution, trainer.network
+    continuous = distributions.is_continuous(dist)
+
+    def check(params, env_params):
+        key = jax.random.key(0)
+        policy = trainer.deterministic_policy(params)
+        summary = run_episode(env, policy, key, env_params)[0]
+        if not continuous:
+            return summary, None
+
+        def body(carry, step_key):  # the same episode as run_episode's (same reset key), step by step
+            state, finished = carry
+            out = net.apply(params, state.obs, step_key, train=False)
+            sat = dist.saturation(out.pi, out.log_std)
+            nxt = env.step(state, policy(state.obs, step_key), env_params)
+            live = ~finished
+            state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), nxt, state)
+            return (state, finished | nxt.done), (sat.pinned & live, jnp.where(live, sat.excess, 0.0), live)
+
+        reset_key, policy_key = jax.random.split(key)
+        state = env.reset(reset_key, env_params)
+        _, (pinned, excess, live) = jax.lax.scan(body, (state, jnp.zeros((), bool)),
+                                                 jax.random.split(policy_key, env.max_steps))
+        n = jnp.maximum(jnp.sum(live), 1)
+        stuck = live[:, None] & (excess > STUCK_SIGMA)
+        return summary, {"pinned": jnp.sum(pinned, 0) / n, "stuck": jnp.sum(stuck, 0) / n,
+                         "excess_sigma": jnp.sum(excess, 0) / n}
+
+    return jax.jit(check)
+
+
+def policy_check(trainer, params, env_params, class_name=None) -> dict:
+    """Deterministic episode of ``params`` under ``env_params``: return, collision, homotopy class name
+    (``class_name(codes)``; default: the first barrier's ``CLASS_NAMES``) and, for a continuous action space,
+    ``pinned`` (per action dimension, the fraction of steps whose deterministic action sits at a bound — the
+    Gaussian's mean outside the box, a tanh policy's latent mean past ``atanh(0.98)``) and ``excess_sigma`` (the
+    mean over steps of how many σ the policy's centre lies past the box's edge; negative: inside) and ``stuck``
+    (the fraction of steps more than ``STUCK_SIGMA`` past it)."""
+    summary, sat = _check_program(trainer)(params, env_params)
+    codes = [int(c) for c in summary.homotopy_class]
+    name = class_name(codes) if class_name else CLASS_NAMES[codes[0]]
+    out = {"return": float(summary.ret), "collided": bool(summary.collided), "class": name}
+    if sat is not None:
+        out["pinned"] = [round(float(x), 3) for x in sat["pinned"]]
+        out["stuck"] = [round(float(x), 3) for x in sat["stuck"]]
+        out["excess_sigma"] = [round(float(x), 2) for x in sat["excess_sigma"]]
+    return out
+
+
+def saturation_warning(check: dict, limit: float = PINNED_WARN) -> str | None:
+    """A warning line when some action dimension of a checked policy is pinned on more than ``limit`` of its
+    steps (None otherwise, and for a discrete policy)."""
+    bad = [(i, p) for i, p in enumerate(check.get("pinned", [])) if p > limit]
+    if not bad:
+        return None
+    stuck = check.get("stuck", [0.0] * len(check["pinned"]))
+    dims = ", ".join(f"dim {i}: {p:.0%} of steps, {check['excess_sigma'][i]:+.1f} σ on average, {stuck[i]:.0%} more "
+                     f"than {STUCK_SIGMA:g} σ past" for i, p in bad)
+    return (f"WARNING saturated policy: action pinned at its bound on more than {limit:.0%} of steps ({dims}); "
+            f"where its centre is far past the bound fine-tuning gets no gradient toward the inside of the box")
+
+
+def save_source(directory: Path, params: Any, meta: dict) -> None:
+    directory = Path(directory).absolute()
+    directory.mkdir(parents=True, exist_ok=True)
+    ckpt = ocp.StandardCheckpointer()
+    ckpt.save(directory / "params", jax.tree.map(np.asarray, params), force=True)  # every process joins (orbax)
+    ckpt.wait_until_finished()
+    if jax.process_index() == 0:
+        (directory / "meta.json").write_text(json.dumps(meta, indent=2))
+
+
+def load_source(directory: Path, like: Any) -> Source | None:
+    """The saved source in ``directory``, restored into the structure of ``like``; None if absent."""
+    directory = Path(directory).absolute()
+    if not (directory / "meta.json").exists() or not (directory / "params").exists():
+        return None
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    try:
+        params = ocp.StandardCheckpointer().restore(directory / "params", abstract)
+        meta = json.loads((directory / "meta.json").read_text())
+    except Exception as e:  # noqa: BLE001 - name the file and the fix, whatever broke it
+        raise CacheDamaged(f"the cached source {directory} cannot be read ({type(e).__name__}); delete that "
+                           f"directory (rm -r {directory}) and rerun: the sweep trains it again") from None
+    return Source(params=params, meta=meta)
+
+
+class CacheDamaged(RuntimeError):
+    """A cached source or threshold file that cannot be read; the message names it and how to rebuild it."""
+
+
+def load_thresholds(path: Path) -> dict | None:
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise CacheDamaged(f"the cached thresholds {path} cannot be read ({type(e).__name__}); delete the file "
+                           f"(rm {path}) and rerun: the sweep calibrates them again") from None
+
+
+def save_thresholds(path: Path, payload: dict) -> None:
+    if jax.process_index():  # process 0 writes for a multi-process sweep
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=2))
+
+
+def passes(candidate: dict, want_class: str) -> bool:
+    """A candidate passes the source check: it did not diverge, and its deterministic episode is in ``want_class``
+    and does not collide."""
+    return (not candidate.get("diverged", False) and candidate["check"]["class"] == want_class
+            and not candidate["check"]["collided"])
+
+
+def pinned_share(candidate: dict) -> float:
+    """The candidate's most saturated action dimension: its share of steps with the action at a bound (0 for a
+    check without the field, e.g. a discrete action space)."""
+    return max(candidate["check"].get("pinned") or [0.0])
+
+
+#: how :func:`pick_sources` orders the candidates that pass (``sweep --source-pick``)
+PICK_ORDERS = {"return": lambda c: -c["best_return"], "steerable": lambda c: (pinned_share(c), -c["best_return"])}
+
+
+def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool,
+                 by: str = "return") -> list[dict]:
+    """Up to ``k`` candidates among those that pass (:func:`passes`), each marked ``class_ok``: ``by="return"``
+    the best returns first; ``by="steerable"`` the least saturated first (:func:`pinned_share`), ties by return.
+
+    ``candidates``: dicts with ``seed``, ``best_return`` and ``check`` (from :func:`policy_check`). When none passes:
+    ``RuntimeError`` if ``require_class``, otherwise the ``k`` best returns, marked unverified (quick mode)."""
+    if by not in PICK_ORDERS:
+        raise ValueError(f"pick_sources: by must be one of {sorted(PICK_ORDERS)}, got {by!r}")
+    ok = sorted((c for c in candidates if passes(c, want_class)), key=PICK_ORDERS[by])
+    if ok:
+        return [dict(c, class_ok=True) for c in ok[:k]]
+    if require_class:
+        seen = [(c["seed"], "diverged" if c.get("diverged") else c["check"]["class"], c["check"]["collided"],
+                 round(c["best_return"], 2)) for c in candidates]
+        raise RuntimeError(
+            f"no source candidate passes on the {want_class} side without colliding (seed, class, collided, "
+            f"best return): {seen}; train more candidates (--source-candidates, --source-rounds) or a longer "
+            f"budget")
+    usable = [c for c in candidates if not c.get("diverged")] or candidates
+    return [dict(c, class_ok=False) for c in sorted(usable, key=lambda c: -c["best_return"])[:k]]
+
+
+def save_sources(directory: Path, found: list[Source]) -> None:
+    """``found[j]`` under ``directory/s<j>/``, then an index ``directory/sources.json`` (written last: a crash
+    before it leaves no half-saved set that :func:`load_sources` would take)."""
+    directory = Path(directory)
+    for j, src in enumerate(found):
+        save_source(directory / f"s{j}", src.params, src.meta)
+    if jax.process_index() == 0:
+        (directory / "sources.json").write_text(json.dumps({"n": len(found)}))
+
+
+def load_sources(directory: Path, like: Any) -> list[Source] | None:
+    """The saved set of sources in ``directory`` (see :func:`save_sources`); None if absent or incomplete."""
+    index = Path(directory) / "sources.json"
+    if not index.exists():
+        return None
+    found = [load_source(Path(directory) / f"s{j}", like) for j in range(json.loads(index.read_text())["n"])]
+    return None if any(f is None for f in found) else found
+
+
+# ---- policies that must fail: the physics tables' sanity rows ----------------------------------------------------
+
+@functools.lru_cache(maxsize=8)
+def _null_policies(space) -> dict:
+    """``{"zero": policy, "uniform": policy}`` for an action space: the zero action (a ``Discrete`` space's
+    action 0, the lander's no-op) and a uniform sample of the space every step. Cached per space, so the
+    policies keep their identity and :func:`_episodes_program` compiles once per table."""
+    dtype = lambda obs: jnp.int32 if isinstance(space, Discrete) else obs.dtype  # noqa: E731
+    return {"zero": lambda obs, key: jnp.zeros(space.shape, dtype(obs)),
+            "uniform": lambda obs, key: space.sample(key, dtype(obs))}
+
+
+@functools.lru_cache(maxsize=32)
+def _episodes_program(env, policy):
+    """``(keys f[E], task) -> EpisodeSummary[E]``, jitted once per env and policy: the task is an argument, so
+    every column of a table shares the program."""
+    return jax.jit(jax.vmap(lambda k, task: run_episode(env, policy, k, task)[0], in_axes=(0, None)))
+
+
+def sanity_check(env, task, threshold: float, target_code, episodes: int, key: jax.Array,
+                 class_name=None, extra: dict | None = None) -> dict:
+    """The zero-action and the uniform-random policy scored by a table's own rule on its target ``task``: the mean
+    return of ``episodes`` episodes (seeded from ``key``) against ``threshold`` and, unless ``target_code`` is
+    None, the last episode's class (what :meth:`eieo_jax.ppo.Trainer.evaluate` reduces to). Both must fail for
+    the table to measure anything. ``extra``: more ``{name: policy(obs, key)}`` to score (a table's own, e.g. the
+    Ant standing still). Returns ``{name: {"return", "class", "success"}}``."""
+    out = {}
+    for name, policy in {**_null_policies(env.action_space), **(extra or {})}.items():
+        keys = jax.random.split(jax.random.fold_in(key, len(out)), episodes)
+        summary = _episodes_program(env, policy)(keys, task)
+        ret = float(jnp.mean(summary.ret))
+        codes = np.asarray(summary.homotopy_class[-1]).reshape(-1)
+        in_class = target_code is None or bool(np.all(codes == np.asarray(target_code)))
+        out[name] = {"return": ret, "class": (class_name(codes) if class_name else codes.tolist()),
+                     "success": bool(ret >= threshold and in_class)}
+    return out

@@ -1,0 +1,100 @@
+"""The sweep's report: the table (Markdown and LaTeX, with the stage summary, the per-source rows, the reference's
+counted steps and the null-policy sanity rows), the figures and ``summary.json``'s contents, from the records of
+one planned grid.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+
+from experiments.pipeline import sources
+from experiments.pipeline.plan import GridPlan, Prepared, Settings, _has_paper, _key, _tag
+from experiments.report import scoring
+
+
+def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict) -> dict:
+    """The table (Markdown, LaTeX; the reference protocol adds counted vs spent steps), figures, summary."""
+
+    from experiments.report import plots  # matplotlib only when the report draws
+
+    wanted = set(plan.wanted)
+    records = [r for r in store.load() if r["run_id"] in wanted]
+    cols = [_tag(c) for c in s.columns]
+    table = scoring.build(records, s.methods, cols, lambda r: r["column"], lambda r: r["threshold"])
+    label = {_tag(c): tdef.column_label(c) for c in s.columns}
+    paper = {m: {_tag(c): v for c, v in by_col.items()} for m, by_col in tdef.paper.items()}
+    letters = {(m, _tag(c)): v for (m, c), v in tdef.paper_letters.items()}
+    fmt = dict(column_name=lambda c: label[c], paper=paper, paper_letters=letters)
+    md = scoring.markdown(table, s.methods, cols, title=tdef.title, **fmt)
+    thr_line = ", ".join(f"{k}: {v:.2f}" + (f" (paper {tdef.paper_threshold(prep.tasks[k]):.2f})"
+                                            if s.calibrate and _has_paper(tdef, prep.tasks[k]) else "")
+                         for k, v in prep.threshold.items())
+    margin = tdef.margin
+    rule_text = ("return ≥ threshold" + (f" − {margin:g}" if margin else "") + " (the reference's rule)"
+                 if s.return_only else "return ≥ threshold" + (f" − {margin:g}" if margin else "")
+                 + " with the trajectory in the target homotopy class")
+    md += (f"\n\nSuccess: {rule_text}, counting every env step spent (relaxed and every curriculum stage "
+           f"included). Thresholds ({'calibrated' if s.calibrate else 'paper'}): {thr_line}. Budget {s.budget}; "
+           f"{s.seeds} seeds; failed or unconverged runs count as the budget. Stage protocol: {s.protocol}"
+           f"{_protocol_note(s)}.\n")
+    md += scoring.stage_summary_markdown(records, s.methods, cols, column_name=lambda c: label[c])
+    md += scoring.per_source_markdown(records, s.methods, cols, lambda c: label[c], lambda r: r["threshold"])
+    if s.protocol == "reference":
+        ref = scoring.reference_counts(records, tdef.reference_margin)
+        md += scoring.reference_markdown(ref, s.methods, cols, column_name=lambda c: label[c], paper=paper)
+    for (arch, skey), why in prep.missing.items():
+        md += f"\nNo source for {skey} ({arch}): its transfer cells are empty. {why}\n"
+    sanity = score_null_policies(s, tdef, prep) if tdef.sanity_rows else {}
+    md += scoring.sanity_markdown(sanity, column_name=lambda c: label[c], episodes=prep.base.eval_episodes)
+    (s.out / "table.md").write_text(md)
+    (s.out / "table.tex").write_text(scoring.latex(table, s.methods, cols, caption=tdef.title, **fmt))
+    print(md, flush=True)
+    figures = plots.table_figures(tdef, records, s.methods, s.columns, s.out) if s.plots else []
+    return {"table": tdef.name, "protocol": s.protocol, "columns": cols, "methods": s.methods, "seeds": s.seeds,
+            "budget": s.budget, "thresholds": prep.threshold, "n_records": len(records), "figures": figures,
+            "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in prep.missing.items()},
+            "cells": {m: {c: table[c][m].summary() for c in cols} for m in s.methods},
+            "policy": s.policy, "sanity": sanity,
+            "sources": {f"{_tag(skey)} {arch}": [{f: src.meta.get(f) for f in ("seed", "best_return", "check", "digest",
+                                                                               "rounds")} for src in found]
+                        for (arch, skey), found in prep.source_of.items()},
+            "argv": {k: (str(v) if isinstance(v, Path) else v) for k, v in argv.items() if k != "columns"}}
+
+
+def score_null_policies(s: Settings, tdef, prep: Prepared) -> dict:
+    """Per column, the zero-action and uniform-random policies scored by the table's rule on its target task
+    (:func:`experiments.pipeline.sources.sanity_check`): ``{column tag: {"zero": …, "uniform": …}}``."""
+
+    rows = {}
+    for col in s.columns:
+        target_code = None if s.return_only else tdef.class_codes(col)[0]
+        rows[_tag(col)] = sources.sanity_check(
+            prep.env, tdef.target_task(prep.env, col), prep.threshold[tdef.success_task(col).name] - tdef.margin,
+            target_code, prep.base.eval_episodes, _key(f"{tdef.name}/sanity/{_tag(col)}"), tdef.class_name,
+            extra=tdef.sanity_policies(prep.env, col))
+    return rows
+
+
+def _protocol_note(s: Settings) -> str:
+    note = PROTOCOL_NOTES[s.protocol]
+    if s.protocol == "online" and s.rule.get("relax_gate") == "left":
+        note = note.replace("counts only in the target class", "counts only once it has left the source class")
+    if s.protocol == "online" and s.rule.get("plateau_window") is not None:
+        note = note.replace("at a plateau", f"at a plateau ({s.rule['plateau_window']} evaluations)")
+    if s.protocol == "online" and s.rule.get("relax_streak"):
+        note = note.replace("counts only in the target class",
+                            f"counts only after {s.rule['relax_streak']} evaluations in a row in the target class")
+    if s.protocol == "online" and s.relax_gate == "class":
+        note = note.replace(" and at or above its threshold", "")
+    return note
+
+
+PROTOCOL_NOTES = {
+    "online": " (a stage ends at its threshold, at a plateau or at its cap — the relaxed stage's plateau counts only "
+              "in the target class and at or above its threshold —, and the next starts from the stage-best "
+              "parameters; eieo_jax.curriculum)",
+    "threshold": " (every stage ends only at its threshold, as in earlier versions)",
+    "reference": " (fixed steps per stage as the reference's code; the steps it counted are in the second table)",
+}

@@ -1,0 +1,312 @@
+"""What the sweep needs to know about a paper table (:class:`TableDef`), and the Ours curriculum variants.
+
+A table is a grid of *columns* (Table 1: barrier sizes; Table 2: ordered source → target class pairs) × methods ×
+seeds. For each column the definition gives the target task and its classes, the source it transfers from, the
+name of the task whose threshold decides success, and Ours' curricula. The sweep (``experiments.sweep``) does the
+rest the same way for every table: sources, thresholds, grouped vmapped runs, records, tables, plots.
+
+Ours variants (methods ``ours`` …, all the same compiled program as the reference MLP when their tables have the
+same number of rows):
+
+* ``ours`` — the paper's hand-made schedule of the table (Table 1: barrier sizes; Table 2: the barrier-set order
+  the reference used for the pair, SPEC §3.5);
+* ``ours-forward`` / ``ours-backward`` — Table 2's barrier-set schedules growing the upper / the lower barrier
+  first; ``ours-reward`` — the reward-weight schedule;
+* ``ours-auto-reward`` — relaxed stage, then the target at α = 1; a stage that has not converged within its
+  share of the budget (budget / ``rows``) gets a stage at the midpoint α inserted before it, inside the jit
+  (:func:`eieo_jax.ppo.insert_midpoint`), while the table has fewer than ``rows`` stages;
+* ``ours-auto-barrier`` — relaxed stage, then Algorithm 2 (:mod:`eieo_jax.homotopy`) builds the barrier-set
+  schedule from the source and the relaxed trajectories (two phases; see ``experiments.sweep``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Hashable, Sequence
+
+#: the schedule kind each Ours method asks its table for (``TableDef.plan``): ``paper`` is the table's own
+#: schedule for the column (Navigation 1's barrier sizes, the lander's obstacle sizes, the Ant's band widths, the
+#: reference schedule of a Navigation 2 pair, the reward weights of Fetch and Feeding); the others name one
+SCHEDULE_KINDS = {"ours": "paper", "ours-forward": "forward", "ours-backward": "backward", "ours-reward": "reward",
+                  "ours-auto-reward": "auto-reward", "ours-auto-barrier": "auto-barrier"}
+
+
+def schedule_kind(method: str) -> str:
+    """The schedule kind of a curriculum method (``Method.plan_as`` first: ``ours-head`` plans as ``ours``)."""
+    from eieo_jax import get_method
+
+    name = get_method(method).plan_as or method
+    if name not in SCHEDULE_KINDS:
+        raise ValueError(f"method {method!r} has no curriculum schedule; curriculum methods: {sorted(SCHEDULE_KINDS)}")
+    return SCHEDULE_KINDS[name]
+
+
+@dataclasses.dataclass(frozen=True)
+class StagePlan:
+    """A column's curriculum for one Ours variant, before it becomes a :class:`~eieo_jax.ppo.Curriculum`.
+
+    kind: ``"scale"`` (``values`` are barrier sizes/width vectors of ``field``), ``"reward"`` (``values`` are
+    weights α) or ``"auto-barrier"`` (``n_stages`` barrier sets from Algorithm 2). threshold_names: the task
+    whose threshold each stage (relaxed first) must reach. rows: table rows the program needs. stage_budget:
+    env steps before a stuck stage is split (auto-reward; 0 = off)."""
+
+    kind: str
+    values: tuple = ()
+    field: str = "barrier_size"
+    threshold_names: tuple = ()
+    rows: int = 0
+    stage_budget: int = 0
+    n_stages: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskKey:
+    """A task whose threshold a table calibrates (or takes from the paper).
+
+    role: ``"target"`` (a target task), ``"relaxed"`` (its barrier's penalty off) or ``"stage"`` (an intermediate
+    curriculum stage: the target's task with its threshold calibrated apart). target: the target class (pair
+    tables; None on Navigation 1). size: Navigation 1's barrier size (None elsewhere). ``name`` is the key's text
+    in the threshold caches, ``StagePlan.threshold_names`` and the run ids (``relaxed``, ``size7``, ``L``,
+    ``relaxed-L``, ``stage-L``); code reads the fields, never the name."""
+
+    role: str = "target"
+    target: str | None = None
+    size: float | None = None
+
+    def __post_init__(self):
+        if self.role not in ("target", "relaxed", "stage"):
+            raise ValueError(f"TaskKey.role must be target, relaxed or stage, got {self.role!r}")
+
+    @property
+    def name(self) -> str:
+        if self.size is not None:
+            return f"size{self.size:g}"
+        if self.target is None:
+            return self.role
+        return self.target if self.role == "target" else f"{self.role}-{self.target}"
+
+    def __str__(self) -> str:
+        return self.name
+
+
+def reward_plan(target: str, weights: tuple) -> StagePlan:
+    """Relaxed, then one stage per barrier weight α in ``weights``: the last at the target's threshold, the earlier
+    ones at the ``stage`` task's, the relaxed one at the ``relaxed`` task's (:class:`TaskKey`)."""
+    names = ((TaskKey("relaxed", target).name,) + (TaskKey("stage", target).name,) * (len(weights) - 1)
+             + (TaskKey(target=target).name,))
+    return StagePlan("reward", tuple(weights), threshold_names=names, rows=len(weights) + 1)
+
+
+def auto_reward_plan(target: str, rows: int, budget: int) -> StagePlan:
+    """``ours-auto-reward``: relaxed, then α = 1, midpoints inserted while the table has fewer than ``rows``."""
+    return StagePlan("reward", (1.0,), threshold_names=(TaskKey("relaxed", target).name, TaskKey(target=target).name),
+                     rows=rows, stage_budget=budget // rows)
+
+
+class TableDef:
+    """Interface of a paper table for the sweep; see the module docstring. Subclasses set the attributes and
+    implement the methods."""
+
+    name: str
+    title: str
+    methods: tuple
+    all_methods: tuple
+    columns: tuple
+    seeds: int
+    budget: int
+    margin: float
+    calibrate: bool  # default: calibrate thresholds (Table 1) or use the paper's (Table 2)
+    paper: dict
+    paper_letters: dict
+    paper_thresholds_note: str = ""
+    auto_barrier_cells: int = 8  # barrier cells (per side / per barrier) of ours-auto-barrier's env
+    column_flag: str = "sizes"  # the CLI flag that picks columns (--sizes / --pairs)
+    column_sets: dict = {}  # named column lists for that flag (e.g. nav2 --pairs table2)
+    source_budget_factor: int = 1  # sources train for this many × the budget
+    source_candidates: int = 2  # source candidates per round and source task (the best passing ones kept)
+    n_sources: int = 1  # independent sources per source task (--sources); transfer seeds are spread over them
+    #: which passing candidates become the sources (``--source-pick``): "return" (the best returns) or "steerable"
+    #: (the least pinned at an action bound first; ``experiments.pipeline.sources.PICK_ORDERS``)
+    source_pick: str = "return"
+    #: the reference protocol (``--protocol reference``, SPEC §1.3): fixed env steps of the relaxed stage and of
+    #: every later stage, and the counting rule's margin (first checkpoint with return > stage max − margin or
+    #: ≥ the stage's threshold)
+    #: PPOConfig fields the table's learner sets (e.g. the lander's 2-episode evaluation every 10 updates)
+    ppo_options: dict = {}
+    quick_budget: int = 512  # --quick's budget (at least one evaluation period)
+    #: hyperparameters of every run of the table (:class:`~eieo_jax.ppo.Hyperparams`; a method's own win)
+    hp: dict = {}
+    #: hyperparameters the online and threshold protocols add over ``hp`` (our learner's choices; the reference
+    #: protocol leaves them out, ``--hp`` still wins)
+    online_hp: dict = {}
+    #: the table's defaults for the online stage rule (:meth:`eieo_jax.curriculum.StageRule.online` overrides;
+    #: the command-line flags override these)
+    stage_rule: dict = {}
+    #: what the online relaxed stage's plateau needs (``sweep --relax-gate``): "class+return" (the target class and
+    #: the relaxed threshold) or "class" (the target class alone)
+    relax_gate: str = "class+return"
+    #: run every reference-MLP method in one program (worth it where an update's cost barely grows with the batch)
+    merge_groups: bool = False
+    #: print and store the sanity rows (the zero-action and uniform-random policies by the table's rule)
+    sanity_rows: bool = False
+    curve_ylim: tuple = (20.0, 70.0)  # learning curves' return axis
+    stage_ylim: tuple = (-100.0, 70.0)  # stage timelines' return axis
+    curves_per_row: int = 6
+    reference_relax_steps: int = 0
+    reference_stage_steps: int = 0
+    reference_margin: float = 0.0
+
+    def make_env(self, cells: int = 1, reference: bool = False) -> Any:
+        """The table's env; ``reference``: with the reference code's quirks that are env options (PID state
+        carried across training episodes)."""
+        raise NotImplementedError
+
+    def reference_steps(self, n_stages: int) -> list[int]:
+        """Fixed steps per stage under the reference protocol (relaxed stage first)."""
+        return [self.reference_relax_steps] + [self.reference_stage_steps] * (n_stages - 1)
+
+    def stage_rows(self, cur, column, plan, reference: bool = False):
+        """Hook: adjust a curriculum's rows (e.g. the reference's bugs in its reward-weight envs)."""
+        return cur
+
+    def parse_column(self, text: str) -> Hashable:
+        raise NotImplementedError
+
+    def column_label(self, column) -> str:
+        return str(column)
+
+    @staticmethod
+    def tag(column) -> str:
+        """A column as text for ids and records: ``7`` for a size, ``LL-LR`` for a pair."""
+        return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
+            else str(column)
+
+    def sanity_policies(self, env, column) -> dict:
+        """Hook: the table's own policies that must fail on ``column``'s target, ``{name: policy(obs, key)}``
+        (beside the zero action and the uniform sample every table gets)."""
+        return {}
+
+    def trajectory_figure(self, records: list, methods: list, columns: list, path) -> Any:
+        """The table's trajectory PNG (None: none)."""
+        return None
+
+    def source_key(self, column) -> Hashable:
+        """Columns with the same key share one source policy."""
+        raise NotImplementedError
+
+    def source_task(self, env, key) -> Any:
+        raise NotImplementedError
+
+    def source_class_name(self, key) -> str:
+        """Class name the source must be in (compared with :meth:`class_name` of its check)."""
+        raise NotImplementedError
+
+    def class_name(self, codes: Sequence[int]) -> str:
+        raise NotImplementedError
+
+    def target_task(self, env, column) -> Any:
+        raise NotImplementedError
+
+    def class_codes(self, column) -> tuple[list[int], list[int]]:
+        """(target class codes, source class codes), one per barrier."""
+        raise NotImplementedError
+
+    def success_task(self, column) -> TaskKey:
+        """The task whose threshold decides success in ``column``."""
+        raise NotImplementedError
+
+    def threshold_tasks(self, columns, methods) -> list[TaskKey]:
+        raise NotImplementedError
+
+    def task_of(self, env, key: TaskKey) -> Any:
+        raise NotImplementedError
+
+    def paper_threshold(self, key: TaskKey) -> float:
+        raise NotImplementedError
+
+    def plan(self, column, kind: str, budget: int) -> StagePlan:
+        """The stage table of schedule ``kind`` (:data:`SCHEDULE_KINDS`) in ``column``; a kind the table does not
+        have is a ``ValueError`` naming it."""
+        raise NotImplementedError
+
+    def describe_column(self, column) -> dict:
+        """JSON-able metadata of a column for the records."""
+        raise NotImplementedError
+
+
+class PairTable(TableDef):
+    """A table whose columns are ordered (source class, target class) pairs, sources trained on their class and
+    targets set by the env's ``homotopy`` parameter (Table 2, Table 3). Subclasses set ``classes`` and
+    ``env_label`` (for error messages) and ``example``.
+
+    Tables of one-barrier envs set ``env_name`` (the registered env) and ``class_code`` (class name -> the env's
+    class code) and get the env, the class names and codes and the tasks ``<class>``, ``relaxed-<class>`` (the
+    barrier mask off) and ``stage-<class>`` (an intermediate curriculum stage: the target task, its threshold
+    apart) from here (Tables 4 and 5)."""
+
+    classes: tuple = ()
+    env_label: str = ""
+    example: str = ""
+    column_flag = "pairs"
+    env_name: str = ""
+    class_code: dict = {}
+    #: static options of the env (``--env-option``; set per sweep like ``hp``), over the table's own
+    env_options: dict = {}
+    #: the table's static env options (``--env-option`` overrides them)
+    default_env_options: dict = {}
+    #: the task kinds besides the target that get thresholds
+    threshold_kinds: tuple = ("relaxed", "stage")
+
+    def make_env(self, cells: int = 1, reference: bool = False):
+        import envs
+
+        return envs.make(self.env_name, **{**self.default_env_options, **self.env_options})
+
+    def class_name(self, codes):
+        import envs
+
+        return envs.env_class(self.env_name).class_names[int(codes[0])]
+
+    def class_codes(self, column):
+        return [self.class_code[column[1]]], [self.class_code[column[0]]]
+
+    def threshold_tasks(self, columns, methods):
+        targets = sorted({c[1] for c in columns})
+        return ([TaskKey(target=t) for t in targets]
+                + [TaskKey(role, t) for t in targets for role in self.threshold_kinds])
+
+    def task_of(self, env, key):
+        import jax.numpy as jnp
+
+        params = env.make_params(homotopy=key.target)
+        return params.replace(barrier_mask=jnp.zeros_like(params.barrier_mask)) if key.role == "relaxed" else params
+
+    def parse_column(self, text):
+        if text == "all":
+            raise ValueError("'all' is expanded by the sweep")
+        parts = [p for p in text.replace("→", "-").replace(">", "-").split("-") if p]
+        if len(parts) != 2 or any(p not in self.classes for p in parts) or parts[0] == parts[1]:
+            raise ValueError(f"a {self.env_label} pair is SOURCE-TARGET with two different classes of "
+                             f"{self.classes}, e.g. {self.example}; got {text!r}")
+        return tuple(parts)
+
+    def column_label(self, column):
+        return f"{column[0]}→{column[1]}"
+
+    def source_key(self, column):
+        return column[0]
+
+    def source_task(self, env, key):
+        return env.make_params(homotopy=key)
+
+    def source_class_name(self, key):
+        return key
+
+    def target_task(self, env, column):
+        return env.make_params(homotopy=column[1])
+
+    def success_task(self, column):
+        return TaskKey(target=column[1])
+
+    def describe_column(self, column):
+        return {"pair": f"{column[0]}-{column[1]}", "source_class": column[0], "target_class_name": column[1]}
