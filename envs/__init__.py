@@ -18,6 +18,8 @@ from envs.core import (
     rollout,
     run_episode,
 )
+from envs import regions
+from envs.adapters import AdaptedParams, from_brax, from_gymnax
 from envs.navigation import Navigation1, NavParams
 from envs.navigation2 import Nav2Params, Navigation2
 from envs.spaces import Box, Discrete
@@ -57,6 +59,7 @@ def __getattr__(name):
 
 
 __all__ = [
+    "AdaptedParams", "from_brax", "from_gymnax", "regions",
     "LEFT", "NOT_REACHED", "RIGHT", "THROUGH", "Ant", "AntParams", "AutoReset", "BarrierOracles", "Box", "Discrete",
     "Environment", "EpisodeSummary", "MDP", "Wrapper", "Feeding", "FeedingParams", "FetchParams", "FetchReach",
     "LanderParams", "LunarLander", "NavParams", "env_class", "Nav2Params", "Navigation1", "Navigation2", "State",

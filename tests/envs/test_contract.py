@@ -19,6 +19,33 @@ OPTIONS = {"nav1": dict(max_steps=30), "nav2": dict(max_steps=30), "toy": dict(m
            "lunar": dict(max_steps=30), "ant": dict(max_steps=30), "feeding": dict(max_steps=30)}
 
 
+def _gymnax_pendulum():
+    import gymnax
+
+    inner, params = gymnax.make("Pendulum-v1")
+    # the pole's tip (sin θ, cos θ); a band of sin θ as the barrier; the class is the side at the upper half
+    return envs.from_gymnax(inner, params, feature=lambda s: jnp.stack([jnp.sin(s.theta), jnp.cos(s.theta)]),
+                            region=envs.regions.band(0, 0.2, 0.6), penalty=5.0, max_steps=30,
+                            classes=envs.regions.SideAtCrossing(along=1, at=0.0, side=0))
+
+
+def _brax_inverted_pendulum():
+    import brax.envs
+
+    inner = brax.envs.get_environment("inverted_pendulum", backend="mjx")
+    # q = (cart x, pole angle): a band of the cart's track; the class is the cart's side when the pole tips 0.1
+    return envs.from_brax(inner, feature=lambda s: s.pipeline_state.q, region=envs.regions.band(0, 0.1, 0.4),
+                          penalty=5.0, max_steps=30, classes=envs.regions.SideAtCrossing(along=1, at=0.1, side=0))
+
+
+#: adapted envs (envs.adapters) checked by the same contract
+ADAPTED = {"gymnax:Pendulum-v1": _gymnax_pendulum, "brax:inverted_pendulum": _brax_inverted_pendulum}
+
+
+def _make(name):
+    return ADAPTED[name]() if name in ADAPTED else envs.make(name, **OPTIONS.get(name, {}))
+
+
 def _mixed_params(env):
     """BATCH params differing in every barrier parameter (α, mask, scale) and stacked for vmap."""
     base = env.default_params()
@@ -34,9 +61,9 @@ def _mixed_params(env):
     return jax.tree.map(lambda *x: jnp.stack(x), *rows)
 
 
-@pytest.fixture(scope="module", params=sorted(envs.REGISTRY))
+@pytest.fixture(scope="module", params=sorted(envs.REGISTRY) + sorted(ADAPTED))
 def case(request):
-    env = envs.make(request.param, **OPTIONS.get(request.param, {}))
+    env = _make(request.param)
     wrapped = AutoReset(env)
     space = env.action_space
 
@@ -52,9 +79,10 @@ def case(request):
 
         _, out = jax.lax.scan(body, state, jax.random.split(act_key, STEPS))
         obs, final_obs, reward, done, truncated, feature, cls, collided = out
-        # oracles on the first episode
+        # oracles on the first episode up to the step before it ends: at the step that ends it the wrapper has
+        # already reset the state, so its feature is the next episode's first
         first_done = jnp.argmax(done)
-        valid = jnp.arange(STEPS) <= first_done
+        valid = jnp.arange(STEPS) < first_done
         traj = Trajectory(feature=feature, valid=valid)
         return dict(first_obs=state.obs, obs=obs, final_obs=final_obs, reward=reward, done=done,
                     truncated=truncated, feature=feature, cls=cls, collided=collided,
@@ -99,11 +127,12 @@ def test_oracles_agree_with_the_step_metrics(case):
     out = case["out"]
     for b in range(BATCH):
         t = int(out["first_done"][b])
-        np.testing.assert_array_equal(out["oracle_class"][b], out["cls"][b, t])
+        before = out["cls"][b, t - 1] if t else np.zeros_like(out["oracle_class"][b])
+        np.testing.assert_array_equal(out["oracle_class"][b], before)
         # envs with the core's per-feature collision oracle: it agrees with the per-step metric (the navigation
         # envs test a swept segment between poses instead; their own tests cover it)
         if type(case["env"]).trajectory_collides is Environment.trajectory_collides:
-            assert bool(out["collides"][b]) == bool(out["collided"][b, : t + 1].any())
+            assert bool(out["collides"][b]) == bool(out["collided"][b, :t].any())
 
 
 def test_deterministic_given_the_key(case):
