@@ -84,7 +84,8 @@ class FeatureBarrierEnv(Environment):
         self.n_cells = int(jax.eval_shape(lambda r: r.hits(jnp.zeros(self.feature_size), 1.0), region).shape[0])
         self.n_barriers = int(classes.n_barriers)
         self.class_names = dict(getattr(classes, "class_names", self.class_names))
-        self._neighbors = (np.eye(self.n_cells, dtype=bool) if neighbors is None else np.asarray(neighbors, bool))
+        self._neighbors = (np.zeros((self.n_cells, self.n_cells), bool) if neighbors is None
+                           else np.asarray(neighbors, bool))
         if isinstance(action_space, Box):
             self.action_size, self.action_low, self.action_high = action_space.size, action_space.low, action_space.high
 
@@ -99,8 +100,14 @@ class FeatureBarrierEnv(Environment):
                              barrier_penalty=jnp.asarray(self._penalty, f), region=self._region)
 
     def _convert_param(self, name, value):
-        if name in ("region", "inner"):
-            return value  # pytrees of their own (a region from envs.regions; the wrapped env's params)
+        if name in ("region", "inner"):  # pytrees of their own: a region of envs.regions, the wrapped env's params
+            default = getattr(self.default_params(), name)
+            same = jax.tree.structure(value) == jax.tree.structure(default) and all(
+                jnp.shape(a) == jnp.shape(b) for a, b in zip(jax.tree.leaves(value), jax.tree.leaves(default)))
+            if not same:
+                raise ValueError(f"{type(self).__name__}: parameter {name!r} must have the default's type and shapes "
+                                 f"({default!r}), got {value!r}")
+            return value
         return super()._convert_param(name, value)
 
     # ---- the wrapped env (subclasses) ------------------------------------------------------------------------

@@ -35,6 +35,13 @@ def test_bad_regions_are_clear_errors():
         regions.box([1.0, 0.0], [0.0, 1.0])
     with pytest.raises(ValueError, match="lo < hi"):
         regions.band(0, 1.0, 1.0)
+    env = _walk()
+    with pytest.raises(ValueError, match="'region' must have the default's type and shapes"):
+        env.make_params(region=regions.box([-1.0, 1.0], [1.0, 3.0]))  # a box where the env has a ball
+    with pytest.raises(ValueError, match="'region' must have the default's type and shapes"):
+        env.make_params(region=regions.ball([[0.0, 2.0], [1.0, 2.0]], [0.5, 0.5]))  # two cells where it has one
+    with pytest.raises(ValueError, match="unknown parameter"):
+        env.make_params(barrier_radius=1.0)
 
 
 def test_side_at_crossing_names_the_side_once_the_line_is_passed():
