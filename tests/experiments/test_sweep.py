@@ -1,19 +1,17 @@
 """`python -m experiments.sweep nav1 --quick`: every method end to end, resume after a crash, the notebook."""
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from experiments.pipeline import runner
-
 from experiments import sweep
-
-from experiments.report import scoring
+from experiments.pipeline import runner
 from experiments.pipeline.runner import Interrupted
+from experiments.report import scoring
+from tests.experiments import notebook_runner
 
 ALL_METHODS = ["ours", "pnn", "l2sp", "bss", "finetune", "random", "entropy", "deeper", "dropout", "ours-auto-reward"]
 ROOT = Path(__file__).resolve().parents[2]
@@ -115,22 +113,10 @@ def test_bad_method_is_a_clear_error():
         sweep.parse_args(["nav1", "--methods", "magic"])
 
 
-def test_quickstart_notebook_executes(tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    nb = nbformat.read(ROOT / "experiments" / "notebooks" / "quickstart.ipynb", as_version=4)
-    env = {**os.environ, "EIEO_QUICKSTART_STEPS": "256", "PYTHONPATH": str(ROOT)}
-    old = dict(os.environ)
-    os.environ.update(env)
-    try:
-        nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
-                                ).execute()
-    finally:
-        os.environ.clear()
-        os.environ.update(old)
-    outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
-    assert "steps to threshold" in outputs
-    assert any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))
+def test_quickstart_notebook_executes():
+    nb = notebook_runner.execute("quickstart.ipynb", {"EIEO_QUICKSTART_STEPS": "256"})
+    assert "steps to threshold" in notebook_runner.text_of(nb)
+    assert notebook_runner.has_figure(nb)
 
 
 def test_split_batches_share_one_padded_size():

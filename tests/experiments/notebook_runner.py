@@ -1,0 +1,34 @@
+"""Execute a notebook of ``experiments/notebooks/`` in a fresh kernel (the tests' shared helper)."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def execute(name: str, env: dict | None = None):
+    """The executed notebook ``experiments/notebooks/<name>`` (``env``: extra environment variables for its kernel,
+    which also inherits the suite's ``XLA_FLAGS``); skips when nbclient is not installed."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    nb = nbformat.read(ROOT / "experiments" / "notebooks" / name, as_version=4)
+    old = dict(os.environ)
+    os.environ.update({"PYTHONPATH": str(ROOT), **(env or {})})
+    try:
+        nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+                                ).execute()
+    finally:
+        os.environ.clear()
+        os.environ.update(old)
+    return nb
+
+
+def text_of(nb) -> str:
+    """Every code cell's text output, joined."""
+    return "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+
+
+def has_figure(nb) -> bool:
+    return any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))
