@@ -93,7 +93,7 @@ def transfer(env, source_params: Any, target: Any, *, threshold: float, methods:
     if int(seeds) < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds!r}")
     table = stage_table(curriculum, target, threshold, scales, alphas)
-    auto = curriculum == "auto-reward"
+    auto = isinstance(curriculum, str) and curriculum == "auto-reward"
     n_rows = rows if auto else int(table.thresholds.shape[0])
     key = jax.random.key(key) if isinstance(key, int) else key
     keys = jax.random.split(key, int(seeds))
@@ -122,11 +122,10 @@ def transfer(env, source_params: Any, target: Any, *, threshold: float, methods:
 
 def _record(method: str, seed: int, out: TrainOutput) -> dict:
     """One run's record from its method's outputs (``seed`` indexes their leading axis)."""
-    i = seed
-    solved = int(out.final.solved_at[i])
+    solved = int(out.final.solved_at[seed])
     return {"method": method, "seed": seed, "solved_at": solved, "success": solved >= 0,
-            "best_return": float(out.final.best_return[i]),
-            "final_class": np.asarray(out.history.target.homotopy_class[i, -1]).tolist()}
+            "best_return": float(out.final.best_return[seed]),
+            "final_class": np.asarray(out.history.target.homotopy_class[seed, -1]).tolist()}
 
 
 def summarise(records: list, budget: int) -> dict:

@@ -139,12 +139,13 @@ class FeatureBarrierEnv(Environment):
         key, reset_key = jax.random.split(key)
         obs, inner = self._inner_reset(reset_key, params.inner)
         f = float_dtype()
+        obs = jnp.ravel(obs).astype(f)
         cls = jnp.zeros(self.n_barriers, jnp.int32)
-        return State(obs=jnp.ravel(obs).astype(f), reward=jnp.zeros((), f), terminated=jnp.zeros((), bool),
+        return State(obs=obs, reward=jnp.zeros((), f), terminated=jnp.zeros((), bool),
                      truncated=jnp.zeros((), bool), env_state=AdaptedState(inner=inner, t=jnp.zeros((), jnp.int32),
                                                                             cls=cls),
                      key=key, metrics=StepMetrics(collided=jnp.zeros((), bool), homotopy_class=cls),
-                     final_obs=jnp.ravel(obs).astype(f))
+                     final_obs=obs)
 
     def step(self, state: State, action: jax.Array, params: AdaptedParams) -> State:
         self.check_action(action)
