@@ -69,3 +69,31 @@ def batched_like(tree: Any, like: jax.Array) -> Any:
         return out, (True,) * len(out)
 
     return jax.tree.unflatten(treedef, ident(like, *leaves))
+
+
+def fold_lanes(lanes: Callable, *operands: Any) -> Any:
+    """``lanes`` applied to ``operands`` as one lane; under ``vmap`` (any number of levels), the lanes of every
+    enclosing ``vmap`` folded into one leading axis of ``L`` lanes: ``lanes(*ops)`` receives every leaf with a
+    leading ``[L]`` (unbatched operands broadcast) and returns outputs with a leading ``[L]``.
+
+    For a function that needs the whole batch at once to schedule its work (:func:`envs.core.run_episodes`
+    queues a device's evaluation episodes over a few workers) but is called per run, per task and per episode,
+    from code that knows nothing of the batch. ``lanes`` must be a pure function of its operands (no closure over
+    traced values)."""
+
+    @jax.custom_batching.custom_vmap
+    def call(*ops):  # every leaf with a leading lane axis
+        return lanes(*ops)
+
+    @call.def_vmap
+    def _fold(axis_size, in_batched, *ops):  # [B, L, ...] → [B·L, ...] → call → [B, L, ...]
+        leaves, treedef = jax.tree.flatten(ops)
+        batched = jax.tree.leaves(tuple(in_batched))
+        leaves = [x if b else jnp.broadcast_to(x, (axis_size,) + x.shape) for x, b in zip(leaves, batched)]
+        n = leaves[0].shape[1]
+        out = call(*jax.tree.unflatten(treedef, [x.reshape((axis_size * n,) + x.shape[2:]) for x in leaves]))
+        out = jax.tree.map(lambda x: x.reshape((axis_size, n) + x.shape[1:]), out)
+        return out, jax.tree.map(lambda _: True, out)
+
+    out = call(*jax.tree.map(lambda x: jnp.asarray(x)[None], operands))
+    return jax.tree.map(lambda x: x[0], out)

@@ -38,9 +38,9 @@ import optax
 from flax import struct
 
 from eieo_jax import distributions, losses, networks, shuffle
-from eieo_jax.batching import batched_like
+from eieo_jax.batching import batched_like, fold_lanes
 from eieo_jax.networks import Network, NetworkConfig, make_network
-from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode
+from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode, run_episodes
 
 # ---- configuration ------------------------------------------------------------------------------------------
 
@@ -82,6 +82,13 @@ class PPOConfig:
     eval_stochastic: evaluate with sampled actions (the policy's own noise, clipped to the box) instead of the
         deterministic mode: the Ant reference's 100 sampled episodes (SPEC §6.2). Off by default (the reference's
         deterministic ``predict`` elsewhere).
+    eval_group: evaluation episodes stepped together on a device (0, the default: all of them). Under ``vmap`` an
+        evaluation episode (a ``while_loop``) steps until the longest episode of its batch ends, every lane
+        computing until then; with ``eval_group = W`` the device's episodes (runs × tasks × ``eval_episodes``) are
+        queued over ``W`` workers (:func:`envs.core.run_episodes`, folded across the vmaps by
+        :func:`~eieo_jax.batching.fold_lanes`), each starting the next episode when its own ends. The same
+        episodes up to float rounding, at a lower cost where lengths vary (the lander's hovering episodes run
+        their 1 000 steps while most end in 100–400).
     """
 
     n_envs: int = 1
@@ -103,6 +110,7 @@ class PPOConfig:
     lr_decay: bool = False
     normalize_reward: bool = False
     eval_stochastic: bool = False
+    eval_group: int = 0
 
     def __post_init__(self):
         for name in ("bootstrap_truncation", "with_bss", "normalize_obs", "lr_decay", "normalize_reward",
@@ -115,13 +123,16 @@ class PPOConfig:
             raise ValueError(f"PPOConfig.policy must be one of {sorted(distributions.BOX_POLICIES)}, got "
                              f"{self.policy!r}")
         counts = ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "eval_every", "bss_k")
-        for name in counts + ("total_steps",):
+        for name in counts + ("total_steps", "eval_group"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise ValueError(f"PPOConfig.{name} must be an integer, got {value!r}")
         for name in counts:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        if int(self.eval_group) < 0:
+            raise ValueError(f"PPOConfig.eval_group must be >= 0 (0: every episode in one batch), got "
+                             f"{self.eval_group!r}")
         if self.batch_size % self.n_minibatches:
             raise ValueError(
                 f"PPOConfig: n_envs·n_steps = {self.batch_size} is not divisible by n_minibatches = "
@@ -425,9 +436,14 @@ class Trainer:
         """Deterministic evaluation (``clip(mean)``; sampled actions with ``eval_stochastic``), ``eval_episodes``
         vmapped episodes, reduced to means (returns, lengths, collision counts), any (collided, terminated) and the
         last episode's class."""
-        policy = self.evaluation_policy(params)
         keys = jax.random.split(key, self.config.eval_episodes)
-        summaries = jax.vmap(lambda k: run_episode(self.env, policy, k, env_params)[0])(keys)
+        if self.config.eval_group:  # the device's episodes queued over eval_group workers
+            queue = lambda p, e, k: run_episodes(self.env, self.evaluation_policy, p, k, e,  # noqa: E731
+                                                 self.config.eval_group)
+            summaries = jax.vmap(lambda k: fold_lanes(queue, params, env_params, k))(keys)
+        else:
+            policy = self.evaluation_policy(params)
+            summaries = jax.vmap(lambda k: run_episode(self.env, policy, k, env_params)[0])(keys)
         return EpisodeSummary(
             ret=jnp.mean(summaries.ret.astype(jnp.float32)),
             length=jnp.mean(summaries.length.astype(jnp.float32)),

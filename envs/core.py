@@ -447,6 +447,68 @@ def run_episode(
     return summary, Trajectory(feature=features, valid=valid)
 
 
+def _first_summary(state: State) -> EpisodeSummary:
+    """The accumulator of an episode that starts at ``state`` (no step yet)."""
+    zero_i = jnp.zeros((), jnp.int32)
+    return EpisodeSummary(ret=jnp.zeros((), state.reward.dtype), length=zero_i, collided=jnp.zeros((), bool),
+                          n_collisions=zero_i, homotopy_class=state.metrics.homotopy_class,
+                          terminated=jnp.zeros((), bool))
+
+
+def _accumulate(acc: EpisodeSummary, nxt: State) -> EpisodeSummary:
+    """``acc`` after one more step of its episode (to ``nxt``)."""
+    return EpisodeSummary(ret=acc.ret + nxt.reward, length=acc.length + 1, collided=acc.collided | nxt.metrics.collided,
+                          n_collisions=acc.n_collisions + nxt.metrics.collided.astype(jnp.int32),
+                          homotopy_class=nxt.metrics.homotopy_class, terminated=nxt.terminated)
+
+
+def run_episodes(env: Environment, policy_of: Callable[[Any], Policy], policy_params: Any, keys: jax.Array,
+                 params: Any, workers: int) -> EpisodeSummary:
+    """``L`` episodes, each as :func:`run_episode` would run it (lane ``i``: ``run_episode(env,
+    policy_of(policy_params[i]), keys[i], params[i])``), stepped by ``W = min(workers, L)`` workers from a queue:
+    a worker whose episode ends writes its summary and resets into the next episode not yet started, in the same
+    step. Every leaf of ``policy_params``, ``params`` and ``keys`` has a leading axis ``L``; returns
+    ``EpisodeSummary`` with a leading ``[L]``.
+
+    The cost is about ``Σ lengths / W`` steps of ``W`` envs instead of ``max length`` steps of ``L`` envs (a
+    batched :func:`run_episode`: every lane steps until the batch's longest episode ends): for the lander, whose
+    evaluations mostly crash or land in 100–400 steps while a few hover for all 1 000, about half the env steps.
+    Each step also resets every worker (selected where one ends), so it suits envs whose ``reset`` is cheap (no
+    physics call: every env of :mod:`envs`). Results equal :func:`run_episode`'s episode by episode up to float
+    rounding (XLA's code for ``W`` lanes may round differently in the last bit than for ``L``; a chaotic episode
+    can then end elsewhere)."""
+    n = keys.shape[0]
+    w = min(int(workers), n)
+    reset_keys, policy_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
+    step_keys = jax.vmap(lambda k: jax.random.split(k, env.max_steps))(policy_keys)  # [L, T] as run_episode's
+    take = lambda tree, i: jax.tree.map(lambda x: x[jnp.minimum(i, n - 1)], tree)  # noqa: E731 - idle: any lane
+    reset = jax.vmap(env.reset)
+    first = jnp.arange(w, dtype=jnp.int32)
+    state = reset(reset_keys[first], take(params, first))
+    acc = jax.vmap(_first_summary)(state)
+    out = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape[1:], x.dtype), acc)
+
+    def step(loop):
+        state, acc, t, lane, next_lane, out = loop
+        policies = take(policy_params, lane)
+        action = jax.vmap(lambda p, obs, k: policy_of(p)(obs, k))(policies, state.obs, step_keys[jnp.minimum(lane, n - 1), t])
+        nxt = jax.vmap(env.step)(state, action, take(params, lane))
+        acc = jax.vmap(_accumulate)(acc, nxt)
+        ended = (lane < n) & (nxt.done | (t + 1 >= env.max_steps))
+        out = jax.tree.map(lambda o, a: o.at[jnp.where(ended, lane, n)].set(a, mode="drop"), out, acc)
+        fresh_lane = jnp.where(ended, next_lane + jnp.cumsum(ended) - 1, lane).astype(jnp.int32)
+        fresh_lane = jnp.where(ended & (fresh_lane >= n), n, fresh_lane)
+        fresh = reset(reset_keys[jnp.minimum(fresh_lane, n - 1)], take(params, fresh_lane))
+        pick = lambda new, old: jax.tree.map(  # noqa: E731
+            lambda a, b: jnp.where(ended.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+        state, acc = pick(fresh, nxt), pick(jax.vmap(_first_summary)(fresh), acc)
+        t = jnp.where(ended, 0, t + 1)
+        return state, acc, t, fresh_lane, next_lane + jnp.sum(ended, dtype=jnp.int32), out
+
+    loop = (state, acc, jnp.zeros((w,), jnp.int32), first, jnp.int32(w), out)
+    return jax.lax.while_loop(lambda loop: jnp.any(loop[3] < n), step, loop)[-1]
+
+
 def batch_reset(env: Environment, keys: jax.Array, params: Any) -> State:
     """``reset`` vmapped over ``keys: [B]`` and over ``params`` when its leaves have a leading ``B`` axis
     (pass ``params`` unbatched to share it)."""

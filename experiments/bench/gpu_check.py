@@ -41,7 +41,7 @@ def main(argv=None):
 
     rows = []
     for name, (module, table, n_runs, per_run, homotopy, threshold) in TABLES.items():
-        tdef = importlib.import_module(f"experiments.{module}").TABLE
+        tdef = importlib.import_module(f"experiments.tables.{module}").TABLE
         env = envs.AutoReset(envs.make(name, **getattr(tdef, "default_env_options", {})))
         params = env.default_params()
         space = env.action_space

@@ -92,7 +92,7 @@ def main(argv=None):
         import importlib
 
         module, threshold, homotopy = TABLE_ENVS[args.env]
-        table = importlib.import_module(f"experiments.{module}").TABLE
+        table = importlib.import_module(f"experiments.tables.{module}").TABLE
         env, options, hp = envs.make(args.env, **getattr(table, "default_env_options", {})), table.ppo_options, table.hp
         target = env.make_params(homotopy=homotopy)
     else:

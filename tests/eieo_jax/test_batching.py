@@ -1,12 +1,13 @@
-"""cond_any: lax.cond's results lane by lane, and a real branch in the vmapped program. (Both sides are jitted:
-eager and jitted sampling can differ in the last bit.)"""
+"""cond_any: lax.cond's results lane by lane, and a real branch in the vmapped program; fold_lanes: the plain
+vmap's results lane by lane, every enclosing vmap's lanes in one call. (Both sides are
+jitted: eager and jitted sampling can differ in the last bit.)"""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eieo_jax.batching import batched_like, cond_any
+from eieo_jax.batching import batched_like, cond_any, fold_lanes
 
 
 def rare(key, x, y):
@@ -82,3 +83,35 @@ def test_batched_like_is_the_identity_and_batches_every_leaf_under_vmap():
     with pytest.raises(ValueError):
         jax.vmap(lambda k: batched_like(tree, k)["count"], out_axes=None)(keys)
     jax.vmap(lambda k: tree["count"], out_axes=None)(keys)  # the same leaf without it stays unbatched
+
+
+
+def countdown(n, w, key):
+    """A while_loop of ``n`` steps (an episode of length ``n``): its steps, a sum and a draw."""
+    def body(c):
+        i, total, k = c
+        k, sub = jax.random.split(k)
+        return i + 1, total + w * jax.random.uniform(sub), k
+    i, total, _ = jax.lax.while_loop(lambda c: c[0] < n, body, (jnp.int32(0), jnp.float32(0.0), key))
+    return {"steps": i, "total": total}
+
+
+def test_fold_lanes_sees_every_enclosing_lane_at_once_and_equals_vmap():
+    n = (jnp.arange(24).reshape(2, 3, 4) * 5) % 7  # lanes: 2 × 3 × 4 = 24
+    w = jnp.arange(3.0) + 1.0  # batched over the middle level only
+    keys = jax.random.split(jax.random.key(1), 4)  # over the innermost level only
+    seen = []
+
+    def lanes(n, w, k):
+        seen.append((n.shape, w.shape, k.shape))
+        return jax.vmap(countdown)(n, w, k)
+
+    nest = lambda f: jax.vmap(jax.vmap(jax.vmap(f, in_axes=(0, None, 0)), in_axes=(0, 0, None)),  # noqa: E731
+                              in_axes=(0, None, None))
+    folded = nest(lambda n, w, k: fold_lanes(lanes, n, w, k))
+    assert_same(jax.jit(folded)(n, w, keys), jax.jit(nest(countdown))(n, w, keys))
+    assert ((24,), (24,), (24,)) in seen, seen  # one call with all 24 lanes, unbatched operands broadcast
+    seen.clear()
+    one = jax.jit(lambda n, w, k: fold_lanes(lanes, n, w, k))(n[0, 0, 0], w[0], keys[0])  # unbatched: one lane
+    assert_same(one, jax.jit(countdown)(n[0, 0, 0], w[0], keys[0]))
+    assert seen == [((1,), (1,), (1,))]

@@ -482,3 +482,28 @@ def test_stochastic_evaluation_samples_the_policy_inside_the_box():
     assert len(np.unique(acts)) > 1 and np.all(np.abs(acts) <= ENV.action_high + 1e-7)
     mode = ej.make_train(ENV, ej.PPOConfig()).evaluation_policy(params)
     assert len({float(mode(obs, jax.random.key(k))[0]) for k in range(4)}) == 1  # the default: the mode
+
+
+def test_queued_evaluation_gives_the_episodes_of_the_batched_one():
+    """``eval_group``: the device's evaluation episodes (runs × tasks × episodes, folded across the vmaps) queued
+    over a few workers, as the loop calls ``evaluate`` (runs, then both tasks), give the batched evaluation's
+    summaries (sampled actions: episodes of different lengths)."""
+    options = dict(eval_episodes=2, eval_stochastic=True)
+    plain, queued = (ej.make_train(ENV, ej.PPOConfig(**options, eval_group=g)) for g in (0, 3))
+    runs = 4
+    params = jax.vmap(lambda k: plain.network.init(k, ENV.obs_size))(jax.random.split(jax.random.key(0), runs))
+    params = jax.tree.map(lambda x: 30.0 * x, params)  # steering at its bounds: some episodes leave the world early
+    tasks = jax.tree.map(lambda a, b: jnp.stack([a, b]), _target(1.0), _target(5.0, "right"))
+    keys = jax.random.split(jax.random.key(1), (runs, 2))
+
+    def evaluate(trainer):
+        per_run = lambda p, k: jax.vmap(trainer.evaluate, in_axes=(None, 0, 0))(p, tasks, k)  # noqa: E731
+        return jax.jit(jax.vmap(per_run))(params, keys)
+
+    a, b = evaluate(plain), evaluate(queued)
+    assert len(np.unique(np.asarray(a.length))) > 1
+    for name in ("length", "collided", "n_collisions", "homotopy_class", "terminated"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+    np.testing.assert_allclose(b.ret, a.ret, rtol=1e-5)
+    with pytest.raises(ValueError, match="eval_group"):
+        ej.PPOConfig(eval_group=-1)

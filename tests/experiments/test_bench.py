@@ -39,3 +39,16 @@ def test_ceiling_rows_give_the_gflops_each_target_needs_beside_the_matmul_only_l
     assert (two["devices"], two["needed_sps"]) == (2, 180_000.0)
     assert two["ours_gflops"] == pytest.approx(50.0)  # the 2-device row, not the baseline's
     assert two["needed_of_shaped"] == pytest.approx(90 / 80)
+
+
+def test_every_table_a_benchmark_names_imports():
+    """bench.ppo's and gpu_check's physics tables resolve (``experiments.tables.<module>.TABLE``) without running
+    anything (a stale path after the split of 9ec8be2 broke ``make bench-physics``)."""
+    import importlib
+
+    from experiments.bench import gpu_check, ppo
+
+    modules = {m for m, *_ in ppo.TABLE_ENVS.values()} | {m for m, *_ in gpu_check.TABLES.values()}
+    for module in sorted(modules):
+        table = importlib.import_module(f"experiments.tables.{module}").TABLE
+        assert table.ppo_options is not None, module
