@@ -14,6 +14,8 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from envs.core import batched_like  # noqa: F401 - lives with the episode loop, which needs it (envs imports no eieo_jax)
+
 
 def cond_any(pred: jax.Array, true_fn: Callable, false_fn: Callable, *operands: Any) -> Any:
     """``lax.cond(pred, true_fn, false_fn, *operands)``; under ``vmap`` with a batched ``pred`` (b[B]), the batch
@@ -46,29 +48,6 @@ def cond_any(pred: jax.Array, true_fn: Callable, false_fn: Callable, *operands: 
         return out, jax.tree.map(lambda _: True, out)
 
     return branch(pred, *operands)
-
-
-def batched_like(tree: Any, like: jax.Array) -> Any:
-    """``tree`` unchanged; under ``vmap`` with ``like`` batched, every leaf of ``tree`` comes out batched (an
-    unbatched leaf is broadcast over the batch).
-
-    For the initial carry of a ``lax.scan`` whose unbatched leaves (zeros, counters, flags) become batched in its
-    body: ``vmap`` finds the carry's batching by a fixpoint that traces the body's batching again each time it
-    grows, and nested scans multiply those passes. Starting the carry batched makes one pass enough. Values are
-    unchanged (a broadcast), so results are too."""
-    leaves, treedef = jax.tree.flatten(tree)
-
-    @jax.custom_batching.custom_vmap
-    def ident(like, *leaves):
-        return leaves
-
-    @ident.def_vmap
-    def _batched(axis_size, in_batched, like, *leaves):
-        out = tuple(x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
-                    for x, b in zip(leaves, in_batched[1:]))
-        return out, (True,) * len(out)
-
-    return jax.tree.unflatten(treedef, ident(like, *leaves))
 
 
 def fold_lanes(lanes: Callable, *operands: Any) -> Any:

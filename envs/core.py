@@ -396,6 +396,33 @@ class EpisodeSummary:
     terminated: jax.Array
 
 
+def batched_like(tree: Any, like: jax.Array) -> Any:
+    """``tree`` unchanged; under ``vmap`` with ``like`` batched, every leaf of ``tree`` comes out batched (an
+    unbatched leaf is broadcast over the batch).
+
+    For the initial carry of a ``lax.scan`` whose unbatched leaves (zeros, counters, flags) become batched in its
+    body: ``vmap`` finds the carry's batching by a fixpoint that traces the body's batching again each time it
+    grows, and nested scans multiply those passes (a ``while_loop`` makes one more pass unless every carry is
+    batched). Starting the carry batched makes one pass enough. Values are unchanged (a broadcast), so results
+    are too.
+
+    Every level of ``vmap`` counts: the rule's output goes through ``batched_like`` again, so a ``vmap`` applied
+    later to a staged program (a scan body, batched when the enclosing ``vmap`` meets the scan) batches it too."""
+    leaves, treedef = jax.tree.flatten(tree)
+
+    @jax.custom_batching.custom_vmap
+    def ident(like, *leaves):
+        return leaves
+
+    @ident.def_vmap
+    def _batched(axis_size, in_batched, like, *leaves):
+        out = tuple(x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+                    for x, b in zip(leaves, in_batched[1:]))
+        return ident(like, *out), (True,) * len(out)
+
+    return jax.tree.unflatten(treedef, ident(like, *leaves))
+
+
 def run_episode(
     env: Environment, policy: Policy, key: jax.Array, params: Any, record: bool = False
 ) -> tuple[EpisodeSummary, Trajectory | None]:
@@ -409,10 +436,11 @@ def run_episode(
     reset_key, policy_key = jax.random.split(key)
     state = env.reset(reset_key, params)
     zero_i = jnp.zeros((), jnp.int32)
-    init = (state, EpisodeSummary(
+    # batched from the start under vmap (the loop's batching then needs one pass over the env's step, not two)
+    init = batched_like((state, EpisodeSummary(
         ret=jnp.zeros((), state.reward.dtype), length=zero_i, collided=jnp.zeros((), bool),
         n_collisions=zero_i, homotopy_class=state.metrics.homotopy_class, terminated=jnp.zeros((), bool),
-    ), jnp.zeros((), bool))
+    ), jnp.zeros((), bool)), key)
 
     def body(carry, step_key):
         state, acc, finished = carry
@@ -441,7 +469,7 @@ def run_episode(
             t, carry = loop
             return t + 1, body(carry, keys[t])[0]
 
-        _, (_, summary, _) = jax.lax.while_loop(cond, step, (zero_i, init))
+        _, (_, summary, _) = jax.lax.while_loop(cond, step, batched_like((zero_i, init), key))
         return summary, None
     (_, summary, _), (features, valid) = jax.lax.scan(body, init, keys)
     return summary, Trajectory(feature=features, valid=valid)

@@ -24,7 +24,7 @@ import mujoco
 from flax import struct
 from mujoco import mjx
 
-from envs.core import NamedTargetEnv
+from envs.core import NamedTargetEnv, batched_like
 
 
 @struct.dataclass
@@ -67,6 +67,7 @@ class MJXEnv(NamedTargetEnv):
             d = d.replace(xfrc_applied=xfrc_applied.astype(d.xfrc_applied.dtype))
         if ctrl is not None:
             d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
+        d = batched_like(d, ps.qpos)  # under vmap every field batched from the start: one batching pass of the scan
         d, _ = jax.lax.scan(lambda d, _: (mjx.step(self.model, d), None), d, None, length=self.n_substeps)
         return d
 
