@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 from flax import struct
+from jax.extend.core import jaxpr_as_fun
 from mujoco import mjx
 
 from envs.core import NamedTargetEnv, batched_like
@@ -51,6 +52,7 @@ class MJXEnv(NamedTargetEnv):
         self.n_substeps = int(n_substeps)
         self.model = mjx.put_model(mj)
         self._data0 = mjx.make_data(self.model)
+        self._substep_programs: dict = {}  # (tree, shapes) -> (ClosedJaxpr, out shapes), see _substeps
 
     @property
     def control_dt(self) -> float:
@@ -67,9 +69,24 @@ class MJXEnv(NamedTargetEnv):
             d = d.replace(xfrc_applied=xfrc_applied.astype(d.xfrc_applied.dtype))
         if ctrl is not None:
             d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
-        d = batched_like(d, ps.qpos)  # under vmap every field batched from the start: one batching pass of the scan
-        d, _ = jax.lax.scan(lambda d, _: (mjx.step(self.model, d), None), d, None, length=self.n_substeps)
-        return d
+        return self._substeps(d)
+
+    def _substeps(self, d: Any) -> Any:
+        """``n_substeps`` MJX steps of ``mjx.Data``. MJX's Python is traced once per env and input shape and its
+        program replayed at every call (``jaxpr_as_fun``: the same operations and constants, so the same compiled
+        code): a program that steps the env in two places (the rollout, the evaluation episode) pays the trace
+        once (4–5 s for the lander on this CPU)."""
+        leaves, treedef = jax.tree.flatten(d)
+        key = (treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves), jax.config.jax_enable_x64)
+        if key not in self._substep_programs:
+            spec = jax.tree.unflatten(treedef, [jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)) for x in leaves])
+            self._substep_programs[key] = jax.make_jaxpr(self._run_substeps, return_shape=True)(spec)
+        program, out_shape = self._substep_programs[key]
+        return jax.tree.unflatten(jax.tree.structure(out_shape), jaxpr_as_fun(program)(*leaves))
+
+    def _run_substeps(self, d: Any) -> Any:
+        d = batched_like(d, d.qpos)  # under vmap every field batched from the start: one batching pass of the scan
+        return jax.lax.scan(lambda d, _: (mjx.step(self.model, d), None), d, None, length=self.n_substeps)[0]
 
     def body_id(self, name: str) -> int:
         return int(mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, name))
