@@ -117,6 +117,8 @@ def _check_values(ap, args) -> None:
     for d in args.reuse:
         if not (Path(d) / "results.jsonl").is_file():
             ap.error(f"--reuse {d}: no results.jsonl there (give a sweep's --out directory)")
+    if args.eval_group is not None and args.eval_group < 0:
+        ap.error(f"--eval-group must be >= 0 (0: every evaluation episode in one batch), got {args.eval_group}")
     if args.xla_cache and Path(args.xla_cache).exists() and not Path(args.xla_cache).is_dir():
         ap.error(f"--xla-cache {args.xla_cache} exists and is not a directory")
     if args.distributed:
@@ -166,6 +168,10 @@ def _add_learner_args(ap) -> None:
                     help="divide the rewards the critic sees by the running std of the discounted return "
                          "(PPOConfig.normalize_reward, baselines' VecNormalize; default: the table's, on for ant, "
                          "off elsewhere)")
+    ap.add_argument("--eval-group", type=int, default=None, metavar="W",
+                    help="queue each device's evaluation episodes over W workers (PPOConfig.eval_group): the same "
+                         "evaluations up to float rounding, cheaper where episode lengths vary (the lander); "
+                         "default: the table's (0: every episode in one batch). Part of every run id when set")
     ap.add_argument("--hp", nargs="+", default=[], metavar="NAME=VALUE",
                     help="hyperparameters of every run (eieo_jax.ppo.Hyperparams names, e.g. gamma=0.995 "
                          "gae_lambda=0.97), over the table's; a method's own (entropy's ent_coef) still win")

@@ -52,6 +52,9 @@ def _parse_args(argv):
     ap.add_argument("--eval-every", default=None, metavar="N|end",
                     help="updates between evaluations (default: the config's; 'end': one evaluation after the last "
                          "update, as the peers' scripts evaluate)")
+    ap.add_argument("--eval-group", type=int, default=None, metavar="W",
+                    help="queue each device's evaluation episodes over W workers (PPOConfig.eval_group; default: "
+                         "the table's)")
     ap.add_argument("--profile", action="store_true", help="also time rollout / optimise / eval of one update")
     ap.add_argument("--profile-runs", type=int, default=32)
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per case before aborting")
@@ -101,6 +104,8 @@ def main(argv=None):
         if args.config == "peers":
             options, hp = PEERS_OPTIONS, PEERS_HP
     config = ej.PPOConfig(total_steps=args.steps, with_bss=args.bss, n_stages=args.stages, **options)
+    if args.eval_group is not None:
+        config = dataclasses.replace(config, eval_group=args.eval_group)
     if args.eval_every is not None:
         every = config.n_updates if args.eval_every == "end" else int(args.eval_every)
         config = dataclasses.replace(config, eval_every=every)

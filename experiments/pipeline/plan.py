@@ -80,7 +80,8 @@ class Settings:
     compile_ahead: bool = False
     policy: str = "capg"
     init_std: str = "box"
-    #: PPOConfig fields set from the command line over the table's ``ppo_options`` (--lr-decay, --reward-norm)
+    #: PPOConfig fields set from the command line over the table's ``ppo_options`` (--lr-decay, --reward-norm,
+    #: --eval-group)
     learner: dict = dataclasses.field(default_factory=dict)
     n_sources: int = 1
     source_rounds: int = 3
@@ -134,8 +135,9 @@ def resolve(args, tdef) -> Settings:
         compile_ahead=_compile_ahead(args.compile_ahead),
         policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
         init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
-        learner={name: value == "on" for name, value in (("lr_decay", args.lr_decay),
-                                                         ("normalize_reward", args.reward_norm)) if value},
+        learner={**{name: value == "on" for name, value in (("lr_decay", args.lr_decay),
+                                                            ("normalize_reward", args.reward_norm)) if value},
+                 **({"eval_group": args.eval_group} if getattr(args, "eval_group", None) is not None else {})},
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3),
         source_pick=args.source_pick or ("return" if args.protocol == "reference" else tdef.source_pick),

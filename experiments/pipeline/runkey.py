@@ -59,9 +59,16 @@ def env_key(env) -> dict:
     return {"class": type(env).__name__, "options": {n: canonical(getattr(env, n)) for n in env.static_fields}}
 
 
+#: ``PPOConfig`` fields added after schema 2, with their defaults: a field enters the key only when it is not at
+#: its default, so every run named before it keeps its id (``eval_group``: 2026-12-21)
+LATER_CONFIG_FIELDS = {"eval_group": 0}
+
+
 def config_key(config) -> dict:
-    """A ``PPOConfig`` as data: every field, the network's included."""
-    return canonical(config)
+    """A ``PPOConfig`` as data: every field, the network's included (those of :data:`LATER_CONFIG_FIELDS` only
+    where set)."""
+    key = canonical(config)
+    return {k: v for k, v in key.items() if k not in LATER_CONFIG_FIELDS or v != LATER_CONFIG_FIELDS[k]}
 
 
 def source_key(env, config, task: str, class_name: str, n_candidates: int, n_sources: int, rounds: int, hp: dict,

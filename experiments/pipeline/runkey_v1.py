@@ -21,7 +21,8 @@ CODE_VERSION = "sources-v1"
 ENV_QUIET = {"LunarLander": {"iterations": 4, "ls_iterations": 8, "eulerdamp": True},
              "FetchReach": {"time_obs": False}}
 #: ``PPOConfig`` fields left out of its name at these values
-CONFIG_QUIET = {"init_std": "box", "lr_decay": False, "normalize_reward": False, "eval_stochastic": False}
+CONFIG_QUIET = {"init_std": "box", "lr_decay": False, "normalize_reward": False, "eval_stochastic": False,
+                "eval_group": 0}
 #: stage-rule fields (in the rule's first form) left out of run ids at these values
 RULE_QUIET = {"relax_left": False, "relax_streak": 0}
 

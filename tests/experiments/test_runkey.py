@@ -51,6 +51,9 @@ def test_schema_2_keys_are_data_with_stable_digests():
     # any input changes it: an env option, a config field, the rule
     assert runkey.digest({**key, "env": runkey.env_key(envs.Navigation1(persist_pid=True))}) != d
     assert runkey.digest({**key, "config": runkey.config_key(ej.PPOConfig(lr_decay=True))}) != d
+    # a field added later enters the key only when set: every id named before it stays
+    assert "eval_group" not in runkey.config_key(ej.PPOConfig())
+    assert runkey.config_key(ej.PPOConfig(eval_group=16))["eval_group"] == 16
     assert runkey.digest({**key, "rule": StageRule.online(scale=60.0, relax_gate="left")}) != d
 
 

@@ -70,5 +70,8 @@ def test_feeding_uses_its_reference_learner_and_the_flags_turn_it_off():
     assert FEEDING.ppo_options["lr_decay"] and not FEEDING.ppo_options.get("normalize_reward", False)
     s = plan.resolve(sweep.parse_args(["feeding", "--lr-decay", "off", "--reward-norm", "off"]), FEEDING)
     assert s.learner == {"lr_decay": False, "normalize_reward": False}
+    assert plan.resolve(sweep.parse_args(["feeding", "--eval-group", "8"]), FEEDING).learner == {"eval_group": 8}
+    with pytest.raises(SystemExit):
+        sweep.parse_args(["feeding", "--eval-group", "-1"])
     assert plan.resolve(sweep.parse_args(["nav1", "--reward-norm", "on"]), sweep.table_def("nav1")).learner == {
         "normalize_reward": True}
