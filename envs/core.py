@@ -490,51 +490,63 @@ def _accumulate(acc: EpisodeSummary, nxt: State) -> EpisodeSummary:
                           homotopy_class=nxt.metrics.homotopy_class, terminated=nxt.terminated)
 
 
+@struct.dataclass
+class _Queue:
+    """The carry of :func:`run_episodes`: each of the ``W`` workers' env state, episode so far (``acc``), step in
+    its episode ``t: i32[W]`` and lane ``lane: i32[W]`` (``L``: idle); the next lane to start ``next_lane: i32[]``;
+    the summaries of the ended episodes ``out`` (``[L]``)."""
+
+    state: State
+    acc: EpisodeSummary
+    t: jax.Array
+    lane: jax.Array
+    next_lane: jax.Array
+    out: EpisodeSummary
+
+
 def run_episodes(env: Environment, policy_of: Callable[[Any], Policy], policy_params: Any, keys: jax.Array,
                  params: Any, workers: int) -> EpisodeSummary:
     """``L`` episodes, each as :func:`run_episode` would run it (lane ``i``: ``run_episode(env,
     policy_of(policy_params[i]), keys[i], params[i])``), stepped by ``W = min(workers, L)`` workers from a queue:
     a worker whose episode ends writes its summary and resets into the next episode not yet started, in the same
     step. Every leaf of ``policy_params``, ``params`` and ``keys`` has a leading axis ``L``; returns
-    ``EpisodeSummary`` with a leading ``[L]``.
+    ``EpisodeSummary`` with a leading ``[L]``. ``workers`` is static.
 
     The cost is about ``Σ lengths / W`` steps of ``W`` envs instead of ``max length`` steps of ``L`` envs (a
-    batched :func:`run_episode`: every lane steps until the batch's longest episode ends): for the lander, whose
-    evaluations mostly crash or land in 100–400 steps while a few hover for all 1 000, about half the env steps.
-    Each step also resets every worker (selected where one ends), so it suits envs whose ``reset`` is cheap (no
-    physics call: every env of :mod:`envs`). Results equal :func:`run_episode`'s episode by episode up to float
-    rounding (XLA's code for ``W`` lanes may round differently in the last bit than for ``L``; a chaotic episode
-    can then end elsewhere)."""
+    batched :func:`run_episode`: every lane steps until the batch's longest episode ends). The lander's
+    evaluations mostly crash or land in 100–400 steps while a few hover for all 1 000: at 64 runs, queued over 16
+    workers per device, a whole training run took 13–19 % less wall time. Each step also resets every worker
+    (selected where one ends), so it suits envs whose ``reset`` is cheap (no physics call: every env of
+    :mod:`envs`). Results equal :func:`run_episode`'s episode by episode up to float rounding (XLA's code for
+    ``W`` lanes may round differently in the last bit than for ``L``; a chaotic episode can then end elsewhere)."""
     n = keys.shape[0]
     w = min(int(workers), n)
     reset_keys, policy_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
     step_keys = jax.vmap(lambda k: jax.random.split(k, env.max_steps))(policy_keys)  # [L, T] as run_episode's
     take = lambda tree, i: jax.tree.map(lambda x: x[jnp.minimum(i, n - 1)], tree)  # noqa: E731 - idle: any lane
-    reset = jax.vmap(env.reset)
+    reset, policy = jax.vmap(env.reset), jax.vmap(lambda p, obs, k: policy_of(p)(obs, k))
     first = jnp.arange(w, dtype=jnp.int32)
     state = reset(reset_keys[first], take(params, first))
     acc = jax.vmap(_first_summary)(state)
     out = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape[1:], x.dtype), acc)
 
-    def step(loop):
-        state, acc, t, lane, next_lane, out = loop
-        policies = take(policy_params, lane)
-        action = jax.vmap(lambda p, obs, k: policy_of(p)(obs, k))(policies, state.obs, step_keys[jnp.minimum(lane, n - 1), t])
-        nxt = jax.vmap(env.step)(state, action, take(params, lane))
-        acc = jax.vmap(_accumulate)(acc, nxt)
-        ended = (lane < n) & (nxt.done | (t + 1 >= env.max_steps))
-        out = jax.tree.map(lambda o, a: o.at[jnp.where(ended, lane, n)].set(a, mode="drop"), out, acc)
-        fresh_lane = jnp.where(ended, next_lane + jnp.cumsum(ended) - 1, lane).astype(jnp.int32)
-        fresh_lane = jnp.where(ended & (fresh_lane >= n), n, fresh_lane)
-        fresh = reset(reset_keys[jnp.minimum(fresh_lane, n - 1)], take(params, fresh_lane))
+    def step(q: _Queue) -> _Queue:
+        action = policy(take(policy_params, q.lane), q.state.obs, step_keys[jnp.minimum(q.lane, n - 1), q.t])
+        nxt = jax.vmap(env.step)(q.state, action, take(params, q.lane))
+        acc = jax.vmap(_accumulate)(q.acc, nxt)
+        ended = (q.lane < n) & (nxt.done | (q.t + 1 >= env.max_steps))
+        out = jax.tree.map(lambda o, a: o.at[jnp.where(ended, q.lane, n)].set(a, mode="drop"), q.out, acc)
+        lane = jnp.where(ended, q.next_lane + jnp.cumsum(ended) - 1, q.lane).astype(jnp.int32)
+        lane = jnp.where(ended & (lane >= n), n, lane)  # nothing left to start: idle
+        fresh = reset(reset_keys[jnp.minimum(lane, n - 1)], take(params, lane))
         pick = lambda new, old: jax.tree.map(  # noqa: E731
             lambda a, b: jnp.where(ended.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
-        state, acc = pick(fresh, nxt), pick(jax.vmap(_first_summary)(fresh), acc)
-        t = jnp.where(ended, 0, t + 1)
-        return state, acc, t, fresh_lane, next_lane + jnp.sum(ended, dtype=jnp.int32), out
+        return _Queue(state=pick(fresh, nxt), acc=pick(jax.vmap(_first_summary)(fresh), acc),
+                      t=jnp.where(ended, 0, q.t + 1), lane=lane,
+                      next_lane=q.next_lane + jnp.sum(ended, dtype=jnp.int32), out=out)
 
-    loop = (state, acc, jnp.zeros((w,), jnp.int32), first, jnp.int32(w), out)
-    return jax.lax.while_loop(lambda loop: jnp.any(loop[3] < n), step, loop)[-1]
+    start = _Queue(state=state, acc=acc, t=jnp.zeros((w,), jnp.int32), lane=first, next_lane=jnp.int32(w), out=out)
+    return jax.lax.while_loop(lambda q: jnp.any(q.lane < n), step, start).out
 
 
 def batch_reset(env: Environment, keys: jax.Array, params: Any) -> State:

@@ -12,7 +12,10 @@ The learner is the reference's PPO2 with a categorical policy (SPEC §1.1: 1 env
 epochs, lr 1e-3, entropy 0.01). The reference evaluated after every update; here every 20 updates (2 560 steps,
 0.85 % of the budget), since a 2-episode evaluation of up to 1 000 steps each costs 15 times an update's
 training steps (at every 10 updates it was still half of the wall time: ``experiments.bench.ppo --env lunar
---profile``).
+--profile``). ``--eval-group 16`` queues each device's evaluation episodes over 16 workers (``PPOConfig.eval_group``)
+so that one hovering lander no longer keeps every lane stepping: 13–19 % less wall time at 64 runs, the same
+evaluations up to float rounding (1 of 1 344 differed in a probe, by a chaotic episode). It is off by default, so
+that the committed Table 3 snapshots stay bit-for-bit reproducible.
 """
 
 from __future__ import annotations

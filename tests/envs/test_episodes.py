@@ -28,7 +28,7 @@ def lanes():
     return weights, keys, params, ref
 
 
-@pytest.mark.parametrize("workers", [1, 5, LANES, 2 * LANES])
+@pytest.mark.parametrize("workers", [1, 5, 2 * LANES])  # one worker, a queue, more workers than episodes
 def test_queued_episodes_equal_run_episode_lane_by_lane(lanes, workers):
     weights, keys, params, ref = lanes
     assert len(set(np.asarray(ref.length).tolist())) > 1  # the queue has something to reorder
