@@ -436,11 +436,10 @@ def run_episode(
     reset_key, policy_key = jax.random.split(key)
     state = env.reset(reset_key, params)
     zero_i = jnp.zeros((), jnp.int32)
-    # batched from the start under vmap (the loop's batching then needs one pass over the env's step, not two)
-    init = batched_like((state, EpisodeSummary(
+    init = (state, EpisodeSummary(
         ret=jnp.zeros((), state.reward.dtype), length=zero_i, collided=jnp.zeros((), bool),
         n_collisions=zero_i, homotopy_class=state.metrics.homotopy_class, terminated=jnp.zeros((), bool),
-    ), jnp.zeros((), bool)), key)
+    ), jnp.zeros((), bool))
 
     def body(carry, step_key):
         state, acc, finished = carry
@@ -469,7 +468,7 @@ def run_episode(
             t, carry = loop
             return t + 1, body(carry, keys[t])[0]
 
-        _, (_, summary, _) = jax.lax.while_loop(cond, step, batched_like((zero_i, init), key))
+        _, (_, summary, _) = jax.lax.while_loop(cond, step, (zero_i, init))
         return summary, None
     (_, summary, _), (features, valid) = jax.lax.scan(body, init, keys)
     return summary, Trajectory(feature=features, valid=valid)
