@@ -423,6 +423,21 @@ def batched_like(tree: Any, like: jax.Array) -> Any:
     return jax.tree.unflatten(treedef, ident(like, *leaves))
 
 
+def _first_summary(state: State) -> EpisodeSummary:
+    """The accumulator of an episode that starts at ``state`` (no step yet)."""
+    zero_i = jnp.zeros((), jnp.int32)
+    return EpisodeSummary(ret=jnp.zeros((), state.reward.dtype), length=zero_i, collided=jnp.zeros((), bool),
+                          n_collisions=zero_i, homotopy_class=state.metrics.homotopy_class,
+                          terminated=jnp.zeros((), bool))
+
+
+def _accumulate(acc: EpisodeSummary, nxt: State) -> EpisodeSummary:
+    """``acc`` after one more step of its episode (to ``nxt``)."""
+    return EpisodeSummary(ret=acc.ret + nxt.reward, length=acc.length + 1, collided=acc.collided | nxt.metrics.collided,
+                          n_collisions=acc.n_collisions + nxt.metrics.collided.astype(jnp.int32),
+                          homotopy_class=nxt.metrics.homotopy_class, terminated=nxt.terminated)
+
+
 def run_episode(
     env: Environment, policy: Policy, key: jax.Array, params: Any, record: bool = False
 ) -> tuple[EpisodeSummary, Trajectory | None]:
@@ -436,10 +451,7 @@ def run_episode(
     reset_key, policy_key = jax.random.split(key)
     state = env.reset(reset_key, params)
     zero_i = jnp.zeros((), jnp.int32)
-    init = (state, EpisodeSummary(
-        ret=jnp.zeros((), state.reward.dtype), length=zero_i, collided=jnp.zeros((), bool),
-        n_collisions=zero_i, homotopy_class=state.metrics.homotopy_class, terminated=jnp.zeros((), bool),
-    ), jnp.zeros((), bool))
+    init = (state, _first_summary(state), jnp.zeros((), bool))
 
     def body(carry, step_key):
         state, acc, finished = carry
@@ -472,21 +484,6 @@ def run_episode(
         return summary, None
     (_, summary, _), (features, valid) = jax.lax.scan(body, init, keys)
     return summary, Trajectory(feature=features, valid=valid)
-
-
-def _first_summary(state: State) -> EpisodeSummary:
-    """The accumulator of an episode that starts at ``state`` (no step yet)."""
-    zero_i = jnp.zeros((), jnp.int32)
-    return EpisodeSummary(ret=jnp.zeros((), state.reward.dtype), length=zero_i, collided=jnp.zeros((), bool),
-                          n_collisions=zero_i, homotopy_class=state.metrics.homotopy_class,
-                          terminated=jnp.zeros((), bool))
-
-
-def _accumulate(acc: EpisodeSummary, nxt: State) -> EpisodeSummary:
-    """``acc`` after one more step of its episode (to ``nxt``)."""
-    return EpisodeSummary(ret=acc.ret + nxt.reward, length=acc.length + 1, collided=acc.collided | nxt.metrics.collided,
-                          n_collisions=acc.n_collisions + nxt.metrics.collided.astype(jnp.int32),
-                          homotopy_class=nxt.metrics.homotopy_class, terminated=nxt.terminated)
 
 
 @struct.dataclass

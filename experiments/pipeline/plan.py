@@ -137,7 +137,7 @@ def resolve(args, tdef) -> Settings:
         init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
         learner={**{name: value == "on" for name, value in (("lr_decay", args.lr_decay),
                                                             ("normalize_reward", args.reward_norm)) if value},
-                 **({"eval_group": args.eval_group} if getattr(args, "eval_group", None) is not None else {})},
+                 **({"eval_group": args.eval_group} if args.eval_group is not None else {})},
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3),
         source_pick=args.source_pick or ("return" if args.protocol == "reference" else tdef.source_pick),
