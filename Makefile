@@ -21,14 +21,17 @@ sweep: $(STAMP)
 
 ## the fast test suite (what CI runs). The suite is bound by XLA compiles, which run on one core each, so
 ## TEST_WORKERS pytest-xdist workers (default 2, one per core here) take whole test files each (--dist loadfile:
-## a file's tests share their compiled programs): 427.5 s of pytest instead of 667.5 s on this 2-core CPU
+## a file's tests share their compiled programs): 427.5 s of pytest instead of 667.5 s on this 2-core CPU.
+## --no-loadscope-reorder keeps tests/conftest.py's order (the longest files first) instead of xdist's (the files
+## with the most tests first), so that no worker is left with a long file at the end
 TEST_WORKERS ?= 2
+XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=20 -n $(TEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q --durations=20 $(XDIST)
 
 ## every test, the slow-marked learning tests included
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m "slow or not slow" -n $(TEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q -m "slow or not slow" $(XDIST)
 
 ## benchmarks (print a table, write JSON under bench_results/)
 bench: $(STAMP)

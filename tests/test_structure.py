@@ -77,3 +77,10 @@ def test_no_function_over_the_length_limit():
                 if n > limit:
                     long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines > {limit})")
     assert not long, "functions over the limit:\n" + "\n".join(long)
+
+
+def test_the_suites_longest_first_order_names_existing_files():
+    from tests import conftest
+
+    missing = [p for p in conftest.LONGEST_FIRST if not (ROOT / p).is_file()]
+    assert not missing, f"tests/conftest.py LONGEST_FIRST names files that do not exist: {missing}"
