@@ -22,9 +22,10 @@ import os
 import shutil
 import tempfile
 
-_OPT = "--xla_backend_optimization_level"
-if _OPT not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_OPT}=0".strip()
+#: XLA's optimisation-level flag (``tests.experiments.notebook_runner`` raises it for run-bound notebooks)
+OPT_LEVEL = "--xla_backend_optimization_level"
+if OPT_LEVEL not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {OPT_LEVEL}=0".strip()
 
 _OWN_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:

@@ -5,12 +5,19 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import OPT_LEVEL
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def execute(name: str, env: dict | None = None):
+def execute(name: str, env: dict | None = None, opt_level: int | None = None):
     """The executed notebook ``experiments/notebooks/<name>`` (``env``: extra environment variables for its kernel,
-    which also inherits the suite's ``XLA_FLAGS``); skips when nbclient is not installed."""
+    which also inherits the suite's ``XLA_FLAGS``; ``opt_level``: XLA's optimisation level for a kernel bound by
+    running its programs rather than compiling them, in place of the suite's level 0 — a level the caller set
+    stays); skips when nbclient is not installed."""
+    if opt_level is not None:
+        flags = os.environ.get("XLA_FLAGS", "").replace(f"{OPT_LEVEL}=0", f"{OPT_LEVEL}={int(opt_level)}")
+        env = {"XLA_FLAGS": flags, **(env or {})}
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     nb = nbformat.read(ROOT / "experiments" / "notebooks" / name, as_version=4)

@@ -1,20 +1,16 @@
 """The worked notebook ``experiments/notebooks/own_env.ipynb`` (a gymnax env of one's own through the adapter and
 ``eieo_jax.transfer``) executes at its own budget and shows Ours reaching the target class."""
 
-import os
 import re
 
 from tests.experiments import notebook_runner
-
-LEVEL = "--xla_backend_optimization_level"
 
 
 def test_own_env_notebook_reaches_the_target_class():
     # the notebook is bound by running its programs (234 updates, an evaluation after each), not by compiling
     # them: its kernel runs at XLA's level 1 where the suite's is 0 (the transfer cell: 61 s at level 0, 30 s at
     # level 1, 37 s at level 2 on 2 cores)
-    flags = os.environ.get("XLA_FLAGS", "").replace(f"{LEVEL}=0", f"{LEVEL}=1")
-    nb = notebook_runner.execute("own_env.ipynb", {"XLA_FLAGS": flags})
+    nb = notebook_runner.execute("own_env.ipynb", opt_level=1)
     text = notebook_runner.text_of(nb)
     reached = {m: (int(k), int(n)) for m, k, n in re.findall(r"(\w+) reached the target class in (\d+)/(\d+)", text)}
     assert set(reached) == {"ours", "finetune", "random"}, text
