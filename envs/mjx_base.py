@@ -75,9 +75,14 @@ class MJXEnv(NamedTargetEnv):
         """``n_substeps`` MJX steps of ``mjx.Data``. MJX's Python is traced once per env and input shape and its
         program replayed at every call (``jaxpr_as_fun``: the same operations and constants, so the same compiled
         code): a program that steps the env in two places (the rollout, the evaluation episode) pays the trace
-        once (4–5 s for the lander on this CPU)."""
+        once (4–5 s for the lander on this CPU).
+
+        The key names the abstract mesh in scope: a program traced inside ``shard_map`` (manual axes) carries that
+        mesh in its avals and cannot be replayed outside it (a trajectory recorded under plain ``jit``), and vice
+        versa (``ValueError: Mesh for all inputs should be equal``)."""
         leaves, treedef = jax.tree.flatten(d)
-        key = (treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves), jax.config.jax_enable_x64)
+        key = (treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves), jax.config.jax_enable_x64,
+               jax.sharding.get_abstract_mesh())
         if key not in self._substep_programs:
             spec = jax.tree.unflatten(treedef, [jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)) for x in leaves])
             self._substep_programs[key] = jax.make_jaxpr(self._run_substeps, return_shape=True)(spec)
