@@ -39,8 +39,9 @@ from eieo_jax import losses
 from eieo_jax.batching import batched_like, cond_any
 from eieo_jax.curriculum import (END_NONE, Curriculum, StageEval, StageProgress, StageRule, StageSpot, StageStep,
                                  advance, insert_midpoint)
-from eieo_jax.ppo import Hyperparams, PPOConfig, PPOState, make_ppo, no_losses
-from envs.core import Environment, EpisodeSummary
+from eieo_jax.ppo import (MAJORITY, Evaluation, Hyperparams, PPOConfig, PPOState, class_fraction, left_fraction,
+                          make_ppo, no_losses)
+from envs.core import Environment
 
 # ---- inputs, state and outputs --------------------------------------------------------------------------------
 
@@ -53,12 +54,17 @@ class Run:
     anchor_params: θ⁰ of L²-SP (the source; same structure as ``init_params``).
     curriculum: the training tasks (:class:`Curriculum`).
     target: ``EnvParams`` of the target task, evaluated after every update.
-    target_threshold: f[] — the first update whose target return reaches it (and whose trajectory is in
-        ``target_class``) is recorded in ``solved_at``.
-    target_class: i32[N_BARRIERS] — homotopy class (``envs.core`` codes) the target evaluation must be in to
-        count as solved; 0 (``NOT_REACHED``) per barrier = no requirement (the reference's return-only rule).
+    target_threshold: f[] — the first update whose target return (the mean over the evaluation's episodes)
+        reaches it, with at least ``class_quorum`` of those episodes in ``target_class``, is recorded in
+        ``solved_at``.
+    target_class: i32[N_BARRIERS] — homotopy class (``envs.core`` codes) the target evaluation's episodes must be
+        in to count as solved; 0 (``NOT_REACHED``) per barrier = no requirement (the reference's return-only rule).
     source_class: i32[N_BARRIERS] — a curriculum stage is converged only when its evaluation is *not* in this
-        class (differs on at least one barrier: the policy has left the source class); all 0 = no requirement.
+        class (at least ``class_quorum`` of its episodes differ on at least one barrier: the policy has left the
+        source class); all 0 = no requirement.
+    class_quorum: f[] — the fraction of an evaluation's episodes that a class rule needs (success, the relaxed
+        stage's target-class gate, leaving the source); default :data:`~eieo_jax.ppo.MAJORITY`, more than half.
+        (Before 2026-12-22 the rules read the class of the evaluation's last episode only.)
     hp: :class:`Hyperparams`.
     stage_budget: i32[] — automatic reward-weight refinement (``--curriculum auto-reward``): when a stage
         ``k ≥ 1`` has trained this many env steps without converging and the table has a free row, a stage at the
@@ -79,6 +85,7 @@ class Run:
     stage_budget: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
     max_stages: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(1 << 30, jnp.int32))
     rule: StageRule = dataclasses.field(default_factory=StageRule.online)
+    class_quorum: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(MAJORITY, jnp.float32))
 
 
 @struct.dataclass
@@ -126,9 +133,10 @@ class UpdateRecord:
     under that stage (equals ``target.ret`` when ``K = 1``). stage_class: i32[N_BARRIERS] its class.
     advanced: the run moved to the next stage after this update; end_reason: why (``END_*``; 0 = it did not).
     rolled_back: the params were restored to the stage best. inserted: a midpoint stage was inserted after this
-    update (automatic refinement). target: :class:`~envs.core.EpisodeSummary` of the target-task evaluation
-    (mean over episodes for floats, any/last for flags). losses: :class:`~eieo_jax.losses.LossTerms`.
-    failed: the run has failed.
+    update (automatic refinement). target: :class:`~eieo_jax.ppo.Evaluation` of the target-task evaluation
+    (mean over episodes for floats, any/last for flags, every episode's class). target_in_class: f[] the fraction
+    of its episodes in the run's target class; stage_in_class: f[] the same for the stage evaluation.
+    losses: :class:`~eieo_jax.losses.LossTerms`. failed: the run has failed.
     """
 
     steps: jax.Array
@@ -139,7 +147,9 @@ class UpdateRecord:
     end_reason: jax.Array
     rolled_back: jax.Array
     inserted: jax.Array
-    target: EpisodeSummary
+    target: Evaluation
+    target_in_class: jax.Array
+    stage_in_class: jax.Array
     losses: losses.LossTerms
     failed: jax.Array
 
@@ -165,7 +175,7 @@ class Learner(Protocol):
     def train_period(self, state: PPOState, env_params, hp: Hyperparams,
                      anchor_params) -> tuple[PPOState, jax.Array, Any]: ...
 
-    def evaluate(self, params, env_params, key) -> EpisodeSummary: ...
+    def evaluate(self, params, env_params, key) -> Evaluation: ...
 
     def optimizer(self, hp: Hyperparams) -> Any: ...  # its .init(params) is a fresh optimiser state
 
@@ -277,7 +287,9 @@ class CurriculumTrainer:
             steps=state.learner.steps, stage=decision.stage, stage_return=stage_eval.ret,
             stage_class=stage_eval.homotopy_class, advanced=decision.end_reason != END_NONE,
             end_reason=decision.end_reason, rolled_back=decision.rollback, inserted=decision.inserted,
-            target=target, losses=terms, failed=state.learner.failed)
+            target=target, target_in_class=class_fraction(target.classes, run.target_class),
+            stage_in_class=class_fraction(stage_eval.classes, run.target_class), losses=terms,
+            failed=state.learner.failed)
         return state, record
 
     def _roll_back(self, state: TrainState, run: Run, step: StageStep) -> tuple[TrainState, _Decision]:
@@ -330,10 +342,11 @@ class CurriculumTrainer:
         return state, _Decision(stage=k, end_reason=step.end_reason, rollback=step.rollback, inserted=insert)
 
 
-def _track_target(state: TrainState, run: Run, target: EpisodeSummary) -> TrainState:
-    """Best target evaluation so far, and the first that meets the success rule (``solved_at``)."""
+def _track_target(state: TrainState, run: Run, target: Evaluation) -> TrainState:
+    """Best target evaluation so far, and the first that meets the success rule (``solved_at``): the mean return
+    at the threshold and at least ``run.class_quorum`` of the episodes in the target class."""
     improved = target.ret > state.best_return
-    in_class = jnp.all((run.target_class == 0) | (target.homotopy_class == run.target_class))
+    in_class = class_fraction(target.classes, run.target_class) >= run.class_quorum
     solved = (state.solved_at < 0) & (target.ret >= run.target_threshold) & in_class
     return state.replace(
         best_params=_select(improved, state.learner.params, state.best_params),
@@ -341,14 +354,14 @@ def _track_target(state: TrainState, run: Run, target: EpisodeSummary) -> TrainS
         solved_at=jnp.where(solved, state.learner.steps, state.solved_at))
 
 
-def _rule_step(state: TrainState, run: Run, stage_eval: EpisodeSummary, target_ret: jax.Array,
+def _rule_step(state: TrainState, run: Run, stage_eval: Evaluation, target_ret: jax.Array,
                may_advance: bool) -> StageStep:
     """The stage rule (:func:`~eieo_jax.curriculum.advance`) on this evaluation of the current stage."""
     cur, k = state.curriculum, state.stage
     seen = StageEval(
         ret=stage_eval.ret, steps=state.learner.steps,
-        left_source=jnp.all(run.source_class == 0) | jnp.any(stage_eval.homotopy_class != run.source_class),
-        in_target=jnp.all((run.target_class == 0) | (stage_eval.homotopy_class == run.target_class)),
+        left_source=left_fraction(stage_eval.classes, run.source_class) >= run.class_quorum,
+        in_target=class_fraction(stage_eval.classes, run.target_class) >= run.class_quorum,
         target_ret=target_ret)
     spot = StageSpot(threshold=cur.thresholds[k], cap=cur.caps[k], relaxed=k == 0,
                      may_end=jnp.asarray(may_advance) & (k < cur.n_stages - 1) & ~state.learner.failed)

@@ -432,10 +432,10 @@ class Trainer:
         """Continuous actions in the env's float dtype; discrete ones stay integers."""
         return action.astype(obs_dtype) if distributions.is_continuous(self.distribution) else action
 
-    def evaluate(self, params, env_params, key) -> EpisodeSummary:
+    def evaluate(self, params, env_params, key) -> Evaluation:
         """Deterministic evaluation (``clip(mean)``; sampled actions with ``eval_stochastic``), ``eval_episodes``
-        vmapped episodes, reduced to means (returns, lengths, collision counts), any (collided, terminated) and the
-        last episode's class."""
+        vmapped episodes, reduced to means (returns, lengths, collision counts), any (collided, terminated), the
+        last episode's class and every episode's class (:class:`Evaluation`)."""
         keys = jax.random.split(key, self.config.eval_episodes)
         if self.config.eval_group:  # the device's episodes queued over eval_group workers
             queue = lambda p, e, k: run_episodes(self.env, self.evaluation_policy, p, k, e,  # noqa: E731
@@ -444,14 +444,48 @@ class Trainer:
         else:
             policy = self.evaluation_policy(params)
             summaries = jax.vmap(lambda k: run_episode(self.env, policy, k, env_params)[0])(keys)
-        return EpisodeSummary(
+        return Evaluation(
             ret=jnp.mean(summaries.ret.astype(jnp.float32)),
             length=jnp.mean(summaries.length.astype(jnp.float32)),
             collided=jnp.any(summaries.collided),
             n_collisions=jnp.mean(summaries.n_collisions.astype(jnp.float32)),
             homotopy_class=summaries.homotopy_class[-1],
             terminated=jnp.any(summaries.terminated),
+            classes=summaries.homotopy_class,
         )
+
+
+@struct.dataclass
+class Evaluation(EpisodeSummary):
+    """One evaluation (:meth:`Trainer.evaluate`): the :class:`~envs.core.EpisodeSummary` fields reduced over its
+    ``E`` episodes (means for returns, lengths and collision counts; any for ``collided`` and ``terminated``;
+    ``homotopy_class`` is the last episode's, kept for the records) and every episode's class.
+
+    classes: i32[E, N_BARRIERS] — the class of each episode, from which the success rule and the stage gates take
+    a *fraction* (:func:`class_fraction`): with random resets one episode's class says little.
+    """
+
+    classes: jax.Array
+
+
+#: the default quorum of the class rules: more than half of an evaluation's episodes (for up to 512 episodes,
+#: ``fraction ≥ MAJORITY`` is ``fraction > 1/2``); with one episode (or identical deterministic ones) it is the
+#: earlier rule, that episode's class
+MAJORITY = 0.5 + 1.0 / 1024
+
+
+def class_fraction(classes: jax.Array, wanted: jax.Array) -> jax.Array:
+    """f[]: the fraction of episodes whose class matches ``wanted`` on every barrier where ``wanted`` is not 0
+    (``NOT_REACHED`` = no requirement). classes: i32[E, NB]; wanted: i32[NB]."""
+    hit = jnp.all((wanted == 0) | (classes == wanted), axis=-1)
+    return jnp.mean(hit.astype(jnp.float32))
+
+
+def left_fraction(classes: jax.Array, source: jax.Array) -> jax.Array:
+    """f[]: the fraction of episodes whose class differs from ``source`` on at least one barrier (1 where
+    ``source`` is all 0: no requirement). classes: i32[E, NB]; source: i32[NB]."""
+    left = jnp.any(classes != source, axis=-1) | jnp.all(source == 0)
+    return jnp.mean(left.astype(jnp.float32))
 
 
 def no_losses() -> losses.LossTerms:

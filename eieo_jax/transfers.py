@@ -125,7 +125,8 @@ def _record(method: str, seed: int, out: TrainOutput) -> dict:
     solved = int(out.final.solved_at[seed])
     return {"method": method, "seed": seed, "solved_at": solved, "success": solved >= 0,
             "best_return": float(out.final.best_return[seed]),
-            "final_class": np.asarray(out.history.target.homotopy_class[seed, -1]).tolist()}
+            "final_class": np.asarray(out.history.target.homotopy_class[seed, -1]).tolist(),
+            "final_class_fraction": float(out.history.target_in_class[seed, -1])}
 
 
 def summarise(records: list, budget: int) -> dict:

@@ -116,20 +116,21 @@ def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
 
 
 def migrate_store(store, renames: dict, log) -> int:
-    """The one-time migration of a result store from schema 1 (:mod:`experiments.pipeline.runkey`): its records found under
-    their old run ids get their new ones (the store is rewritten once; the old id is kept as ``run_id_v1``)."""
+    """The one-time migration of a result store from schemas 1 and 2 (:mod:`experiments.pipeline.runkey`): its
+    records found under their old run ids get their new ones, where the run's method is defined as it was then
+    (the store is rewritten once; the old id is kept as ``renamed_from``)."""
 
     records, n = migrate_records(store.load(), renames)
     if n:
         store.rewrite(records)
-        log(f"{store.path}: {n} record(s) renamed from their schema-1 run ids")
+        log(f"{store.path}: {n} record(s) renamed from their schema-1 or schema-2 run ids")
     return n
 
 
 def reuse_records(store, dirs: list, wanted: list, log, renames: dict | None = None) -> int:
     """Copy into ``store`` the records of ``dirs``' stores whose run ids this sweep wants and has not recorded
     (a run id pins every input of the run, so the record is the one this sweep would compute); a record under
-    its schema-1 id (``renames``) is copied under its new one."""
+    its schema-1 or schema-2 id (``renames``) is copied under its new one."""
 
     have, want = store.finished(), set(wanted)
     copied = []

@@ -395,7 +395,8 @@ class GridPlan:
     groups: dict
     auto_specs: list
     wanted: list
-    #: schema-1 run id -> run id, for the runs whose old name can be rebuilt (the one-time migration)
+    #: schema-1 or schema-2 run id -> run id, for the runs whose old name can be rebuilt and whose method is
+    #: defined as it was then (the one-time migrations, :func:`experiments.pipeline.runkey.renamable`)
     renames: dict = dataclasses.field(default_factory=dict)
 
 
@@ -434,11 +435,16 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
     plans = {(c, m): tdef.plan(c, schedule_kind(m), s.budget) for c in s.columns
              for m in s.methods if ej.get_method(m).curriculum}
     n_stages = max([p.rows for p in plans.values() if p.kind != "auto-barrier"] or [1])
-    rule_name = "return" if s.return_only else "return+class"
+    # with several evaluation episodes the class rule needs more than half of them in the class
+    # (eieo_jax.ppo.MAJORITY; until 2026-12-22 the last episode's class): another rule, so another id, and no record
+    # of the old rule migrates
+    rule_name = ("return" if s.return_only else
+                 "return+class" if prep.base.eval_episodes == 1 else "return+class-majority")
     groups: dict[str, tuple] = {}
     auto_specs, wanted, renames = [], [], {}
     for m in s.methods:
         method = ej.get_method(m)
+        schedule = schedule_kind(m) if method.curriculum else None
         for col in s.columns:
             target = tdef.target_task(env, col)
             success = prep.threshold[tdef.success_task(col).name] - tdef.margin
@@ -462,10 +468,12 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 run_spec = (stage_thr, rule_name, plan, s.protocol, caps, rule, tdef.hp)
                 head = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}"
                 source = src.meta["digest"] if src else None
-                rid = f"{head}/{runkey.digest(runkey.run_key(env, cfg, source, *run_spec))}"
-                if src is None or "digest_v1" in src.meta:  # the run's schema-1 name, for the one-time migration
-                    v1 = runkey_v1.run_setting(env, cfg, src.meta["digest_v1"] if src else None, *run_spec)
-                    renames[f"{head}/{v1}"] = rid
+                rid = f"{head}/{runkey.digest(runkey.run_key(env, cfg, method, schedule, source, *run_spec))}"
+                if runkey.renamable(method, schedule):  # the one-time migrations (their ids did not name the method)
+                    renames[f"{head}/{runkey.digest(runkey.run_key_v2(env, cfg, source, *run_spec))}"] = rid
+                    if src is None or "digest_v1" in src.meta:
+                        v1 = runkey_v1.run_setting(env, cfg, src.meta["digest_v1"] if src else None, *run_spec)
+                        renames[f"{head}/{v1}"] = rid
                 wanted.append(rid)
                 key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
                 meta = {"table": tdef.name, **tdef.describe_column(col), "column": _tag(col), "method": m,

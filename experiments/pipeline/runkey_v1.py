@@ -6,6 +6,10 @@ Schema 1 named a run or a cache entry by SHA-1 of ``|``-joined texts: ``repr`` o
 hyperparameters only when it had any, and ``str`` of the rest. These functions give those names for the settings
 of today's code, so :mod:`experiments.sweep` can find a result made under its old name and move it to its
 :mod:`experiments.pipeline.runkey` name. Nothing else reads them.
+
+Removal note (2026-12-22): no committed result needs this module (the committed tables are summaries; no
+``results.jsonl`` is committed), only stores and caches made before 2026-12-21 on someone's disk. It goes after
+2027-01-31, with the schema-2 migration: the list is in :mod:`experiments.pipeline.runkey`'s docstring.
 """
 
 from __future__ import annotations

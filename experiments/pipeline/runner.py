@@ -317,6 +317,7 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
         "env": repr(group.trainer.env),
         "budget": int(group.trainer.config.n_updates * group.trainer.config.batch_size),
         "solved_at": int(final.solved_at[i]) if int(final.solved_at[i]) >= 0 else None,
+        "class_fraction": _class_fraction_at(h, int(final.solved_at[i])),
         "best_return": _finite(final.best_return[i]),
         "final_stage": int(final.stage[i]),
         "inserted_stages": int(final.inserted[i]),
@@ -331,6 +332,7 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
             "target_return": [_finite(x) for x in h.target.ret],
             "target_collided": [bool(x) for x in h.target.collided],
             "target_class": _classes(h.target.homotopy_class),
+            "target_class_fraction": [round(float(x), 4) for x in h.target_in_class],
             "stage": h.stage.tolist(),
             "stage_return": [_finite(x) for x in h.stage_return],
             "stage_class": _classes(h.stage_class),
@@ -343,6 +345,13 @@ def _record(group: Group, i: int, hist: UpdateRecord, final: TrainState, wall: f
         record["trajectories"] = {
             name: np.round(v[i][~np.isnan(v[i][:, 0])], 3).tolist() for name, v in trajectories.items()}
     return record
+
+
+def _class_fraction_at(h: UpdateRecord, solved_at: int) -> float:
+    """The fraction of the target evaluation's episodes in the target class at the evaluation that solved the run
+    (the first at ``solved_at``), else at the last evaluation."""
+    at = int(np.flatnonzero(np.asarray(h.steps) == solved_at)[0]) if solved_at >= 0 else -1
+    return round(float(h.target_in_class[at]), 4)
 
 
 def _classes(codes) -> list:

@@ -23,6 +23,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from eieo_jax import distributions
+from eieo_jax.ppo import MAJORITY, class_fraction
 from envs.core import CLASS_NAMES, run_episode
 from envs.spaces import Discrete
 
@@ -238,16 +239,20 @@ def sanity_check(env, task, threshold: float, target_code, episodes: int, key: j
                  class_name=None, extra: dict | None = None) -> dict:
     """The zero-action and the uniform-random policy scored by a table's own rule on its target ``task``: the mean
     return of ``episodes`` episodes (seeded from ``key``) against ``threshold`` and, unless ``target_code`` is
-    None, the last episode's class (what :meth:`eieo_jax.ppo.Trainer.evaluate` reduces to). Both must fail for
-    the table to measure anything. ``extra``: more ``{name: policy(obs, key)}`` to score (a table's own, e.g. the
-    Ant standing still). Returns ``{name: {"return", "class", "success"}}``."""
+    None, the fraction of its episodes in the target class against the loop's quorum (``eieo_jax.ppo.MAJORITY``:
+    the success rule of :mod:`eieo_jax.loop`). Both must fail for the table to measure anything. ``extra``: more
+    ``{name: policy(obs, key)}`` to score (a table's own, e.g. the Ant standing still). Returns
+    ``{name: {"return", "class" (the last episode's), "class_fraction", "success"}}``."""
     out = {}
     for name, policy in {**_null_policies(env.action_space), **(extra or {})}.items():
         keys = jax.random.split(jax.random.fold_in(key, len(out)), episodes)
         summary = _episodes_program(env, policy)(keys, task)
         ret = float(jnp.mean(summary.ret))
-        codes = np.asarray(summary.homotopy_class[-1]).reshape(-1)
-        in_class = target_code is None or bool(np.all(codes == np.asarray(target_code)))
+        classes = np.asarray(summary.homotopy_class).reshape(episodes, -1)
+        codes = classes[-1]
+        wanted = np.zeros(classes.shape[1], np.int32) if target_code is None else np.asarray(target_code)
+        fraction = float(class_fraction(jnp.asarray(classes), jnp.asarray(wanted)))
         out[name] = {"return": ret, "class": (class_name(codes) if class_name else codes.tolist()),
-                     "success": bool(ret >= threshold and in_class)}
+                     "class_fraction": round(fraction, 4),
+                     "success": bool(ret >= threshold and fraction >= MAJORITY)}
     return out

@@ -34,7 +34,9 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
     margin = tdef.margin
     rule_text = ("return ≥ threshold" + (f" − {margin:g}" if margin else "") + " (the reference's rule)"
                  if s.return_only else "return ≥ threshold" + (f" − {margin:g}" if margin else "")
-                 + " with the trajectory in the target homotopy class")
+                 + (" with the trajectory in the target homotopy class" if prep.base.eval_episodes == 1 else
+                    f" (the mean of {prep.base.eval_episodes} episodes) with more than half of those episodes in "
+                    "the target homotopy class"))
     md += (f"\n\nSuccess: {rule_text}, counting every env step spent (relaxed and every curriculum stage "
            f"included). Thresholds ({'calibrated' if s.calibrate else 'paper'}): {thr_line}. Budget {s.budget}; "
            f"{s.seeds} seeds; failed or unconverged runs count as the budget. Stage protocol: {s.protocol}"

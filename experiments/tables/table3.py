@@ -6,7 +6,8 @@ Sources are trained from scratch on their class with the obstacle and the walls,
 (which side of the obstacle the lander passed). Ours relaxes the obstacle and the walls (the reference's
 ``HomotopyLunarLander{L,R}`` envs), then re-introduces the obstacle by size (half-width 0.2, 0.4, 0.6, 1.0 × 0.05,
 "Ours: barrier") or by reward weight (α 0.1, 0.4, 0.7, 1.0 × 100, "Ours: reward"), each stage with the walls.
-Success: the 2-episode deterministic mean return ≥ 250 (the paper's rule) and, by default, the target class.
+Success: the 2-episode deterministic mean return ≥ 250 (the paper's rule) and, by default, both episodes in the
+target class (more than half of them: ``eieo_jax.ppo.MAJORITY``; before 2026-12-22 the last episode's class).
 
 The learner is the reference's PPO2 with a categorical policy (SPEC §1.1: 1 env × 128 steps, 4 minibatches, 4
 epochs, lr 1e-3, entropy 0.01). The reference evaluated after every update; here every 20 updates (2 560 steps,

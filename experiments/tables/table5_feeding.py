@@ -7,7 +7,8 @@ reference's one stage: relax the band (``…DownNo``), then the full band (``…
 rew_factor 1). Every method's target is the same reward (k = 3; the reference's baselines ran on k = 3 and Ours on
 k = 1, SPEC §7.3). Success: the 2-episode deterministic mean return at the threshold calibrated by the paper's rule
 (the mean best return of 3 from-scratch runs on the task, minus the margin 5; the paper's 80 ± 5 is for a reward
-with the contact terms this kinematic env drops) and, by default, the target class.
+with the contact terms this kinematic env drops) and, by default, both episodes in the target class (more than
+half of them, ``eieo_jax.ppo.MAJORITY``; before 2026-12-22 the last episode's class).
 
 **Learner**: the reference's PPO (SPEC §7.2) is 10 epochs × 32 minibatches on 200 steps × cpu_count processes,
 lr 3e-4 decayed linearly, observation and reward normalisation. Here: 8 envs × 200 steps (1 600 per update),

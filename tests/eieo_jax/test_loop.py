@@ -15,8 +15,8 @@ import eieo_jax as ej
 from eieo_jax import curriculum
 from eieo_jax.curriculum import END_CAP, END_PLATEAU, END_THRESHOLD, Curriculum, StageRule
 from eieo_jax.loop import CurriculumTrainer, Run
-from eieo_jax.ppo import PPOState, no_losses
-from envs.core import LEFT, RIGHT, THROUGH, EpisodeSummary
+from eieo_jax.ppo import Evaluation, PPOState, no_losses
+from envs.core import LEFT, RIGHT, THROUGH
 
 
 @struct.dataclass
@@ -58,8 +58,8 @@ class CountingLearner:
         ret = params - 10.0 * task.barrier_alpha * jnp.any(task.barrier_mask)
         cls = jnp.where(params >= 2.0, LEFT, RIGHT).astype(jnp.int32)[None]
         false = jnp.zeros((), bool)
-        return EpisodeSummary(ret=ret, length=jnp.ones(()), collided=false, n_collisions=jnp.zeros(()),
-                              homotopy_class=cls, terminated=false)
+        return Evaluation(ret=ret, length=jnp.ones(()), collided=false, n_collisions=jnp.zeros(()),
+                          homotopy_class=cls, terminated=false, classes=cls[None])
 
 
 CFG = ej.PPOConfig(n_steps=1, n_minibatches=1, total_steps=8, n_stages=3)
@@ -149,3 +149,29 @@ def test_the_relaxed_gate_reads_the_classes_of_the_run(gate, target_class, ends_
     out = _train(jax.random.key(0), run)
     ends = np.flatnonzero(np.asarray(out.history.end_reason) == END_PLATEAU)
     assert (int(ends[0]) if len(ends) else None) == ends_at
+
+
+@dataclasses.dataclass(frozen=True)
+class ThreeEpisodeLearner(CountingLearner):
+    """Like :class:`CountingLearner`, but each evaluation has three episodes, and episode j is LEFT once θ ≥ 2 + j:
+    at θ = 2 one of three episodes is LEFT, at θ = 3 two, from θ = 4 all three (and the first is the one that
+    turns first, so the last episode's class alone would say RIGHT until θ = 4)."""
+
+    def evaluate(self, params, task, key):
+        one = super().evaluate(params, task, key)
+        classes = jnp.where(params >= 2.0 + jnp.arange(3.0), LEFT, RIGHT).astype(jnp.int32)[:, None]
+        return one.replace(classes=classes, homotopy_class=classes[-1])
+
+
+@pytest.mark.parametrize("quorum, solved_at", [(None, 3), (1.0, 4), (0.3, 2)])
+def test_success_needs_a_quorum_of_the_evaluation_episodes_in_the_target_class(quorum, solved_at):
+    """The success rule reads the class of every episode: with the default quorum (more than half) the run is
+    solved at θ = 3, when two of three episodes are LEFT; a quorum of 1 waits for all three, 0.3 takes one; and the
+    history keeps the fraction."""
+    loop = CurriculumTrainer(ppo=ThreeEpisodeLearner(CFG))
+    fields = {} if quorum is None else {"class_quorum": jnp.float32(quorum)}
+    run = _run(curriculum.single(TARGET), StageRule.make(), target_class=jnp.asarray([LEFT], jnp.int32),
+               target_threshold=jnp.float32(-100.0), **fields)  # every return passes: the class decides
+    out = jax.jit(loop.train)(jax.random.key(0), run)
+    assert int(out.final.solved_at) == solved_at
+    np.testing.assert_allclose(out.history.target_in_class[:6], [0, 0, 1 / 3, 2 / 3, 1, 1], atol=1e-6)

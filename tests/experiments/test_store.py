@@ -1,13 +1,17 @@
-"""The record store under faults: a torn last line, a record written twice, two sweeps on one output directory."""
+"""The record store under faults: a torn last line, a record written twice, two sweeps on one output directory; and
+no record served under an id whose method has changed."""
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 
+import jax
 import pytest
 
-from experiments.pipeline import execute, plan
+import eieo_jax as ej
+from experiments.pipeline import execute, plan, sources
 
 from experiments import sweep
 from experiments.pipeline.store import Locked, OutLock, ResultStore
@@ -146,3 +150,51 @@ def test_sigterm_stops_the_sweep_with_one_line_saying_it_resumes(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]
     assert "the same command resumes" in err and "Traceback" not in err
+
+
+def _grid(tmp_path, methods):
+    """The nav1 / size 1 grid of ``methods`` as the sweep plans it (phase 1 faked: one untrained source, the
+    paper's thresholds; nothing is trained)."""
+    tdef = sweep.table_def("nav1")
+    s = plan.resolve(sweep.parse_args(["nav1", "--quick", "--methods", *methods, "--sizes", "1", "--out",
+                                       str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache")]), tdef)
+    env = tdef.make_env()
+    base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **tdef.ppo_options)
+    params = ej.make_train(env, base).network.init(jax.random.key(0), env.obs_size)
+    src = sources.Source(params, {"digest": "0123456789abcdef/s0", "index": 0})
+    tasks = {t.name: t for t in tdef.threshold_tasks(s.columns, s.methods)}
+    prep = plan.Prepared(env=env, base=base, source_of={(repr(ej.NetworkConfig()), tdef.source_key(c)): [src]
+                                                        for c in s.columns},
+                         missing={}, threshold={n: tdef.paper_threshold(t) for n, t in tasks.items()}, tasks=tasks)
+    return plan.plan_grid(s, tdef, prep)
+
+
+def test_no_record_is_served_under_an_id_whose_method_changed(tmp_path, monkeypatch):
+    """A store holding records of L2-SP as it was defined (under their schema-3 ids and under their schema-2 ids,
+    which did not name the method): once L2-SP's hyperparameters change, neither a resume (``finished``), the
+    migration (``migrate_store``) nor ``--reuse`` (``reuse_records``) serves any of them; fine-tuning's still are."""
+    methods = ["l2sp", "finetune"]
+    old = _grid(tmp_path, methods)
+    v2 = {new: was for was, new in old.renames.items() if "/l2sp/" in new}  # schema-3 id -> schema-2 id
+    assert len(old.wanted) == 4 and len(v2) == 2
+    assert len({rid.rsplit("/", 1)[1] for rid in old.wanted}) == 2  # the digests name the method: l2sp's differ
+    done = tmp_path / "done"
+    ResultStore(done / "results.jsonl").append([{"run_id": rid, "x": 1} for rid in old.wanted])
+    store = ResultStore(tmp_path / "v2" / "results.jsonl")
+    store.append([{"run_id": v2[rid], "x": 2} for rid in old.wanted if rid in v2])
+
+    l2sp = ej.METHODS["l2sp"]
+    monkeypatch.setitem(ej.METHODS, "l2sp", dataclasses.replace(l2sp, hp={**l2sp.hp, "l2sp_alpha": 0.02}))
+    new = _grid(tmp_path, methods)
+    changed = [rid for rid in new.wanted if "/l2sp/" in rid]
+    assert len(changed) == 2 and not set(changed) & set(old.wanted)  # new ids: a resume finds nothing of l2sp
+    assert not set(changed) & ResultStore(done / "results.jsonl").finished()
+    assert not any("/l2sp/" in rid for rid in new.renames.values())  # nor is a schema-2 record renamed to them
+    assert execute.migrate_store(store, new.renames, print) == 0 and not set(changed) & store.finished()
+    fresh = ResultStore(tmp_path / "fresh" / "results.jsonl")
+    assert execute.reuse_records(fresh, [done, store.path.parent], new.wanted, print, new.renames) == 2
+    assert {r["run_id"] for r in fresh.load()} == {rid for rid in new.wanted if "/finetune/" in rid}
+
+    monkeypatch.setitem(ej.METHODS, "l2sp", l2sp)  # the method as it was: its schema-2 records are renamed once
+    assert execute.migrate_store(store, _grid(tmp_path, methods).renames, print) == 2
+    assert store.finished() == set(v2)
