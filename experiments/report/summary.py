@@ -11,7 +11,8 @@ import jax
 
 from experiments.pipeline import sources
 from experiments.pipeline.plan import GridPlan, Prepared, Settings, _has_paper, _key, _tag
-from experiments.report import scoring
+from experiments.report import runs as runs_file
+from experiments.report import scoring, survival
 
 
 def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict) -> dict:
@@ -50,15 +51,30 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
         md += f"\nNo source for {skey} ({arch}): its transfer cells are empty. {why}\n"
     sanity = score_null_policies(s, tdef, prep) if tdef.sanity_rows else {}
     md += scoring.sanity_markdown(sanity, column_name=lambda c: label[c], episodes=prep.base.eval_episodes)
+    # the verdicts: survival analysis of the compact per-run file (small enough to commit with a snapshot)
+    compact = [runs_file.compact(r) for r in records]
+    runs_file.write_runs(s.out / "runs.jsonl.gz", compact)
+    analysis = survival.analyse(compact, paper=tdef.paper, paper_letters=tdef.paper_letters, columns=cols)
+    md += ("\nThe table above follows the paper's convention (mean ± std of steps with failures at the budget, "
+           "Welch letters); the verdicts below treat a run that did not succeed as censored at the steps it spent "
+           "(`experiments.report.survival`; figure `survival.png`).\n\n")
+    md += analysis.markdown(lambda c: label.get(c, c))
     (s.out / "table.md").write_text(md)
     (s.out / "table.tex").write_text(scoring.latex(table, s.methods, cols, caption=tdef.title, **fmt))
     print(md, flush=True)
+    verdict_lines = analysis.verdict_lines(lambda c: label.get(c, c))
+    print("\n".join(["== verdicts (log-rank stratified by source, Holm over each column's baselines, "
+                      f"α = {analysis.alpha:g})"] + verdict_lines), flush=True)
     figures = plots.table_figures(tdef, records, s.methods, s.columns, s.out) if s.plots else []
+    if s.plots and compact:
+        figures.append(str(survival.plot_survival(compact, s.out / "survival.png", title=tdef.title, columns=cols,
+                                                  column_label=lambda c: label.get(c, c))))
     return {"table": tdef.name, "protocol": s.protocol, "columns": cols, "methods": s.methods, "seeds": s.seeds,
             "budget": s.budget, "thresholds": prep.threshold, "n_records": len(records), "figures": figures,
             "devices": jax.device_count(), "missing_sources": {str(k[1]): v for k, v in prep.missing.items()},
             "cells": {m: {c: table[c][m].summary() for c in cols} for m in s.methods},
             "policy": s.policy, "sanity": sanity,
+            "verdict": {**analysis.to_json(), "verdict_lines": verdict_lines},
             "sources": {f"{_tag(skey)} {arch}": [{f: src.meta.get(f) for f in ("seed", "best_return", "check", "digest",
                                                                                "rounds")} for src in found]
                         for (arch, skey), found in prep.source_of.items()},

@@ -65,7 +65,7 @@ from statsmodels.duration.survfunc import survdiff
 from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.proportion import proportion_confint
 
-from experiments.report.scoring import LABELS
+from experiments.report.scoring import LABELS, LETTERS
 from experiments.tables.tabledef import TableDef
 
 ALPHA = 0.05
@@ -249,7 +249,9 @@ def logrank(time: np.ndarray, event: np.ndarray, group: np.ndarray, strata: np.n
             return 1.0
     else:
         a, b = (stats.CensoredData(uncensored=time[g & event], right=time[g & ~event]) for g in (group, ~group))
-        p = stats.logrank(a, b).pvalue
+        with warnings.catch_warnings():  # 0/0 when no success has the two groups at risk: p is nan, read as 1
+            warnings.simplefilter("ignore", RuntimeWarning)
+            p = stats.logrank(a, b).pvalue
     return float(p) if np.isfinite(p) else 1.0
 
 
@@ -456,7 +458,8 @@ class Claim:
     """The paper's claim for one column and Ours variant beside the verdicts here. ``paper``: ``{baseline:
     "faster" | "slower" | "neither"}`` (Ours faster / slower than it in the paper's means); ``status``: "holds"
     (every "faster" shown here), "partly holds", "not shown", "contradicted" (a baseline shown faster than Ours
-    that the paper has slower), or "no claim"; ``text``: one line."""
+    here that is not faster in the paper), or "no claim" (the paper has Ours faster than none); ``text``: one
+    line."""
 
     column: str
     ours: str
@@ -469,8 +472,6 @@ def claim(comparisons: Sequence[Comparison], means: Mapping, significant: str = 
     """The :class:`Claim` of one Ours variant's comparisons in one column; ``means``: the paper's ``{method:
     mean | None}`` of the column; ``significant``: the paper's letters on Ours there (``scoring.LETTERS``),
     marked with * in the text. None when the paper has no number for this Ours variant."""
-    from experiments.report.scoring import LETTERS
-
     if not comparisons or comparisons[0].ours not in means:
         return None
     ours, column = comparisons[0].ours, comparisons[0].column
@@ -482,7 +483,7 @@ def claim(comparisons: Sequence[Comparison], means: Mapping, significant: str = 
     against = [b for b, d in paper.items() if d != "slower" and by[b].verdict and by[b].verdict.endswith("than Ours")]
     status = ("no claim" if not claimed else "contradicted" if against else "holds" if len(shown) == len(claimed)
               else "partly holds" if shown else "not shown")
-    ptxt = lambda bs: ", ".join(f"{label(b)} (p_Holm {by[b].p_holm:.3g})" for b in bs) or "–"  # noqa: E731
+    ptxt = lambda bs: ", ".join(f"{label(b)} (p_Holm {_p(by[b].p_holm)})" for b in bs) or "–"  # noqa: E731
     text = (f"{column}, {LABELS.get(ours, ours)}: paper: Ours faster than {', '.join(map(label, claimed)) or '–'}; "
             f"here shown for {ptxt(shown)}; not shown for {ptxt([b for b in claimed if b not in shown])}"
             + (f"; baseline faster here: {ptxt(against)}" if against else "") + f" → **{status}**")
