@@ -146,7 +146,9 @@ def _add_grid_args(ap) -> None:
                          "'table2' = the LL row)")
     ap.add_argument("--curriculum", nargs="+", choices=CURRICULA, default=[],
                     help="add the automatic Ours curricula (methods ours-auto-reward / ours-auto-barrier)")
-    ap.add_argument("--seeds", type=int, default=None, help="seeds per method and column (nav1 5, nav2 10; quick 2)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per method and column (nav1 5, nav2 10; quick 2). 3 seeds cannot show a "
+                    "difference; the verdict section of a table says, per comparison, how many runs per cell would "
+                    "detect the observed difference with 80%% power: choose from it")
     ap.add_argument("--budget", type=int, default=None, help="env steps per run (nav1 256000, nav2 300000)")
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
 

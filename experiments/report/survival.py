@@ -204,7 +204,11 @@ def _labels(values) -> np.ndarray:
 
 def resample(rng: np.random.Generator, strata: np.ndarray, n_boot: int) -> np.ndarray:
     """i[n_boot, N] bootstrap indices into N items, each stratum resampled with replacement within itself (its
-    size kept)."""
+    size kept). Where every stratum holds one item (one seed per source) a stratified bootstrap has no spread, so
+    the items are resampled as one stratum (the interval then ignores the sources; say so where it matters)."""
+    strata = np.asarray(strata)
+    if len(np.unique(strata)) == len(strata):
+        strata = np.zeros(len(strata), int)
     out = np.empty((n_boot, len(strata)), int)
     for s in np.unique(strata):
         members = np.flatnonzero(strata == s)
