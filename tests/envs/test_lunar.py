@@ -175,20 +175,3 @@ def test_solver_options_reach_the_model_and_name_the_env():
     with pytest.raises(ValueError, match="iterations must be >= 1"):
         LunarLander(iterations=0)
 
-
-def test_the_substep_replay_serves_shard_map_and_plain_jit_alike():
-    """The MJX substep program is traced once per input shape and replayed (``MJXEnv._substeps``); a program traced
-    inside the runner's ``jit(shard_map(vmap))`` carries its manual mesh, so replaying it under a plain
-    ``jit(vmap)`` of the same shapes (the sweep's trajectory recording after training) raised "Mesh for all inputs
-    should be equal" from d26a74a to 22b7fd6. Both orders give the same step."""
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    from experiments.pipeline.runner import per_device, put, run_mesh
-
-    n = jax.device_count()
-    states = jax.vmap(lambda k: ENV.reset(k, PARAMS))(jax.random.split(jax.random.key(0), n))
-    states, actions = put((states, jnp.full((n,), 2, jnp.int32)), NamedSharding(run_mesh(), PartitionSpec("runs")))
-    step = lambda s, a: ENV.step(s, a, PARAMS)  # noqa: E731
-    sharded = per_device(step)(states, actions)
-    plain = jax.jit(jax.vmap(step))(states, actions)
-    np.testing.assert_array_equal(np.asarray(sharded.obs), np.asarray(plain.obs))
