@@ -4,7 +4,8 @@
 
 Writes ``<name>.md`` (the sweep's table.md under a header), ``<name>_summary.json`` (with the command and commit,
 which ``python -m experiments.report.check <name>`` reruns and compares), ``<name>_<figure>.png`` for the stage
-timelines and learning curves, and ``<name>_analysis.md``; then rewrites the folder's ``README.md``, the index of
+timelines, learning curves and the survival figure, ``<name>_runs.jsonl.gz`` (the compact per-run records, from
+which ``python -m experiments.report.survival`` recomputes the verdicts), and ``<name>_analysis.md``; then rewrites the folder's ``README.md``, the index of
 every snapshot (``experiments.report.index``). The analysis gives per method and column the success count and
 mean steps under three readings of the same records — our rule (return ≥ threshold in the target
 class), return only (the reference's literal rule) and the reference's after-the-fact count (SPEC §1.3).
@@ -24,7 +25,7 @@ RESULTS = Path(__file__).resolve().parents[1] / "results"  # the committed snaps
 sys.path.insert(0, str(RESULTS.parents[1]))
 
 from experiments.report import scoring  # noqa: E402
-from experiments.report import index  # noqa: E402
+from experiments.report import glance, index, runs  # noqa: E402
 
 
 def analysis(records: list[dict], margin: float) -> str:
@@ -70,10 +71,13 @@ def main(src: str, name: str, command: str, margin: float) -> None:
     (RESULTS / f"{name}_analysis.md").write_text(
         head + "Three readings of the same records (steps ×1000; failures count as the budget):\n\n"
         + analysis(records, margin))
-    for fig in ("stages.png", "learning_curves.png", "trajectories.png"):
+    for fig in ("stages.png", "learning_curves.png", "trajectories.png", "survival.png"):
         if (src_dir / fig).exists():
             shutil.copy(src_dir / fig, RESULTS / f"{name}_{fig}")
+    # the compact per-run records (experiments.report.runs): enough to recompute the table's verdicts and figures
+    runs.write_runs(RESULTS / f"{name}_runs.jsonl.gz", records)
     index.main([])  # the folder's README.md lists every snapshot (experiments.report.index)
+    glance.main([])  # and the README's results at a glance (experiments.report.glance)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
     md += (f"\n\nSuccess: {rule_text}, counting every env step spent (relaxed and every curriculum stage "
            f"included). Thresholds ({'calibrated' if s.calibrate else 'paper'}): {thr_line}. Budget {s.budget}; "
            f"{s.seeds} seeds; failed or unconverged runs count as the budget. Stage protocol: {s.protocol}"
-           f"{_protocol_note(s)}.\n")
+           f"{_protocol_note(s)}.{plateau_note(s, prep)}\n")
     md += scoring.stage_summary_markdown(records, s.methods, cols, column_name=lambda c: label[c])
     md += scoring.per_source_markdown(records, s.methods, cols, lambda c: label[c], lambda r: r["threshold"])
     if s.protocol == "reference":
@@ -93,6 +93,33 @@ def score_null_policies(s: Settings, tdef, prep: Prepared) -> dict:
             target_code, prep.base.eval_episodes, _key(f"{tdef.name}/sanity/{_tag(col)}"), tdef.class_name,
             extra=tdef.sanity_policies(prep.env, col))
     return rows
+
+
+#: the plateau window × evaluation period should stay within this share of the budget: a window as long as a stage's
+#: cap makes every plateau end at the cap, and the steps of a relaxed stage a constant of the protocol
+PLATEAU_SHARE = 0.05
+
+
+def plateau_window_steps(s: Settings, prep: Prepared) -> int:
+    """Env steps of the online protocol's plateau window: ``W`` evaluations × the steps between two evaluations."""
+    from eieo_jax.curriculum import StageRule
+
+    window = int(StageRule.online(**s.rule).plateau_window)
+    return window * prep.base.eval_every * prep.base.batch_size
+
+
+def plateau_note(s: Settings, prep: Prepared) -> str:
+    """The plateau window in env steps against the budget and the stage cap, under the online protocol (a warning
+    where it exceeds :data:`PLATEAU_SHARE` of the budget)."""
+    if s.protocol != "online":
+        return ""
+    steps, cap = plateau_window_steps(s, prep), s.stage_cap * s.budget
+    note = (f" Plateau window: {steps / 1000:g} k env steps, {steps / s.budget:.1%} of the budget"
+            f" (stage cap {cap / 1000:g} k)")
+    if steps > PLATEAU_SHARE * s.budget:
+        note += (f"; **more than {PLATEAU_SHARE:.0%} of the budget**: a stage that plateaus at once still runs "
+                 f"{min(steps, cap) / 1000:g} k steps, so a curriculum's steps are partly a constant of the protocol")
+    return note + "."
 
 
 def _protocol_note(s: Settings) -> str:

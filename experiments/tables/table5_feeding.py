@@ -23,8 +23,12 @@ gives it): at this budget it breaks PPO from scratch on the banded task, so the 
 best return on Down −0.76, Random 1/3; with reward normalisation alone 36.05, Random 2/3; with the decay alone
 95.24, Random 3/3 — the constant-rate, raw-reward learner before them: 97.35). A guess, not measured: the clip at
 ±10 of the normalised reward truncates the +100 of reaching the mouth.
-Budget: the paper's 2 M steps per run and 10 seeds are an accelerator's job (``--budget 2000000 --seeds 10``);
-the CPU defaults are ``SEEDS`` and ``BUDGET`` below.
+Budget: the paper's grid, 2 M steps per run and 10 seeds, spread over 3 sources (the paper: 10 runs from 3
+sources), is the default since 2026-12-22 (with ``--stop-at-success`` it is well under an hour on 2 cores).
+Before, the CPU default of 320 k made the plateau window (10 evaluations × 5 updates × 1 600 steps = 80 k) equal to
+the relaxed stage's cap (¼ of 320 k), so the relaxed stage always ran 80 k and Ours' steps were the protocol's
+floor (88.0 ± 0.0); at 2 M the window is 4 % of the budget and the cap 500 k (every table's text states its window
+against its budget: ``experiments.report.summary.plateau_note``).
 """
 
 from __future__ import annotations
@@ -39,8 +43,9 @@ PAIRS = (("Up", "Down"),)
 METHODS = ("ours", "pnn", "l2sp", "bss", "finetune", "random")
 ALL_METHODS = METHODS + ("ours-reward", "entropy", "deeper", "dropout", "ours-head",
                          "ours-auto-reward")
-SEEDS = 3
-BUDGET = 320_000
+SEEDS = 10
+BUDGET = 2_000_000
+N_SOURCES = 3
 MARGIN = 5.0
 REWARD_WEIGHTS = (0.1, 0.5, 1.0)  # ``ours-reward`` (beyond the paper: it had one stage)
 AUTO_REWARD_ROWS = 4
@@ -68,7 +73,7 @@ class Table5Feeding(PairTable):
     paper_thresholds_note = "80 ± 5 in the paper (a reward with contact terms); calibrated here, margin 5"
     column_sets = {"all": PAIRS}
     classes, env_label, example, env_name, class_code = CLASSES, "Feeding", "Up-Down", "feeding", _CODE
-    source_budget_factor, source_candidates = 1, 2
+    source_budget_factor, source_candidates, n_sources = 1, 4, N_SOURCES
     curve_ylim, stage_ylim, curves_per_row = (-150.0, 110.0), (-200.0, 110.0), 4
     ppo_options = {"n_envs": 8, "n_steps": 200, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": 2,
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True,
