@@ -1,6 +1,14 @@
 """Table 4 of the paper: Fetch Reach around a wall, classes L (+y) / R (−y) (PAPER.md Table 4, SPEC §5), on the
 contact-free kinematic Fetch arm of :mod:`envs.fetch`.
 
+**Under PPO this table asks no transfer question.** Reward, 12-step horizon, goal, wall, threshold and budget are
+the reference's, and PPO from scratch (the Random row) solves the target in about 13 k of the 512 k steps
+(``table4_online``: Random 5/5 in 12.7 k per direction), faster than any transfer could pay back. The paper's "every
+baseline > 500 k" most likely measures its learner (Stable-Baselines HER + DDPG with default settings: no action
+noise, and a HER ``compute_reward`` that reads the live simulator, so relabelled rewards are wrong; SPEC §5.4), not
+a homotopy barrier. The table is kept as a reproduction of the setting and a check of the stack; its Random row's
+learning curve (the snapshot's ``learning_curves.png`` and ``survival.png``) is the from-scratch curve.
+
 Columns are the ordered pairs ``("L", "R")`` and ``("R", "L")``. Sources are trained from scratch on their class
 with the full wall cost (−10 per step in contact; the reference's comment hints its sources were trained relaxed:
 AMBIGUOUS, SPEC §5.5) and checked by the class oracle. Ours relaxes the wall cost (α = 0; the wall still blocks the
