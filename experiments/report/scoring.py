@@ -27,12 +27,21 @@ LABELS = {"ours": "Ours", "ours-forward": "Ours: barrier (forward)", "ours-backw
 LATEX_LABELS = {**LABELS, "l2sp": r"L$^2$-SP"}
 
 
+#: the loop's class quorum, ``eieo_jax.ppo.MAJORITY`` (more than half of an evaluation's episodes), here without
+#: importing JAX (``tests/experiments/test_tables.py`` checks that the two agree)
+MAJORITY = 0.5 + 1.0 / 1024
+
+
 def steps_to_threshold(history: Mapping, threshold: float, required_class: int | None = None) -> int | None:
     """First ``steps`` whose target return is ≥ ``threshold`` (and, if ``required_class`` is given — a code,
-    or one code per barrier — whose trajectory is in that homotopy class); None if never."""
+    or one code per barrier — whose evaluation is in that homotopy class: more than half of its episodes, from the
+    history's ``target_class_fraction``, as the loop's rule; records made before 2026-12-22 have no fractions and
+    are read by the class of the evaluation's last episode, their rule then); None if never."""
     rets = np.asarray([-np.inf if r is None else r for r in history["target_return"]])
     ok = rets >= threshold
-    if required_class:
+    if required_class and "target_class_fraction" in history:
+        ok &= np.asarray(history["target_class_fraction"], float) >= MAJORITY
+    elif required_class:
         seen = np.asarray(history["target_class"]).reshape(len(rets), -1)
         ok &= np.all(seen == np.asarray(required_class).reshape(1, -1), axis=1)
     hit = np.nonzero(ok)[0]

@@ -127,3 +127,18 @@ def test_per_source_table_and_relaxed_crossing():
     never = dict(recs[0], history={**recs[0]["history"], "stage_class": [2, 2]})
     assert scoring.relaxed_crossing(never) is None
     assert scoring.per_source_markdown(recs[:1], ["ours"], ["7"], str, lambda r: 60.0) == ""  # one source: no table
+
+
+def test_scoring_reads_the_class_fraction_with_the_loops_quorum():
+    """The report's steps-to-threshold follows the loop's success rule: more than half of the evaluation's
+    episodes in the target class (the history's fractions), not the last episode's class."""
+    from eieo_jax.ppo import MAJORITY
+    from experiments.report import scoring
+
+    assert scoring.MAJORITY == MAJORITY
+    history = {"steps": [0, 10, 20, 30], "target_return": [0.0, 5.0, 5.0, 5.0], "target_class": [1, 2, 2, 2],
+               "target_class_fraction": [0.0, 0.5, 1.0, 1.0]}
+    assert scoring.steps_to_threshold(history, 5.0, 2) == 20  # one of two episodes is not a majority
+    assert scoring.steps_to_threshold(history, 5.0, None) == 10  # return only
+    old = {k: v for k, v in history.items() if k != "target_class_fraction"}
+    assert scoring.steps_to_threshold(old, 5.0, 2) == 10  # a record from before the fractions: its last episode
