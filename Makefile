@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sweep test test-slow bench bench-physics gpu-check install clean
+.PHONY: sweep test lint test-slow bench bench-physics gpu-check install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ TEST_WORKERS ?= 2
 XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 test: $(STAMP)
 	$(PY) -m pytest -q --durations=20 $(XDIST)
+
+## the linter, with the rules in pyproject.toml's [tool.ruff] (CI runs it before the tests)
+lint: $(STAMP)
+	$(PY) -m ruff check .
 
 ## every test, the slow-marked learning tests included
 test-slow: $(STAMP)

@@ -27,7 +27,6 @@ def main(argv=None):
     n_dev = use_host_devices(args.devices)
 
     import jax
-    import jax.numpy as jnp
     from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
     import envs

@@ -1,9 +1,11 @@
-"""What a lent accelerator runs: every physics env's (MJX, and the kinematic arms) throughput at a large batch, a short PPO on it, and the projected
+"""What a lent accelerator runs: every physics env's (MJX, and the kinematic arms) throughput at a large batch, a short
+PPO on it, and the projected
 wall time of its paper table on this device.
 
     python -m experiments.bench.gpu_check [--envs 4096] [--runs 64] [--quick]      (or: make gpu-check)
 
-On a CPU it runs too (with ``--quick``: small batches; ``tests/experiments/test_gpu_check.py``, marked slow). Prints a table and
+On a CPU it runs too (with ``--quick``: small batches; ``tests/experiments/test_gpu_check.py``, marked slow). Prints a
+table and
 writes JSON (``bench_results/gpu_check.json``). Every case runs under a watchdog."""
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Training throughput of the jitted, vmapped PPO (Random method): Navigation 1 (size-1 left target) or a table's
-learner on its target task (``--env lunar|ant|fetch|feeding``: the settings of Tables 3, 5 and 4, e.g. the lander's 2-episode
-evaluation every 20 updates).
+learner on its target task (``--env lunar|ant|fetch|feeding``: the settings of Tables 3, 5 and 4, e.g. the lander's
+2-episode evaluation every 20 updates).
 
-    python -m experiments.bench.ppo [--env nav1|lunar|ant|fetch|feeding] [--runs 1 8 32 128] [--steps 256000] [--devices N]
-                                    [--bss] [--profile] [--config table|peers]
+    python -m experiments.bench.ppo [--env nav1|lunar|ant|fetch|feeding] [--runs 1 8 32 128] [--steps 256000]
+                                    [--devices N] [--bss] [--profile] [--config table|peers]
 
 ``--config peers`` is the side-by-side setting of ``../shared/peers/`` (SB3's PPO defaults with 128 steps per env:
 8 envs, 10 epochs of 16 minibatches of 64, lr 3e-4, no entropy bonus, unclipped value loss, time-out
@@ -48,7 +48,8 @@ def _parse_args(argv):
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: cores)")
     ap.add_argument("--bss", action="store_true", help="compile the BSS term into the program")
     ap.add_argument("--stages", type=int, default=1,
-                    help="curriculum table rows K (K > 1 adds the per-update stage evaluation, as the sweep's mlp group)")
+                    help="curriculum table rows K (K > 1 adds the per-update stage evaluation, as the sweep's mlp "
+                         "group)")
     ap.add_argument("--eval-every", default=None, metavar="N|end",
                     help="updates between evaluations (default: the config's; 'end': one evaluation after the last "
                          "update, as the peers' scripts evaluate)")
@@ -153,7 +154,8 @@ def main(argv=None):
         mem = compiled.memory_analysis()
         total = n_runs * config.n_updates * config.batch_size
         rows.append({
-            "runs": n_runs, "devices": used, "processes": n_processes, "steps_per_run": config.n_updates * config.batch_size,
+            "runs": n_runs, "devices": used, "processes": n_processes,
+            "steps_per_run": config.n_updates * config.batch_size,
             "compile_s": tc.seconds, "run_s": tr.seconds, "steps_per_s": total / tr.seconds,
             "temp_mib": getattr(mem, "temp_size_in_bytes", 0) / 2**20,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -201,7 +203,8 @@ def _report(rows: list, trainer, threshold: float):
           + ", ".join(f"{g:.1f} GFLOP/s for {n} run(s) on {d} device(s)" for (n, d), g in shaped.items()),
           flush=True)
     table = print_table(rows, [
-        ("runs", "runs", "d"), ("processes", "processes", "d"), ("devices", "devices", "d"), ("steps_per_run", "steps/run", ",d"),
+        ("runs", "runs", "d"), ("processes", "processes", "d"), ("devices", "devices", "d"),
+        ("steps_per_run", "steps/run", ",d"),
         ("compile_s", "compile (s)", ".1f"), ("run_s", "run (s)", ".1f"), ("steps_per_s", "env steps/s", ",.0f"),
         ("temp_mib", "XLA temp (MiB)", ".1f"), ("peak_rss_mib", "peak RSS (MiB)", ".0f"),
         ("solved", f"runs ≥ {threshold:g}", "d"), ("gflops", "GFLOP/s", ".2f"), ("of_matmul", "of matmul", ".1%"),

@@ -1,9 +1,11 @@
 """Run pools: early stop at success, a queued run taking each freed slot (``sweep --stop-at-success``).
 
-:func:`run_pool` trains every run of a :class:`~experiments.pipeline.runner.Group` in a fixed number of vmapped slots. Between
+:func:`run_pool` trains every run of a :class:`~experiments.pipeline.runner.Group` in a fixed number of vmapped slots.
+Between
 chunks a run that has succeeded (``solved_at`` set) or failed leaves, as does one that has spent its budget, and the
 next queued run takes its slot, so no compute is spent on a run after its first success. Each run's maths is the
-same as in :func:`~experiments.pipeline.runner.run_group` (runs never interact under ``vmap``, and a run computes the same
+same as in :func:`~experiments.pipeline.runner.run_group` (runs never interact under ``vmap``, and a run computes the
+same
 chunks whenever it starts). The pool's state is the slot batch's ``TrainState`` plus a :class:`PoolBook` (which run
 sits where, the histories, the finished runs' final states), checkpointed together through orbax.
 """
@@ -22,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from experiments.pipeline.runner import (Group, GroupResult, Interrupted, _chunk_size, _pad, _programs, _record, _trajectories,
-                                _with_fallback, multi_process, restore_or_discard, run_mesh)
+from experiments.pipeline.runner import (Group, GroupResult, Interrupted, _chunk_size, _pad, _programs, _record,
+                                         _trajectories, _with_fallback, multi_process, restore_or_discard, run_mesh)
 from experiments.pipeline.store import Checkpoint, from_raw, to_raw
 from experiments.pipeline.timing import Timer
 

@@ -12,7 +12,8 @@ batch as one: a vmapped ``while_loop`` — the evaluation episode, which stops w
 ended — then all-reduces its predicate over every device at every step, a loopback round trip per step across
 processes.)
 
-**Several processes** (``jax.distributed``, :func:`experiments.pipeline.hostdevices.init_distributed`): the mesh spans every
+**Several processes** (``jax.distributed``, :func:`experiments.pipeline.hostdevices.init_distributed`): the mesh spans
+every
 process's devices, every process runs the same program on its shard of the run axis (the runs never
 communicate), inputs are placed with ``jax.make_array_from_callback`` and outputs gathered to every host with
 ``process_allgather``; the caller lets process 0 write the records. Chunk checkpoints are off there (each process
@@ -63,7 +64,8 @@ class Group:
 
     @property
     def digest(self) -> str:
-        """Names the group's checkpoints: its program (env and config, :mod:`experiments.pipeline.runkey`) and its runs."""
+        """Names the group's checkpoints: its program (env and config, :mod:`experiments.pipeline.runkey`) and its
+        runs."""
         from experiments.pipeline import runkey
 
         return runkey.digest({"env": runkey.env_key(self.trainer.env), "config": runkey.config_key(self.trainer.config),

@@ -9,7 +9,8 @@ For every task (Navigation 1 size 7, Navigation 2 LL→RL, Fetch L→R) and poli
         --policy <policy> --stop-at-success --out <root>/<task>-<policy>
 
 and reads back, per cell: the source's deterministic return and its action saturation (fraction of steps pinned at
-the bound, stuck more than 2 σ past it, mean σ past the edge; ``experiments.pipeline.sources.policy_check``), the success
+the bound, stuck more than 2 σ past it, mean σ past the edge; ``experiments.pipeline.sources.policy_check``), the
+success
 threshold (Navigation 1 calibrates it from three from-scratch runs *with the same policy*, so it also measures the
 policy as a learner; Navigation 2 and Fetch use the paper's), each method's successes and mean steps (failures at
 the budget), and when Ours' relaxed stage first reached the target class. Writes ``<root>/policy_compare.md`` and

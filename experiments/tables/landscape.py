@@ -102,7 +102,8 @@ def surface(env, params, ws: jax.Array, key, samples: int = 10, steps_per_epoch:
 
 def finetune_path(env, params, key, epochs: int = 20000, log_every: int = 100, steps_per_epoch: int = 100,
                   lr: float = 1e-3):
-    """Adam on the REINFORCE loss from ``W0``; returns ``w`` every ``log_every`` epochs, ``f[epochs//log_every+1, 2]``."""
+    """Adam on the REINFORCE loss from ``W0``; returns ``w`` every ``log_every`` epochs,
+    ``f[epochs//log_every+1, 2]``."""
     opt = optax.adam(lr)
     w = jnp.asarray(W0, jnp.float32)
 

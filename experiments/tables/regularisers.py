@@ -64,7 +64,8 @@ def merged_markdown(summaries: dict, methods) -> str:
     """One Markdown table: a row per method, a column per (table, column), cells as the parts' tables print."""
     cols = [(t, c) for t, s in summaries.items() for c in s["columns"]]
     head = "| method | " + " | ".join(f"{t} {c}" for t, c in cols) + " |"
-    lines = ["**Regularisers (appendix)** — steps ×1000 to the threshold as each part's table prints them", "", head, "|---" * (len(cols) + 1) + "|"]
+    lines = ["**Regularisers (appendix)** — steps ×1000 to the threshold as each part's table prints them", "", head,
+             "|---" * (len(cols) + 1) + "|"]
     for m in methods:
         cells = [(summaries[t]["cells"].get(m, {}).get(c) or {}).get("text", "–") for t, c in cols]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")

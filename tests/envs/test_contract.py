@@ -141,7 +141,7 @@ def test_deterministic_given_the_key(case):
 
 
 def test_one_compilation_for_mixed_barrier_parameters(case):
-    program, env = case["program"], case["env"]
+    program = case["program"]
     other = jax.tree.map(lambda x: x[::-1], case["params"])  # different values, same shapes
     before = program._cache_size()
     jax.block_until_ready(program(case["keys"], other))

@@ -31,7 +31,8 @@ def state_at(x, z, angle=0.0, vx=0.0, vz=0.0, w=0.0, key=0):
 
 
 def test_observation_formulas_on_a_hand_built_state():
-    qpos = jnp.asarray([12.0, 8.0, 0.1]); qvel = jnp.asarray([1.0, -2.0, 0.5])
+    qpos = jnp.asarray([12.0, 8.0, 0.1])
+    qvel = jnp.asarray([1.0, -2.0, 0.5])
     obs = np.asarray(ENV.observe(qpos, qvel, jnp.asarray([1.0, 0.0])))
     expected = [(12 - 10) / 10, (8 - (H / 4 + 18 / 30)) / (H / 2), 1.0 * 10 / 50, -2.0 * (H / 2) / 50, 0.1,
                 20 * 0.5 / 50, 1.0, 0.0]

@@ -51,7 +51,8 @@ def test_runs_leave_at_success_and_match_the_plain_runner(group, plain):
 def test_a_killed_pool_resumes_with_the_same_records(group, tmp_path):
     seen = []
     with pytest.raises(Interrupted):
-        run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+        run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None,
+                 record_trajectories=False,
                  crash_after_chunks={"left": 2}, on_record=seen.append)
     assert [p for p in tmp_path.iterdir() if p.is_dir()]  # the pool's orbax checkpoint
     logs = []
@@ -72,7 +73,8 @@ def test_the_sweeps_resume_skips_recorded_runs_and_picks_up_the_rest(group, plai
     The pool resumes its checkpoint (not a fresh pool of the unrecorded runs) and hands over only the rest."""
     seen = []
     with pytest.raises(Interrupted):
-        run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None, record_trajectories=False,
+        run_pool(group, slots=2, shrink="never", ckpt_dir=tmp_path, chunk_updates=2, log=lambda s: None,
+                 record_trajectories=False,
                  crash_after_chunks={"left": 2}, on_record=seen.append)
     recorded = {r["run_id"] for r in seen}
     assert recorded and len(recorded) < len(group.specs)
@@ -146,7 +148,8 @@ def test_a_pool_shrinks_when_half_its_slots_are_free_and_resumes_at_the_smaller_
     target = ENV.make_params(barrier_size=1.0)
     thresholds = [-np.inf, np.inf, -np.inf, -np.inf, np.inf]
     specs = [RunSpec(f"s{i}", {"seed": i}, jax.random.key(10 + i),
-                     ej.make_run(trainer, jax.random.key(10 + i), "random", target, t)) for i, t in enumerate(thresholds)]
+                     ej.make_run(trainer, jax.random.key(10 + i), "random", target, t))
+             for i, t in enumerate(thresholds)]
     group = Group("shrink", trainer, specs)
     plain = {r["run_id"]: r for r in run_group(group, chunk_updates=2, log=lambda s: None,
                                                record_trajectories=False).records}

@@ -55,7 +55,8 @@ COMMITTED = {"source": SOURCE_V2, "thresholds": THRESHOLDS_V2, "run_v2": RUN_V2,
 
 def test_schema_1_names_are_rebuilt_exactly():
     env = envs.Navigation1()
-    assert runkey_v1.env_repr(env) == "Navigation1(max_steps=150, action_high=0.04, cells_per_side=1, persist_pid=False)"
+    assert runkey_v1.env_repr(env) == ("Navigation1(max_steps=150, action_high=0.04, cells_per_side=1, "
+                                       "persist_pid=False)")
     assert runkey_v1.config_repr(_config()) == CONFIG_V1
     assert "lr_decay=True" in runkey_v1.config_repr(ej.PPOConfig(lr_decay=True))  # left out only at the old value
     lander = envs.make("lunar")

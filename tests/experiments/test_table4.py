@@ -1,4 +1,5 @@
-"""Table 4 (Fetch Reach) and Table 5's Feeding column as the sweep sees them: the pairs, the classes, the per-direction Ours schedules (L→R one
+"""Table 4 (Fetch Reach) and Table 5's Feeding column as the sweep sees them: the pairs, the classes, the per-direction
+Ours schedules (L→R one
 step, R→L α 0.1 / 0.5 / 1), the threshold 10 on every task and the table's learner settings. Host-side only."""
 
 import numpy as np

@@ -50,7 +50,8 @@ def test_markdown_and_latex_show_paper_values_beside_ours():
     recs = [_record(m, [0, 61], size=s) for m in ("ours", "bss") for s in (1, 7) for _ in range(2)]
     t = scoring.build(recs, ["ours", "bss"], [1, 7], lambda r: r["size"], lambda r: 60.0)
     paper = {"ours": {1: (117.4, 128.6), 7: (112.3, 111.3)}, "bss": {1: None, 7: None}}
-    md = scoring.markdown(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper, paper_letters={("ours", 7): "lbf"})
+    md = scoring.markdown(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper,
+                          paper_letters={("ours", 7): "lbf"})
     assert "| Ours | 0.1 ± 0.0 (2/2) | 117.4 ± 128.6 | 0.1 ± 0.0 (2/2) | 112.3 ± 111.3 ^lbf |" in md
     assert "> budget" in md
     tex = scoring.latex(t, ["ours", "bss"], [1, 7], lambda s: f"size {s}", paper=paper)
