@@ -37,6 +37,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from eieo_jax import validate
+
 # ---- the stage table ------------------------------------------------------------------------------------------
 
 
@@ -70,9 +72,13 @@ class Curriculum:
     def with_caps(self, caps: Sequence[int] | int) -> "Curriculum":
         """The table with step caps ``caps`` (one per row, or one for all; 0 = none)."""
         k = self.thresholds.shape[0]
-        caps = np.broadcast_to(np.asarray(caps, np.int64), (k,))
-        if np.any(caps < 0):
-            raise ValueError(f"stage caps must be >= 0 (0 = no cap), got {caps.tolist()}")
+        host = validate.array("stage caps", caps)
+        if host.ndim > 1 or host.ndim == 1 and host.shape[0] not in (1, k):
+            raise ValueError(f"stage caps must be one per row ({k}) or one for all, got {host.tolist()}")
+        if host.dtype.kind == "b" or np.any(host != np.round(host)):
+            raise ValueError(f"stage caps must be whole numbers of env steps, got {host.tolist()}")
+        caps = [validate.steps(f"stage caps[{i}] (env steps; 0 = no cap)", int(c))
+                for i, c in enumerate(np.broadcast_to(host, (k,)).tolist())]
         return self.replace(caps=jnp.asarray(caps, jnp.int32))
 
 
@@ -170,11 +176,10 @@ class StageRule:
         """The rule from host values (gates by name); raises ``ValueError`` naming a bad value."""
         for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window),
                         ("relax_streak", relax_streak)):
-            if int(v) < 0:
-                raise ValueError(f"StageRule.{name} must be >= 0 (0 = off), got {v}")
+            validate.integer(f"StageRule.{name} (evaluations; 0 = off)", v, lo=0, hi=2**31 - 1)
         for name, v in (("plateau_delta", plateau_delta), ("rollback_drop", rollback_drop), ("scale", scale)):
-            if not float(v) >= 0:
-                raise ValueError(f"StageRule.{name} must be >= 0, got {v}")
+            validate.number(f"StageRule.{name}", v, 0.0)
+        validate.boolean("StageRule.from_best", from_best)
         i, f = (lambda v: jnp.asarray(v, jnp.int32)), (lambda v: jnp.asarray(v, jnp.float32))
         return cls(plateau_window=i(plateau_window), plateau_delta=f(plateau_delta),
                    rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
@@ -331,6 +336,8 @@ def _table(rows: Sequence[Any], thresholds: Sequence[float]) -> Curriculum:
     if len(thresholds) != len(rows):
         raise ValueError(f"need one threshold per stage: {len(rows)} stages (relaxed stage included), "
                          f"got {len(thresholds)} thresholds")
+    if not validate.traced(thresholds):  # ±inf are meaningful (+inf: no threshold), NaN never is
+        validate.array("stage thresholds", thresholds, ndim=1, finite=False)
     return Curriculum(
         stages=jax.tree.map(lambda *x: jnp.stack(x), *rows),
         thresholds=jnp.asarray(thresholds, jnp.float32),
@@ -340,7 +347,7 @@ def _table(rows: Sequence[Any], thresholds: Sequence[float]) -> Curriculum:
 
 
 def _increasing(values: Sequence[float], name: str, last: float, lower: float = 0.0) -> list[float]:
-    values = [float(v) for v in values]
+    values = [validate.number(f"{name}[{i}]", v) for i, v in enumerate(values)]
     if not values:
         raise ValueError(f"{name} schedule is empty; it must end at the target value {last}")
     for i, v in enumerate(values):

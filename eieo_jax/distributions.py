@@ -28,7 +28,8 @@ Policies for a ``Box`` (``BOX_POLICIES``; :func:`for_space`'s ``policy``):
 The three bounded ones work in the box's normalised units, so ``log_std = 0`` explores half the box on every env
 (the reference's σ = 1 is 25× Navigation 1's steering bound of 0.04).
 
-The default (``DEFAULT_BOX_POLICY``) is ``"capg"``, picked by ``python -m experiments.probes.policy_compare`` (3 seeds per
+The default (``DEFAULT_BOX_POLICY``) is ``"capg"``, picked by ``python -m experiments.probes.policy_compare`` (3 seeds
+per
 cell, one source each; ``experiments/results/policy_compare.md``): on Navigation 1 size 7 it is the only bounded
 policy that learns the task as well as the reference (from-scratch threshold 53.2 against the Gaussian's 55.2 and
 the paper's 53.7; tanh 48.5, bounded 23.9) and its source stays steerable (centre 1.1 σ past the bound against

@@ -13,6 +13,7 @@ from typing import Any, Mapping
 import jax
 import jax.numpy as jnp
 
+from eieo_jax import validate
 from eieo_jax.networks import NetworkConfig, pnn_from_source
 from eieo_jax import curriculum as curricula
 from eieo_jax.curriculum import Curriculum, StageRule
@@ -124,7 +125,13 @@ def make_run(
     (default :meth:`~eieo_jax.curriculum.StageRule.online` with ``|target_threshold|`` as the return scale when it
     is finite). ``base_hp``: a table's hyperparameters (e.g. the Ant's learning rate), below the method's own
     (the entropy method's ``ent_coef`` wins) and ``hp_overrides``."""
+    if not isinstance(trainer, CurriculumTrainer):
+        raise TypeError(f"make_run expects the trainer of eieo_jax.make_train(env, config), got "
+                        f"{type(trainer).__name__}")
     method = get_method(method) if isinstance(method, str) else method
+    if not isinstance(method, Method):
+        raise TypeError(f"method must be a method name {sorted(METHODS)} or an eieo_jax.Method, got {method!r}")
+    _check_run_args(target_threshold, curriculum, stage_budget, max_stages, rule, base_hp)
     if method.network != trainer.config.network:
         raise ValueError(f"method {method.name!r} needs network {method.network}, the trainer has "
                          f"{trainer.config.network}; build a trainer per architecture")
@@ -139,13 +146,28 @@ def make_run(
     if rule is None:
         scale = abs(float(target_threshold)) if abs(float(target_threshold)) < float("inf") else 1.0
         rule = StageRule.online(scale=max(scale, 1e-6))
-    n_bar = trainer.env.n_barriers
-    codes = lambda c: jnp.broadcast_to(jnp.asarray(0 if c is None else c, jnp.int32), (n_bar,))  # noqa: E731
     return Run(init_params=params, anchor_params=params, curriculum=curriculum, target=target,
-               target_threshold=jnp.asarray(target_threshold, jnp.float32), target_class=codes(target_class),
-               source_class=codes(source_class), hp=hp, stage_budget=jnp.asarray(stage_budget, jnp.int32),
+               target_threshold=jnp.asarray(target_threshold, jnp.float32),
+               target_class=validate.class_codes("target_class", target_class, trainer.env),
+               source_class=validate.class_codes("source_class", source_class, trainer.env), hp=hp,
+               stage_budget=jnp.asarray(stage_budget, jnp.int32),
                max_stages=jnp.asarray(trainer.config.n_stages if max_stages is None else max_stages, jnp.int32),
                rule=rule)
+
+
+def _check_run_args(target_threshold, curriculum, stage_budget, max_stages, rule, base_hp) -> None:
+    """``make_run``'s scalar and typed arguments (traced values pass)."""
+    validate.number("target_threshold", target_threshold, finite=False)  # +inf: never solved; NaN is refused
+    if curriculum is not None and not isinstance(curriculum, Curriculum):
+        raise TypeError(f"curriculum must be an eieo_jax.Curriculum (eieo_jax.curriculum builders), got "
+                        f"{type(curriculum).__name__}")
+    validate.steps("stage_budget (env steps; 0 = off)", stage_budget)
+    if max_stages is not None:
+        validate.integer("max_stages", max_stages, lo=1, hi=2**31 - 1)
+    if rule is not None and not isinstance(rule, StageRule):
+        raise TypeError(f"rule must be an eieo_jax.StageRule (StageRule.make / .online ...), got {rule!r}")
+    if base_hp is not None and not isinstance(base_hp, Mapping):
+        raise TypeError(f"base_hp must be a dict of hyperparameters, got {base_hp!r}")
 
 
 def _check_env_params(trainer: CurriculumTrainer, params: Any, what: str) -> None:
@@ -162,7 +184,25 @@ def _check_env_params(trainer: CurriculumTrainer, params: Any, what: str) -> Non
 
 
 def stack_runs(runs: list[Run]) -> Run:
-    """Stack runs along a new leading axis for ``vmap``."""
+    """Stack runs along a new leading axis for ``vmap``; they must share one structure and leaf shapes (one
+    trainer's runs: ``ValueError`` naming the first run and field that differ)."""
+    if isinstance(runs, Run) or not hasattr(runs, "__iter__"):
+        raise TypeError(f"stack_runs takes a list of Runs (from make_run), got {type(runs).__name__}")
+    runs = list(runs)
     if not runs:
         raise ValueError("stack_runs needs at least one Run")
+    for i, run in enumerate(runs):
+        if not isinstance(run, Run):
+            raise TypeError(f"stack_runs: runs[{i}] is a {type(run).__name__}, not a Run (build it with make_run)")
+    first, treedef = jax.tree_util.tree_flatten_with_path(runs[0])
+    for i, run in enumerate(runs[1:], 1):
+        leaves, other = jax.tree_util.tree_flatten_with_path(run)
+        if other != treedef:
+            raise ValueError(f"stack_runs: runs[{i}] has another structure than runs[0] (another env, network or "
+                             f"curriculum length?); stack the runs of one trainer")
+        for (path, a), (_, b) in zip(first, leaves):
+            if jnp.shape(a) != jnp.shape(b) or jnp.result_type(a) != jnp.result_type(b):
+                raise ValueError(f"stack_runs: runs[{i}]{jax.tree_util.keystr(path)} is {jnp.result_type(b)}"
+                                 f"{list(jnp.shape(b))}, runs[0]'s {jnp.result_type(a)}{list(jnp.shape(a))}; "
+                                 f"stack the runs of one trainer")
     return jax.tree.map(lambda *x: jnp.stack(x), *runs)

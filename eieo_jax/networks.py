@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from eieo_jax import validate
 from eieo_jax.distributions import Distribution, Gaussian
 
 
@@ -64,10 +65,14 @@ class NetworkConfig:
     def __post_init__(self):
         if self.kind not in ("mlp", "pnn"):
             raise ValueError(f"NetworkConfig.kind must be 'mlp' or 'pnn', got {self.kind!r}")
-        if not self.hidden or any(int(h) <= 0 for h in self.hidden):
-            raise ValueError(f"NetworkConfig.hidden must be positive widths, got {self.hidden!r}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"NetworkConfig.dropout must be in [0, 1), got {self.dropout!r}")
+        if not isinstance(self.hidden, (tuple, list)) or not self.hidden:
+            raise TypeError(f"NetworkConfig.hidden must be a tuple of layer widths, e.g. (64, 64), got "
+                            f"{self.hidden!r}")
+        for h in self.hidden:
+            validate.integer(f"NetworkConfig.hidden width (in {self.hidden!r})", h, lo=1)
+        validate.number("NetworkConfig.dropout", self.dropout, 0.0, 1.0, hi_open=True)
+        for name in ("dropout_on_input", "dropout_at_eval", "pnn_freeze_source", "normalize_obs"):
+            validate.boolean(f"NetworkConfig.{name}", getattr(self, name))
         if self.pnn_lateral not in ("inside", "after"):
             raise ValueError(f"NetworkConfig.pnn_lateral must be 'inside' or 'after', got {self.pnn_lateral!r}")
         if self.kind == "pnn" and self.dropout > 0:

@@ -37,7 +37,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from eieo_jax import distributions, losses, networks, shuffle
+from eieo_jax import distributions, losses, networks, shuffle, validate
 from eieo_jax.batching import batched_like, fold_lanes
 from eieo_jax.networks import Network, NetworkConfig, make_network
 from envs.core import AutoReset, Environment, EpisodeSummary, State, run_episode, run_episodes
@@ -52,7 +52,8 @@ class PPOConfig:
     n_envs: parallel training envs per run (1 in the reference).
     n_steps: rollout length per env per update (128).
     n_minibatches, n_epochs: minibatches per epoch (4) and epochs per update (4).
-    total_steps: env-step budget per run; ``n_updates = total_steps // (n_envs·n_steps)``.
+    total_steps: env-step budget per run; ``n_updates = total_steps // (n_envs·n_steps)``; at most
+        :data:`eieo_jax.validate.MAX_STEPS` (the step counters are int32).
     network: the architecture (:class:`~eieo_jax.networks.NetworkConfig`).
     n_stages: length ``K`` of the curriculum table in :class:`~eieo_jax.loop.Run` (1 = plain training on one task).
     eval_episodes: deterministic evaluation episodes per evaluation (1 for deterministic envs).
@@ -122,11 +123,15 @@ class PPOConfig:
         if self.policy not in distributions.BOX_POLICIES:
             raise ValueError(f"PPOConfig.policy must be one of {sorted(distributions.BOX_POLICIES)}, got "
                              f"{self.policy!r}")
+        if not isinstance(self.network, NetworkConfig):
+            raise TypeError(f"PPOConfig.network must be an eieo_jax.NetworkConfig, got {self.network!r}")
+        validate.number("PPOConfig.adam_eps", self.adam_eps, 0.0, lo_open=True)
         counts = ("n_envs", "n_steps", "n_minibatches", "n_epochs", "n_stages", "eval_episodes", "eval_every", "bss_k")
         for name in counts + ("total_steps", "eval_group"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise ValueError(f"PPOConfig.{name} must be an integer, got {value!r}")
+        validate.steps("PPOConfig.total_steps", self.total_steps)
         for name in counts:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)!r}")
@@ -188,15 +193,29 @@ class Hyperparams:
 
     @classmethod
     def make(cls, **overrides) -> "Hyperparams":
-        """Reference defaults with overrides; unknown names raise ``ValueError``."""
+        """Reference defaults with overrides; unknown names raise ``ValueError``, a host value outside
+        :data:`HP_RANGES` (finite and ``>= 0`` for the others) ``ValueError``, a non-number ``TypeError``. A value
+        may be an array (one per run, for ``vmap``); traced values pass unchecked."""
         defaults = dict(learning_rate=1e-3, gamma=0.99, gae_lambda=0.95, clip_eps=0.2, vf_clip=0.2, vf_coef=0.5,
                         ent_coef=0.01, max_grad_norm=0.5, l2sp_alpha=0.0, l2sp_beta=0.0, bss_eta=0.0,
                         reward_scale=1.0)
         unknown = sorted(set(overrides) - set(defaults))
         if unknown:
             raise ValueError(f"unknown hyperparameter(s) {unknown}; valid names are {sorted(defaults)}")
+        for name, value in overrides.items():
+            if not validate.traced(value):
+                lo, hi, lo_open = HP_RANGES.get(name, (0.0, validate.INF, False))
+                validate.in_range(f"hyperparameter {name}", validate.array(f"hyperparameter {name}", value), lo, hi,
+                                  lo_open=lo_open)
         defaults.update(overrides)
         return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in defaults.items()})
+
+
+#: (low, high, low excluded) of each hyperparameter; the rest must be finite and >= 0. The sweep's ``--hp`` ranges,
+#: except that a learning rate of 0 is allowed here (a frozen policy, for tests and probes)
+HP_RANGES = {"learning_rate": (0.0, 1.0, False), "gamma": (0.0, 1.0, True), "gae_lambda": (0.0, 1.0, False),
+             "clip_eps": (0.0, validate.INF, True), "max_grad_norm": (0.0, validate.INF, True),
+             "reward_scale": (0.0, validate.INF, True)}
 
 
 
@@ -498,6 +517,8 @@ def make_ppo(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
     """Bind a static env and config: the network follows the env's action space and ``config.policy``."""
     if not isinstance(env, Environment):
         raise TypeError(f"make_ppo expects an envs.core.Environment, got {type(env).__name__}")
+    if not isinstance(config, PPOConfig):
+        raise TypeError(f"the config must be an eieo_jax.PPOConfig, got {config!r}")
     dist = distributions.for_space(env.action_space, config.policy)
     net = dataclasses.replace(config.network, normalize_obs=config.network.normalize_obs or config.normalize_obs)
     init_log_std = 0.0

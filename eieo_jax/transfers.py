@@ -34,9 +34,10 @@ import numpy as np
 from scipy import stats
 
 from eieo_jax import curriculum as curricula
+from eieo_jax import validate
 from eieo_jax.curriculum import Curriculum
 from eieo_jax.loop import TrainOutput, make_train
-from eieo_jax.methods import get_method, make_run, stack_runs
+from eieo_jax.methods import METHODS, get_method, make_run, stack_runs
 from eieo_jax.ppo import PPOConfig
 
 CURRICULA = ("barrier", "reward", "auto-reward")
@@ -89,13 +90,20 @@ def transfer(env, source_params: Any, target: Any, *, threshold: float, methods:
     ``TrainOutput.final.best_params``) on ``target`` (the env's params) and tabulate them; see the module
     docstring. ``config``: the learner (``total_steps`` is every run's budget); ``rows``: the most stages an
     ``auto-reward`` table may grow to. Returns a :class:`TransferResult`."""
-    config = config or PPOConfig()
-    if int(seeds) < 1:
-        raise ValueError(f"seeds must be >= 1, got {seeds!r}")
+    config = PPOConfig() if config is None else config
+    if not isinstance(config, PPOConfig):
+        raise TypeError(f"config must be an eieo_jax.PPOConfig, got {config!r}")
+    seeds = validate.integer("seeds", seeds, lo=1)
+    methods = _methods(methods)
+    validate.number("threshold", threshold, finite=False)  # +inf: never solved; NaN is refused
+    if not isinstance(curriculum, (str, Curriculum)):
+        raise TypeError(f"curriculum must be one of {CURRICULA} or an eieo_jax.Curriculum, got {curriculum!r}")
     table = stage_table(curriculum, target, threshold, scales, alphas)
     auto = isinstance(curriculum, str) and curriculum == "auto-reward"
-    n_rows = rows if auto else int(table.thresholds.shape[0])
-    key = jax.random.key(key) if isinstance(key, int) else key
+    n_rows = validate.integer("rows", rows, lo=2) if auto else int(table.thresholds.shape[0])
+    if isinstance(key, (bool, np.bool_)) or not isinstance(key, (int, np.integer, jax.Array)):
+        raise TypeError(f"key must be an integer seed or a jax.random.key, got {key!r}")
+    key = jax.random.key(int(key)) if isinstance(key, (int, np.integer)) else key
     keys = jax.random.split(key, int(seeds))
     groups: dict = {}
     for name in methods:
@@ -118,6 +126,26 @@ def transfer(env, source_params: Any, target: Any, *, threshold: float, methods:
     summary = summarise(records, config.total_steps)
     return TransferResult(records=records, outputs=outputs, summary=summary,
                           table=markdown(summary, config.total_steps), budget=config.total_steps)
+
+
+def _methods(methods) -> tuple[str, ...]:
+    """``methods`` as a tuple of known names (one name alone is one method); a name given twice runs once, with
+    a warning (as the sweep's ``--methods``)."""
+    names = (methods,) if isinstance(methods, str) else methods
+    if not hasattr(names, "__iter__"):
+        raise TypeError(f"methods must be a sequence of method names, got {methods!r}")
+    names = tuple(names)
+    if not names:
+        raise ValueError(f"methods is empty; choose some of {sorted(METHODS)}")
+    for name in names:
+        if not isinstance(name, str):
+            raise TypeError(f"methods must be method names (strings), got {name!r} in {methods!r}")
+        get_method(name)
+    unique = tuple(dict.fromkeys(names))
+    if len(unique) < len(names):
+        dupes = sorted({m for m in names if names.count(m) > 1})
+        warnings.warn(f"method(s) {dupes} given more than once; each runs once", stacklevel=3)
+    return unique
 
 
 def _record(method: str, seed: int, out: TrainOutput) -> dict:

@@ -34,6 +34,7 @@ import numpy as np
 from flax import struct
 
 from envs import regions as rg
+from envs import validate
 from envs.core import Environment, State, StepMetrics, Trajectory, float_dtype
 from envs.spaces import Box, Discrete
 
@@ -74,20 +75,79 @@ class FeatureBarrierEnv(Environment):
     static_fields = ("inner_env", "feature_fn", "classes", "max_steps")
 
     def __init__(self, inner_env, feature: Callable, region: rg.Region, classes, penalty: float, max_steps: int,
-                 action_space: Box | Discrete, obs_size: int, inner_params: Any = None, neighbors=None):
-        if int(max_steps) < 1:
-            raise ValueError(f"max_steps must be >= 1, got {max_steps!r}")
-        self.inner_env, self.feature_fn, self.classes, self.max_steps = inner_env, feature, classes, int(max_steps)
+                 action_space: Box | Discrete, obs_size: int, inner_params: Any = None, neighbors=None,
+                 action_map: tuple | None = None):
+        self.max_steps = validate.integer("max_steps", max_steps, lo=1)
+        self.inner_env, self.feature_fn, self.classes = inner_env, feature, classes
         self._space, self.obs_size, self._inner_params = action_space, int(obs_size), inner_params
-        self._region, self._penalty = region, float(penalty)
-        self.feature_size = self._probe_feature_size()
-        self.n_cells = int(jax.eval_shape(lambda r: r.hits(jnp.zeros(self.feature_size), 1.0), region).shape[0])
-        self.n_barriers = int(classes.n_barriers)
+        self._region = region
+        self._penalty = validate.number("penalty", penalty, lo=0.0)
+        self._action_map = action_map
+        # one abstract evaluation on a reset state: the feature's size, then every index and shape against it
+        self.feature_size = self._probe_feature()
+        self.n_cells = self._check_region(region)
+        self.n_barriers = self._check_classes(classes)
         self.class_names = dict(getattr(classes, "class_names", self.class_names))
-        self._neighbors = (np.zeros((self.n_cells, self.n_cells), bool) if neighbors is None
-                           else np.asarray(neighbors, bool))
+        self._neighbors = np.zeros((self.n_cells, self.n_cells), bool)
+        if neighbors is not None:
+            self._neighbors = validate.array("neighbors", neighbors).astype(bool)
+            if self._neighbors.shape != (self.n_cells,) * 2:
+                raise ValueError(f"neighbors must be bool[{self.n_cells}, {self.n_cells}] (one row and column per "
+                                 f"cell of the region), got shape {self._neighbors.shape}")
         if isinstance(action_space, Box):
             self.action_size, self.action_low, self.action_high = action_space.size, action_space.low, action_space.high
+
+    def _probe_feature(self) -> int:
+        """``D`` of the feature ``f[D]`` on a reset state of the wrapped env (evaluated abstractly, by
+        ``jax.eval_shape``: no compile, no physics); raises ``ValueError`` unless it is a 1-D numeric array."""
+        state = self._reset_shape()
+        try:
+            f = jax.eval_shape(self.feature_fn, state)
+        except Exception as e:  # the user's function: say where it failed
+            raise ValueError(f"feature(state) failed on the wrapped env's reset state: {type(e).__name__}: {e}") from e
+        ok = isinstance(f, jax.ShapeDtypeStruct) and len(f.shape) == 1 and f.shape[0] >= 1
+        if not ok or np.dtype(f.dtype).kind not in "biuf":
+            got = f"shape {f.shape} ({f.dtype})" if isinstance(f, jax.ShapeDtypeStruct) else type(f).__name__
+            raise ValueError(f"feature must return f[D], one numeric vector per state (D >= 1), got {got}; wrap a "
+                             f"scalar as jnp.atleast_1d(x) or jnp.stack([x, y]), flatten an array with jnp.ravel")
+        return int(f.shape[0])
+
+    def _check_region(self, region) -> int:
+        """The region's cell count ``N``, after its dimension and indices are checked against the feature."""
+        if not hasattr(region, "hits"):
+            raise TypeError(f"region must be a region of envs.regions (ball, box, band, half_space) or have "
+                            f"hits(feature, scale) -> bool[N], got {type(region).__name__}")
+        if hasattr(region, "check"):
+            region.check(self.feature_size)
+        f = float_dtype()
+        try:
+            hits = jax.eval_shape(lambda r: r.hits(jnp.zeros(self.feature_size, f), jnp.ones((), f)), region)
+        except Exception as e:
+            raise ValueError(f"region.hits failed on the feature f[{self.feature_size}]: {type(e).__name__}: "
+                             f"{e}") from e
+        if not isinstance(hits, jax.ShapeDtypeStruct) or len(hits.shape) != 1 or hits.dtype != jnp.bool_:
+            raise ValueError(f"region.hits must return bool[N] (one entry per cell), got {hits}")
+        return int(hits.shape[0])
+
+    def _check_classes(self, classes) -> int:
+        """The rule's barrier count, after its indices are checked against the feature and its ``update`` is
+        evaluated once (abstractly) to return ``i32[n_barriers]``."""
+        if not (hasattr(classes, "n_barriers") and hasattr(classes, "update")):
+            raise TypeError(f"classes must be a class rule (e.g. envs.regions.SideAtCrossing) with n_barriers and "
+                            f"update(cls, feature, inside) -> cls, got {classes!r}")
+        n = validate.integer("classes.n_barriers", classes.n_barriers, lo=1)
+        if hasattr(classes, "check"):
+            classes.check(self.feature_size)
+        sds = jax.ShapeDtypeStruct
+        try:
+            out = jax.eval_shape(classes.update, sds((n,), jnp.int32), sds((self.feature_size,), float_dtype()),
+                                 sds((self.n_cells,), jnp.bool_))
+        except Exception as e:
+            raise ValueError(f"classes.update failed on the feature f[{self.feature_size}]: {type(e).__name__}: "
+                             f"{e}") from e
+        if not isinstance(out, sds) or out.shape != (n,) or np.dtype(out.dtype).kind not in "iu":
+            raise ValueError(f"classes.update must return i32[{n}] (one class code per barrier), got {out}")
+        return n
 
     @property
     def action_space(self) -> Box | Discrete:
@@ -107,11 +167,20 @@ class FeatureBarrierEnv(Environment):
             if not same:
                 raise ValueError(f"{type(self).__name__}: parameter {name!r} must have the default's type and shapes "
                                  f"({default!r}), got {value!r}")
+            if name == "region" and hasattr(value, "check"):
+                value.check(self.feature_size)
             return value
+        host = self._host(name, value) if name in ("barrier_penalty", "barrier_scale") else None
+        if host is not None and name == "barrier_penalty":
+            validate.in_range(f"{type(self).__name__}: parameter 'barrier_penalty'", host, 0.0)
+        if host is not None and name == "barrier_scale":
+            validate.in_range(f"{type(self).__name__}: parameter 'barrier_scale'", host, 0.0, lo_open=True,
+                              hint="; the relaxed task is barrier_mask all False or barrier_alpha 0")
         return super()._convert_param(name, value)
 
     # ---- the wrapped env (subclasses) ------------------------------------------------------------------------
-    def _probe_feature_size(self) -> int:
+    def _reset_shape(self) -> Any:
+        """The wrapped env's state after a reset, abstract (``jax.eval_shape``)."""
         raise NotImplementedError
 
     def _inner_reset(self, key: jax.Array, inner_params: Any) -> tuple[jax.Array, Any]:
@@ -149,6 +218,10 @@ class FeatureBarrierEnv(Environment):
 
     def step(self, state: State, action: jax.Array, params: AdaptedParams) -> State:
         self.check_action(action)
+        if self._action_map is not None:  # [-1, 1] per component to the wrapped env's own bounds
+            low, high = self._action_map
+            action = jnp.asarray(action, float_dtype())
+            action = jnp.asarray(low, action.dtype) + (action + 1) / 2 * jnp.asarray(high - low, action.dtype)
         key, step_key = jax.random.split(state.key)
         obs, inner, reward, terminated = self._inner_step(step_key, state.env_state.inner, action, params.inner)
         feature = jnp.asarray(self.feature_fn(inner), float_dtype())
@@ -181,9 +254,8 @@ class FeatureBarrierEnv(Environment):
 class GymnaxEnv(FeatureBarrierEnv):
     """A gymnax environment (``reset_env`` / ``step_env``, without gymnax's own auto-reset)."""
 
-    def _probe_feature_size(self) -> int:
-        _, state = jax.eval_shape(self.inner_env.reset_env, jax.random.key(0), self._inner_params)
-        return int(jax.eval_shape(self.feature_fn, state).shape[0])
+    def _reset_shape(self):
+        return jax.eval_shape(self.inner_env.reset_env, jax.random.key(0), self._inner_params)[1]
 
     def _inner_reset(self, key, inner_params):
         return self.inner_env.reset_env(key, inner_params)
@@ -197,9 +269,8 @@ class BraxEnv(FeatureBarrierEnv):
     """A ``brax.envs.Env`` (any pipeline, MJX included, so MuJoCo Playground's Brax-style envs too); its own
     params are ``None`` and its step takes no key."""
 
-    def _probe_feature_size(self) -> int:
-        state = jax.eval_shape(self.inner_env.reset, jax.random.key(0))
-        return int(jax.eval_shape(self.feature_fn, state).shape[0])
+    def _reset_shape(self):
+        return jax.eval_shape(self.inner_env.reset, jax.random.key(0))
 
     def _inner_reset(self, key, inner_params):
         del inner_params
@@ -212,14 +283,22 @@ class BraxEnv(FeatureBarrierEnv):
         return state.obs, state, state.reward, state.done > 0.5
 
 
-def _gymnax_space(space) -> Box | Discrete:
-    """gymnax's action space as ours (a ``Box`` of one bound, or ``Discrete``)."""
+def _gymnax_space(space) -> tuple[Box | Discrete, tuple | None]:
+    """gymnax's action space as ours: ``Discrete``, a ``Box`` of one bound, or, for per-component finite bounds,
+    ``Box(-1, 1)`` with the map to the wrapped env's bounds (``(low f[A], high f[A])``, applied in ``step``)."""
     if hasattr(space, "n") or hasattr(space, "num_categories"):
-        return Discrete(int(getattr(space, "num_categories", getattr(space, "n", 0))))
-    low, high = np.asarray(space.low, float), np.asarray(space.high, float)
-    if low.min() != low.max() or high.min() != high.max():
-        raise ValueError(f"the gymnax action space has per-component bounds {low} .. {high}; eieo-jax's Box has one")
-    return Box(float(low.min()), float(high.max()), int(np.prod(space.shape) or 1))
+        return Discrete(int(getattr(space, "num_categories", getattr(space, "n", 0)))), None
+    size = int(np.prod(space.shape) or 1)
+    low = np.broadcast_to(np.asarray(space.low, float), (size,)).copy()
+    high = np.broadcast_to(np.asarray(space.high, float), (size,)).copy()
+    if low.min() == low.max() and high.min() == high.max():
+        return Box(float(low[0]), float(high[0]), size), None
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
+        raise ValueError(f"the gymnax action space has per-component bounds {low.tolist()} .. {high.tolist()}; "
+                         f"eieo-jax maps per-component bounds from [-1, 1] only when every bound is finite and "
+                         f"low < high: wrap the env so that its action space has one bound (e.g. rescale its "
+                         f"actions in step_env)")
+    return Box(-1.0, 1.0, size), (low, high)
 
 
 def from_gymnax(env, params=None, *, feature: Callable, region: rg.Region, classes, penalty: float = 1.0,
@@ -227,14 +306,22 @@ def from_gymnax(env, params=None, *, feature: Callable, region: rg.Region, class
     """A gymnax ``env`` (and its ``params``, default ``env.default_params``) with a barrier: ``feature(state) ->
     f[F]`` of the gymnax state, a ``region`` of that space (:mod:`envs.regions`), the class rule ``classes``
     (e.g. :class:`envs.regions.SideAtCrossing`), the per-step ``penalty``; ``max_steps`` defaults to
-    ``params.max_steps_in_episode``."""
+    ``params.max_steps_in_episode``.
+
+    The feature, the region and the class rule are checked once at construction, on the feature of a reset state
+    (abstractly): the feature must be ``f[D]``, the region live in that space and every index of the region and
+    the rule be below ``D`` (``ValueError`` naming it). An action space with per-component bounds becomes
+    ``Box(-1, 1)``, mapped affinely to the wrapped env's bounds in ``step``."""
     params = env.default_params if params is None else params
-    max_steps = int(max_steps or getattr(params, "max_steps_in_episode", 0) or 0)
-    if not max_steps:
-        raise ValueError("give max_steps: the gymnax params have no max_steps_in_episode")
+    if max_steps is None:
+        max_steps = getattr(params, "max_steps_in_episode", None)
+        if max_steps is None:
+            raise ValueError("give max_steps: the gymnax params have no max_steps_in_episode")
+        max_steps = validate.integer("params.max_steps_in_episode", int(np.asarray(max_steps)), lo=1)
     obs, _ = jax.eval_shape(env.reset_env, jax.random.key(0), params)
-    return GymnaxEnv(env, feature, region, classes, penalty, max_steps, _gymnax_space(env.action_space(params)),
-                     int(np.prod(obs.shape)), inner_params=params, neighbors=neighbors)
+    space, action_map = _gymnax_space(env.action_space(params))
+    return GymnaxEnv(env, feature, region, classes, penalty, max_steps, space, int(np.prod(obs.shape)),
+                     inner_params=params, neighbors=neighbors, action_map=action_map)
 
 
 def from_brax(env, *, feature: Callable, region: rg.Region, classes, penalty: float = 1.0, max_steps: int = 1000,
@@ -243,5 +330,6 @@ def from_brax(env, *, feature: Callable, region: rg.Region, classes, penalty: fl
     ``lambda s: s.pipeline_state.q``), a ``region``, the class rule, the per-step ``penalty``, and the time limit
     ``max_steps`` (Brax envs have none of their own)."""
     obs = jax.eval_shape(env.reset, jax.random.key(0)).obs
-    return BraxEnv(env, feature, region, classes, penalty, max_steps, Box(-1.0, 1.0, int(env.action_size)),
+    size = validate.integer("env.action_size", env.action_size, lo=1)
+    return BraxEnv(env, feature, region, classes, penalty, max_steps, Box(-1.0, 1.0, size),
                    int(np.prod(obs.shape)), neighbors=neighbors)

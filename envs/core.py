@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from envs import validate
 from envs.spaces import Box, Discrete
 
 # Homotopy-class codes, one per barrier (int32).
@@ -207,18 +208,30 @@ class MDP(abc.ABC):
         return params.replace(**converted)
 
     def _convert_param(self, name: str, value) -> jax.Array:
-        """Convert and validate one override; envs extend this for names with special values."""
+        """Convert and validate one override; envs extend this for names with special values. A host value must
+        be numeric (``TypeError`` for a string or an object) and finite; traced values pass unchecked."""
         default = getattr(self.default_params(), name)
-        if (default.dtype == jnp.bool_ and not isinstance(value, jax.core.Tracer)
-                and not np.all(np.isin(np.asarray(value), (0, 1)))):
+        host = self._host(name, value)
+        if host is not None and default.dtype == jnp.bool_ and not np.all(np.isin(host, (0, 1))):
             raise ValueError(f"{type(self).__name__}: parameter {name!r} is boolean (a barrier-set mask: 0/1 or "
                              f"False/True per cell), got {value!r}; a partial penalty is barrier_alpha")
+        if host is not None and jnp.issubdtype(default.dtype, jnp.integer) and np.any(host != np.round(host)):
+            raise ValueError(f"{type(self).__name__}: parameter {name!r} is an integer, got {value!r}")
+        if host is not None and name == "barrier_alpha":
+            validate.in_range(f"{type(self).__name__}: parameter 'barrier_alpha'", host, 0.0,
+                              hint=" (0: the relaxed task; a negative weight rewards the barrier)")
         arr = jnp.asarray(value, dtype=default.dtype)
         if arr.shape != default.shape:
             raise ValueError(
                 f"{type(self).__name__}: parameter {name!r} must have shape {default.shape}, got {arr.shape}"
             )
         return arr
+
+    def _host(self, name: str, value) -> np.ndarray | None:
+        """An override as a checked host array (numeric, every float finite), or None when it is traced."""
+        if validate.traced(value):
+            return None
+        return validate.array(f"{type(self).__name__}: parameter {name!r}", value)
 
     # ---- dynamics ----------------------------------------------------------------------------------------
     @abc.abstractmethod
@@ -317,7 +330,8 @@ class NamedTargetEnv(Environment):
     def _convert_param(self, name, value):
         if name == "homotopy":
             value = signed_target(value, self.homotopy_targets)
-        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
+        host = self._host(name, value) if name == "barrier_scale" else None
+        if host is not None and not np.all(host > 0):
             raise ValueError(f"barrier_scale must be > 0, got {value!r}; the relaxed task is barrier_mask all False")
         return super()._convert_param(name, value)
 

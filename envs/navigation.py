@@ -150,7 +150,8 @@ class Navigation1(Environment):
     def _convert_param(self, name, value):
         if name == "homotopy":
             value = signed_target(value, HOMOTOPY_TARGETS)
-        if name == "barrier_size" and not isinstance(value, jax.core.Tracer) and not np.all(np.asarray(value) > 0):
+        host = self._host(name, value) if name == "barrier_size" else None
+        if host is not None and not np.all(host > 0):
             raise ValueError(
                 f"barrier_size must be > 0, got {value!r}; the relaxed task is barrier_mask all False "
                 "(a zero-size barrier collides at every step in the reference, SPEC §2.2)"

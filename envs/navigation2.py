@@ -119,7 +119,8 @@ class Navigation2(Navigation1):
         elif name == "homotopy" and not isinstance(value, jax.core.Tracer):
             if not np.all(np.isin(np.asarray(value), (1.0, -1.0))):
                 raise ValueError(f"homotopy must be (±1, ±1) or one of {sorted(CLASSES)}, got {value!r}")
-        if name == "barrier_scale" and not isinstance(value, jax.core.Tracer) and np.any(np.asarray(value) < 0):
+        host = self._host(name, value) if name == "barrier_scale" else None
+        if host is not None and np.any(host < 0):
             raise ValueError(f"barrier widths must be >= 0, got {value!r}")
         return super(Navigation1, self)._convert_param(name, value)
 

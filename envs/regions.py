@@ -14,6 +14,12 @@ its centre, which is what a barrier-size curriculum varies.
 The class of a trajectory is a :class:`SideAtCrossing` by default: the side of one feature against a split value at
 the first step where another feature has passed a line (``LEFT`` below the split, ``RIGHT`` above it, ``THROUGH``
 inside a cell). Any object with ``n_barriers`` and ``update(cls, feature, inside) -> cls`` can stand in for it.
+
+Every builder and the class rule check their values at construction (``TypeError``/``ValueError`` naming the
+argument): finite numbers, ``lo < hi``, positive radii, one cell count for every leaf, integer indices. A region's
+and a rule's ``check(feature_size)`` checks its dimension and its indices against the feature; the adapters call
+it once at construction, on the feature of a reset state (JAX clamps an out-of-range index, so an unchecked
+``band(7, …)`` on a 2-D feature would read ``f[1]`` silently).
 """
 
 from __future__ import annotations
@@ -22,20 +28,58 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
+from envs import validate
 from envs.core import LEFT, NOT_REACHED, RIGHT, THROUGH, float_dtype
 
 
-def _cells(x, ndim: int) -> jax.Array:
-    """``x`` as an array with a leading cell axis (one cell when ``x`` has ``ndim - 1`` dims)."""
+def _cells(x, ndim: int, what: str = "value") -> jax.Array:
+    """``x`` as an array with a leading cell axis (one cell when ``x`` has ``ndim - 1`` dims); a host value must
+    be numeric and finite with ``ndim - 1`` or ``ndim`` dimensions."""
+    if not validate.traced(x):
+        a = validate.array(what, x)
+        if a.ndim not in (ndim - 1, ndim):
+            raise ValueError(f"{what} must have {ndim - 1} dimension(s) (one cell) or {ndim} (a leading cell axis), "
+                             f"got shape {a.shape}")
     a = jnp.asarray(x, float_dtype())
     return a[None] if a.ndim == ndim - 1 else a
 
 
+def _host(region) -> dict | None:
+    """The region's leaves as host arrays, or None when any is traced (nothing is checked then)."""
+    fields = {k: v for k, v in vars(region).items() if k != "index"}
+    if validate.traced(fields):
+        return None
+    return {k: np.asarray(v) for k, v in fields.items()}
+
+
+def _check_cells(name: str, arrays: dict, vector: tuple, feature_size: int | None) -> None:
+    """One cell count for every leaf (the leading axis); the ``vector`` leaves ``[N, F]``, the others ``[N]``;
+    every entry finite; ``F`` the feature's size when it is given."""
+    n = None
+    for k, a in arrays.items():
+        want = 2 if k in vector else 1
+        if a.ndim != want:
+            raise ValueError(f"{name}.{k} must be {'f[N, F]' if want == 2 else 'f[N]'} (N cells), got shape "
+                             f"{a.shape}")
+        if n is not None and a.shape[0] != n or want == 2 and a.shape != arrays[vector[0]].shape:
+            raise ValueError(f"{name}: every field needs the same number of cells N (and of coordinates F), got "
+                             f"shapes { {k: v.shape for k, v in arrays.items()} }")
+        n = a.shape[0]
+        validate.array(f"{name}.{k}", a)
+        if k in vector and feature_size is not None and a.shape[1] != feature_size:
+            raise ValueError(f"{name}.{k} has {a.shape[1]} coordinates per cell but the feature is "
+                             f"f[{feature_size}]: a region must live in the feature's space (shape {a.shape})")
+    if n == 0:
+        raise ValueError(f"{name} has no cells")
+
+
 @struct.dataclass
 class Ball:
-    """``N`` balls: ``center: f[N, F]``, ``radius: f[N]``; cell i holds ``f`` when ``|f − center_i| ≤ scale·radius_i``."""
+    """``N`` balls: ``center: f[N, F]``, ``radius: f[N]``; cell i holds ``f`` when
+    ``|f − center_i| ≤ scale·radius_i``."""
 
     center: jax.Array
     radius: jax.Array
@@ -45,6 +89,16 @@ class Ball:
 
     def centers(self) -> jax.Array:
         return self.center
+
+    def check(self, feature_size: int | None = None) -> "Ball":
+        """Raise ``ValueError`` unless ``center: f[N, F]`` and ``radius: f[N]`` are finite, every radius > 0, and
+        ``F`` is ``feature_size`` (when given); traced leaves pass."""
+        host = _host(self)
+        if host is not None:
+            _check_cells("Ball", host, ("center",), feature_size)
+            validate.in_range("Ball.radius", host["radius"], 0.0, lo_open=True,
+                              hint=" (the relaxed task is barrier_mask all False, not a zero radius)")
+        return self
 
 
 @struct.dataclass
@@ -60,6 +114,16 @@ class Box:
 
     def centers(self) -> jax.Array:
         return (self.lo + self.hi) / 2
+
+    def check(self, feature_size: int | None = None) -> "Box":
+        """Raise ``ValueError`` unless ``lo, hi: f[N, F]`` are finite with ``lo < hi`` and ``F`` is
+        ``feature_size`` (when given)."""
+        host = _host(self)
+        if host is not None:
+            _check_cells("Box", host, ("lo", "hi"), feature_size)
+            if not np.all(host["lo"] < host["hi"]):
+                raise ValueError(f"box needs lo < hi of one shape, got {host['lo'].tolist()} and {host['hi'].tolist()}")
+        return self
 
 
 @struct.dataclass
@@ -77,6 +141,19 @@ class Band:
     def centers(self) -> jax.Array:
         return ((self.lo + self.hi) / 2)[:, None]
 
+    def check(self, feature_size: int | None = None) -> "Band":
+        """Raise ``ValueError`` unless ``lo, hi: f[N]`` are finite with ``lo < hi`` and ``index`` is an integer
+        ``>= 0`` (``< feature_size`` when given)."""
+        validate.integer("band index", self.index, lo=0)
+        if feature_size is not None:
+            validate.index("band index", self.index, feature_size)
+        host = _host(self)
+        if host is not None:
+            _check_cells("Band", host, (), None)
+            if not np.all(host["lo"] < host["hi"]):
+                raise ValueError(f"band needs lo < hi, got {host['lo'].tolist()} and {host['hi'].tolist()}")
+        return self
+
 
 @struct.dataclass
 class HalfSpace:
@@ -93,34 +170,41 @@ class HalfSpace:
         n = self.normal / jnp.sum(self.normal ** 2, axis=-1, keepdims=True)
         return n * self.offset[:, None]  # the foot of the boundary nearest the origin
 
+    def check(self, feature_size: int | None = None) -> "HalfSpace":
+        """Raise ``ValueError`` unless ``normal: f[N, F]`` (no zero row) and ``offset: f[N]`` are finite and ``F``
+        is ``feature_size`` (when given)."""
+        host = _host(self)
+        if host is not None:
+            _check_cells("HalfSpace", host, ("normal",), feature_size)
+            if np.any(np.all(host["normal"] == 0, axis=-1)):
+                raise ValueError(f"half_space needs a non-zero normal, got {host['normal'].tolist()}")
+        return self
+
 
 Region = Ball | Box | Band | HalfSpace
 
 
 def ball(center, radius) -> Ball:
-    """One ball (``center: f[F]``, ``radius: f[]``) or ``N`` (``f[N, F]``, ``f[N]``)."""
-    return Ball(center=_cells(center, 2), radius=_cells(radius, 1))
+    """One ball (``center: f[F]``, ``radius: f[]``) or ``N`` (``f[N, F]``, ``f[N]``); finite, radius > 0."""
+    return Ball(center=_cells(center, 2, "ball center"), radius=_cells(radius, 1, "ball radius")).check()
 
 
 def box(lo, hi) -> Box:
-    """One box (``lo, hi: f[F]``) or ``N`` (``f[N, F]``); raises ``ValueError`` unless ``lo < hi``."""
-    lo, hi = _cells(lo, 2), _cells(hi, 2)
-    if lo.shape != hi.shape or not bool(jnp.all(lo < hi)):
-        raise ValueError(f"box needs lo < hi of one shape, got {lo.tolist()} and {hi.tolist()}")
-    return Box(lo=lo, hi=hi)
+    """One box (``lo, hi: f[F]``) or ``N`` (``f[N, F]``); raises ``ValueError`` unless ``lo < hi``, finite."""
+    return Box(lo=_cells(lo, 2, "box lo"), hi=_cells(hi, 2, "box hi")).check()
 
 
 def band(index: int, lo, hi) -> Band:
-    """``lo ≤ f[index] ≤ hi`` (scalars: one band; ``f[N]``: ``N`` bands of the same feature)."""
-    lo, hi = _cells(lo, 1), _cells(hi, 1)
-    if lo.shape != hi.shape or not bool(jnp.all(lo < hi)):
-        raise ValueError(f"band needs lo < hi, got {lo.tolist()} and {hi.tolist()}")
-    return Band(lo=lo, hi=hi, index=int(index))
+    """``lo ≤ f[index] ≤ hi`` (scalars: one band; ``f[N]``: ``N`` bands of the same feature); ``index`` an
+    integer ``>= 0``."""
+    index = validate.integer("band index", index, lo=0)
+    return Band(lo=_cells(lo, 1, "band lo"), hi=_cells(hi, 1, "band hi"), index=index).check()
 
 
 def half_space(normal, offset) -> HalfSpace:
     """``normal · f ≥ offset`` (``normal: f[F]``, ``offset: f[]``, or ``N`` of them)."""
-    return HalfSpace(normal=_cells(normal, 2), offset=_cells(offset, 1))
+    return HalfSpace(normal=_cells(normal, 2, "half_space normal"),
+                     offset=_cells(offset, 1, "half_space offset")).check()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,6 +221,27 @@ class SideAtCrossing:
     names: tuple = ("left", "right")
 
     n_barriers = 1
+
+    def __post_init__(self):
+        for name in ("along", "side"):
+            object.__setattr__(self, name, validate.integer(f"SideAtCrossing.{name} (a feature index)",
+                                                            getattr(self, name), lo=0))
+        for name in ("at", "split"):
+            object.__setattr__(self, name, validate.number(f"SideAtCrossing.{name}", getattr(self, name)))
+        validate.choice("SideAtCrossing.direction", self.direction, (1, -1))
+        object.__setattr__(self, "direction", int(self.direction))
+        names = tuple(self.names) if isinstance(self.names, (tuple, list)) else self.names
+        if (not isinstance(names, tuple) or len(names) != 2 or not all(isinstance(n, str) and n for n in names)
+                or names[0] == names[1] or set(names) & {"none", "through"}):
+            raise ValueError(f"SideAtCrossing.names must be two different names (below, above the split) other "
+                             f"than 'none' and 'through', got {self.names!r}")
+        object.__setattr__(self, "names", names)
+
+    def check(self, feature_size: int) -> "SideAtCrossing":
+        """Raise ``ValueError`` unless ``along`` and ``side`` index a feature of ``feature_size`` entries."""
+        validate.index("SideAtCrossing.along", self.along, feature_size)
+        validate.index("SideAtCrossing.side", self.side, feature_size)
+        return self
 
     def update(self, cls: jax.Array, feature: jax.Array, inside: jax.Array) -> jax.Array:
         """``cls: i32[1]`` after a step reaching ``feature: f[F]`` (``inside: bool[N]`` the cells holding it)."""

@@ -13,6 +13,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from envs import validate
+
 
 @dataclasses.dataclass(frozen=True)
 class Box:
@@ -23,8 +25,9 @@ class Box:
     size: int
 
     def __post_init__(self):
-        if int(self.size) < 1:
-            raise ValueError(f"Box.size must be >= 1, got {self.size!r}")
+        validate.integer("Box.size", self.size, lo=1)
+        for name in ("low", "high"):  # one bound for every component (the adapters map per-component bounds)
+            validate.number(f"Box.{name}", getattr(self, name), finite=False)
         if not float(self.low) < float(self.high):
             raise ValueError(f"Box needs low < high, got [{self.low}, {self.high}]")
 
@@ -47,8 +50,7 @@ class Discrete:
     n: int
 
     def __post_init__(self):
-        if int(self.n) < 2:
-            raise ValueError(f"Discrete.n must be >= 2, got {self.n!r}")
+        validate.integer("Discrete.n (the number of actions)", self.n, lo=2)
 
     @property
     def shape(self) -> tuple[int, ...]:

@@ -101,8 +101,11 @@ def test_methods_differ_only_by_coefficients(mixed):
 
 def test_non_finite_run_is_marked_failed_and_others_go_on(mixed):
     trainer, train, _ = mixed
-    keys, runs, source = _mixed_runs(trainer, 0, 3.0, bss=dict(bss_eta=math.nan),
-                                     entropy=dict(learning_rate=math.nan))
+    keys, runs, source = _mixed_runs(trainer, 0, 3.0)
+    # make_run refuses NaN hyperparameters; set them on the built runs to reach the learner's failure path
+    b, e = MIXED.index("bss"), MIXED.index("entropy")
+    runs = runs.replace(hp=runs.hp.replace(bss_eta=runs.hp.bss_eta.at[b].set(math.nan),
+                                           learning_rate=runs.hp.learning_rate.at[e].set(math.nan)))
     out = train(keys, runs)
     failed = dict(zip(MIXED, np.asarray(out.final.failed)))
     assert failed["bss"] and failed["entropy"]
