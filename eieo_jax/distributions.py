@@ -29,8 +29,7 @@ The three bounded ones work in the box's normalised units, so ``log_std = 0`` ex
 (the reference's σ = 1 is 25× Navigation 1's steering bound of 0.04).
 
 The default (``DEFAULT_BOX_POLICY``) is ``"capg"``, picked by ``python -m experiments.probes.policy_compare`` (3 seeds
-per
-cell, one source each; ``experiments/results/policy_compare.md``): on Navigation 1 size 7 it is the only bounded
+per cell, one source each; ``experiments/results/policy_compare.md``): on Navigation 1 size 7 it is the only bounded
 policy that learns the task as well as the reference (from-scratch threshold 53.2 against the Gaussian's 55.2 and
 the paper's 53.7; tanh 48.5, bounded 23.9) and its source stays steerable (centre 1.1 σ past the bound against
 4.3 σ): Ours 3/3 at 16.7 ± 3.8 k steps against tanh 2/3, Gaussian 1/3; on Navigation 2 LL→RL Ours 2/3 against
