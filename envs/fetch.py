@@ -14,7 +14,8 @@ follow the commanded gripper target kinematically:
   (default) keeps that: a target inside the wall (inflated by the gripper link's radius) is pushed radially out to
   its surface; ``"masked"`` blocks only where the wall's mask is on, so the relaxed task (mask off) lets the gripper
   through while every penalised task still blocks it. The boxes' front faces at x = 1.5 block the same way (the
-  target's x is clipped to 1.5). The other links are not blocked (a swinging elbow may pass through the wall, and pays for it).
+  target's x is clipped to 1.5). The other links are not blocked (a swinging elbow may pass through the wall, and
+  pays for it).
 * **Barrier** (one cell): a link capsule within contact distance of the wall, ``dist(link, axis) ≤ r_link +
   0.12·scale`` (the reference's "any contact involving a geom named side*"). Its cost is ``−α·10`` per step (the
   reference hand-edited c ∈ {0, −1, −5, −10}: α 0, 0.1, 0.5, 1); touching does not terminate.
