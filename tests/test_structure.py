@@ -1,5 +1,6 @@
-"""The layout's rules, checked on the source (no JAX): no import circle among the project's modules (function-local
-imports included), and no function longer than the style's limit (80 lines in ``eieo_jax/`` and ``envs/``, 120 in
+"""The layout's rules, checked on the source (no JAX) of every module of the three packages, subpackages included: no
+import circle among the project's modules (function-local imports included), no import that runs up the layers
+(:data:`LAYERS`), and no function longer than the style's limit (80 lines in ``eieo_jax/`` and ``envs/``, 120 in
 ``experiments/``)."""
 
 import ast
@@ -10,24 +11,62 @@ PACKAGES = ("eieo_jax", "envs", "experiments")
 LIMITS = {"eieo_jax": 80, "envs": 80, "experiments": 120}
 
 
+#: the layers, bottom first: a module may import its own layer and those below it, never one above. The library
+#: (``envs``, then ``eieo_jax``) knows nothing of experiments; in ``experiments`` the pipeline plans and runs, the
+#: report reads records, the tables describe experiments (and draw with the report), and the entry points on top
+#: compose them (issue 44: "records go up, the report never comes down")
+LAYERS = (("envs",), ("eieo_jax",), ("experiments.pipeline",), ("experiments.report",), ("experiments.tables",),
+          ("experiments", "experiments.sweep", "experiments.bench", "experiments.probes", "experiments.notebooks"))
+
+#: the upward imports of 2026-12-22, to be removed by "tables as data" (issue 44 items 1-2); a new one fails the test,
+#: and an entry whose import is gone fails it too, so this list only shrinks
+KNOWN_UPWARD = {
+    ("experiments.pipeline.plan", "experiments.tables.tabledef"),
+    ("experiments.pipeline.execute", "experiments.report.summary"),
+    ("experiments.pipeline.autobarrier", "experiments.report.scoring"),
+    ("experiments.report.check", "experiments.sweep"),
+}
+
+
 def _modules() -> dict[str, Path]:
+    """Every module of the packages, subpackages included: dotted name -> path."""
     out = {}
     for pkg in PACKAGES:
-        for path in (ROOT / pkg).glob("*.py"):
-            name = f"{pkg}.{path.stem}" if path.stem != "__init__" else pkg
-            out[name] = path
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
     return out
 
 
 def _imports(path: Path, known: set[str]) -> set[str]:
+    """The project modules ``path`` imports (``from a.b import c`` names ``a.b.c`` when that is a module, else
+    ``a.b``)."""
     deps = set()
     for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module:
-            names = [f"{node.module}.{a.name}" for a in node.names] if node.module in PACKAGES else [node.module]
-            deps.update(n for n in names if n in known)
+        if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            for a in node.names:
+                sub = f"{node.module}.{a.name}"
+                deps.update([sub] if sub in known else [node.module] if node.module in known else [])
         elif isinstance(node, ast.Import):
             deps.update(a.name for a in node.names if a.name in known)
     return deps
+
+
+def _layer(module: str) -> int:
+    """The index in :data:`LAYERS` of the longest prefix naming ``module``'s layer."""
+    best, found = -1, None
+    for i, layer in enumerate(LAYERS):
+        for prefix in layer:
+            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best:
+                best, found = len(prefix), i
+    assert found is not None, f"{module} is in no layer of tests/test_structure.py's LAYERS"
+    return found
+
+
+def _upward() -> set[tuple[str, str]]:
+    modules = _modules()
+    return {(name, dep) for name, path in modules.items() for dep in _imports(path, set(modules))
+            if _layer(dep) > _layer(name)}
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -65,6 +104,21 @@ def test_no_import_circle():
     modules = _modules()
     graph = {name: _imports(path, set(modules)) - {name} for name, path in modules.items()}
     assert _cycle(graph) is None, f"import circle: {' -> '.join(_cycle(graph))}"
+
+
+def test_every_module_is_read():
+    modules = _modules()
+    assert "experiments.pipeline.plan" in modules and "experiments.report.survival" in modules
+    assert len(modules) == sum(1 for pkg in PACKAGES for _ in (ROOT / pkg).rglob("*.py"))
+
+
+def test_no_import_runs_up_the_layers():
+    upward = _upward()
+    new = sorted(upward - KNOWN_UPWARD)
+    assert not new, "imports up the layers (LAYERS in tests/test_structure.py): " + ", ".join(
+        f"{a} -> {b}" for a, b in new)
+    gone = sorted(KNOWN_UPWARD - upward)
+    assert not gone, f"KNOWN_UPWARD names imports that are gone (remove them from the list): {gone}"
 
 
 def test_no_function_over_the_length_limit():

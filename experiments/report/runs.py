@@ -32,6 +32,13 @@ import numpy as np
 
 from experiments.report.scoring import steps_to_threshold
 
+
+def column_tag(column) -> str:
+    """A table's column as text for run ids and records: ``7`` for a size, ``LL-LR`` for a pair
+    (``TableDef.tag``)."""
+    return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
+        else str(column)
+
 #: the most evaluations a compact run's learning curve keeps
 CURVE_POINTS = 32
 #: the keys of a compact run, in file order

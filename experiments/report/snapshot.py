@@ -5,7 +5,7 @@
 Writes ``<name>.md`` (the sweep's table.md under a header), ``<name>_summary.json`` (with the command and commit,
 which ``python -m experiments.report.check <name>`` reruns and compares), ``<name>_<figure>.png`` for the stage
 timelines, learning curves and the survival figure, ``<name>_runs.jsonl.gz`` (the compact per-run records, from
-which ``python -m experiments.report.survival`` recomputes the verdicts), and ``<name>_analysis.md``; then rewrites the
+which ``python -m experiments.verdicts`` recomputes the verdicts), and ``<name>_analysis.md``; then rewrites the
 folder's ``README.md``, the index of
 every snapshot (``experiments.report.index``). The analysis gives per method and column the success count and
 mean steps under three readings of the same records — our rule (return ≥ threshold in the target

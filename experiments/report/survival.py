@@ -46,8 +46,8 @@ significant after Holm (with 3 seeds it often cannot), and :func:`runs_needed` h
 observed effect with 80 % power (a simulation resampling the observed runs). :class:`Claim` sets the paper's
 claim for the column (from the table module's ``PAPER`` means) beside the verdicts.
 
-Steps are env steps throughout (the markdown shows them ×1000). Run as ``python -m experiments.report.survival
-RUNS [--out DIR]`` (``runs.jsonl.gz`` or ``results.jsonl``) to print the verdicts and write the figure and JSON.
+Steps are env steps throughout (the markdown shows them ×1000). ``python -m experiments.verdicts RUNS [--out DIR]``
+(``runs.jsonl.gz`` or ``results.jsonl``) prints the verdicts of a sweep's runs and writes the figure and JSON.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.proportion import proportion_confint
 
 from experiments.report.scoring import LABELS, LETTERS
-from experiments.tables.tabledef import TableDef
+from experiments.report.runs import column_tag
 
 ALPHA = 0.05
 CONFIDENCE = 0.95
@@ -438,7 +438,7 @@ def _draw(rng: np.random.Generator, arm_strata: np.ndarray, want: np.ndarray, si
 
 # ---- the paper's claim -----------------------------------------------------------------------------------
 
-def paper_means(paper: Mapping, tag=TableDef.tag) -> dict:
+def paper_means(paper: Mapping, tag=column_tag) -> dict:
     """A table module's ``PAPER`` (``{method: {column: (mean, std) | None}}``, thousands of steps; None: "> budget")
     as ``{column tag: {method: mean | None}}``."""
     out: dict = {}
@@ -564,7 +564,7 @@ def analyse(runs: Sequence[dict], paper: Mapping | None = None, paper_letters: M
     table module's ``PAPER`` and ``PAPER_LETTERS`` (columns as the module writes them). ``power``: add
     :func:`runs_needed` at ``alpha`` / (the column's baselines), Bonferroni's bound on Holm's first step."""
     means = paper_means(paper) if paper else {}
-    letters = {(m, TableDef.tag(c)): v for (m, c), v in (paper_letters or {}).items()}
+    letters = {(m, column_tag(c)): v for (m, c), v in (paper_letters or {}).items()}
     columns = list(columns) if columns else sorted({str(r["column"]) for r in runs}, key=_column_key)
     out = []
     for col in columns:
@@ -734,61 +734,3 @@ def plot_survival(runs: Sequence[dict], path: str | Path, title: str = "", colum
 
 
 # ---- the command line -------------------------------------------------------------------------------------
-
-def main(argv=None) -> dict:
-    """``python -m experiments.report.survival RUNS [--out DIR]``: print the verdicts of a sweep's runs
-    (``runs.jsonl.gz`` or ``results.jsonl``), write ``survival.png`` and ``survival.json`` to DIR (default: beside
-    RUNS). The paper's claims come from the table module named by the runs' ``table`` (``--no-paper``: none)."""
-    import argparse
-    import json
-
-    from experiments.report import runs as runs_file
-
-    ap = argparse.ArgumentParser(prog="python -m experiments.report.survival", description=main.__doc__)
-    ap.add_argument("runs", type=Path, help="runs.jsonl.gz or results.jsonl of one table")
-    ap.add_argument("--out", type=Path, default=None, help="folder for survival.png and survival.json")
-    ap.add_argument("--alpha", type=float, default=ALPHA)
-    ap.add_argument("--no-paper", action="store_true", help="no paper claims (skips importing the table module)")
-    ap.add_argument("--no-power", action="store_true", help="skip the runs-for-80 %%-power simulation")
-    args = ap.parse_args(argv)
-    runs = runs_file.load(args.runs)
-    if not runs:
-        ap.error(f"{args.runs} holds no runs")
-    out = args.out or args.runs.parent
-    out.mkdir(parents=True, exist_ok=True)
-    table = next((r.get("table") for r in runs if r.get("table")), None)
-    tdef = None if args.no_paper or table is None else _table_def(table)
-    label = _column_label(tdef)
-    analysis = analyse(runs, paper=tdef.paper if tdef else None, paper_letters=tdef.paper_letters if tdef else None,
-                       alpha=args.alpha, power=not args.no_power)
-    md = analysis.markdown(label)
-    print(md, flush=True)
-    figure = plot_survival(runs, out / "survival.png", title=getattr(tdef, "title", table or ""),
-                           column_label=label)
-    summary = {**analysis.to_json(), "verdict_lines": analysis.verdict_lines(label), "figure": str(figure)}
-    (out / "survival.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
-    return summary
-
-
-def _table_def(name: str):
-    """The table's definition (imports its env module), or None for a table the sweep does not know."""
-    from experiments.sweep import table_def
-
-    try:
-        return table_def(name)
-    except (KeyError, ValueError):
-        return None
-
-
-def _column_label(tdef):
-    """A column tag's label by the table (its own tag where the table cannot parse it)."""
-    def label(tag: str) -> str:
-        try:
-            return tdef.column_label(tdef.parse_column(tag))
-        except Exception:  # noqa: BLE001  an unknown tag keeps its text
-            return tag
-    return label if tdef is not None else str
-
-
-if __name__ == "__main__":
-    main()

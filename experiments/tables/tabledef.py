@@ -24,6 +24,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Hashable, Sequence
 
+from experiments.report.runs import column_tag
+
 #: the schedule kind each Ours method asks its table for (``TableDef.plan``): ``paper`` is the table's own
 #: schedule for the column (Navigation 1's barrier sizes, the lander's obstacle sizes, the Ant's band widths, the
 #: reference schedule of a Navigation 2 pair, the reward weights of Fetch and Feeding); the others name one
@@ -156,6 +158,19 @@ class TableDef:
     reference_stage_steps: int = 0
     reference_margin: float = 0.0
 
+    def eval_period(self) -> int:
+        """Env steps of one evaluation period of the table's PPO (``n_envs × n_steps × eval_every`` of
+        ``ppo_options``, the ``PPOConfig`` defaults otherwise: 1 × 128 × 1). A run trains whole periods of its
+        budget (``PPOConfig.n_updates``)."""
+        opts = self.ppo_options
+        return opts.get("n_envs", 1) * opts.get("n_steps", 128) * opts.get("eval_every", 1)
+
+    def run_methods(self, methods, curricula=()) -> list[str]:
+        """The methods a sweep runs: ``methods`` (default: the table's) and ``ours-<c>`` for each curriculum in
+        ``curricula``, each once in order of appearance."""
+        out = list(methods or self.methods) + [f"ours-{c}" for c in curricula]
+        return list(dict.fromkeys(out))
+
     def make_env(self, cells: int = 1, reference: bool = False) -> Any:
         """The table's env; ``reference``: with the reference code's quirks that are env options (PID state
         carried across training episodes)."""
@@ -175,11 +190,8 @@ class TableDef:
     def column_label(self, column) -> str:
         return str(column)
 
-    @staticmethod
-    def tag(column) -> str:
-        """A column as text for ids and records: ``7`` for a size, ``LL-LR`` for a pair."""
-        return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
-            else str(column)
+    #: a column as text for ids and records: ``7`` for a size, ``LL-LR`` for a pair
+    tag = staticmethod(column_tag)
 
     def sanity_policies(self, env, column) -> dict:
         """Hook: the table's own policies that must fail on ``column``'s target, ``{name: policy(obs, key)}``

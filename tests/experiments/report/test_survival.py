@@ -245,8 +245,10 @@ def test_plot_survival_writes_a_png(tmp_path):
 def test_command_line_writes_figure_and_json(tmp_path, capsys):
     from experiments.report import runs as runs_file
 
+    from experiments import verdicts
+
     src = runs_file.write_runs(tmp_path / "runs.jsonl.gz", _table(n=4))
-    sv.main([str(src), "--out", str(tmp_path / "out"), "--no-paper", "--no-power"])
+    verdicts.main([str(src), "--out", str(tmp_path / "out"), "--no-paper", "--no-power"])
     assert "Verdict (log-rank" in capsys.readouterr().out
     assert (tmp_path / "out" / "survival.png").exists()
     js = json.loads((tmp_path / "out" / "survival.json").read_text())
