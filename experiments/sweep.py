@@ -60,9 +60,31 @@ def parse_args(argv):
     _add_source_args(ap.add_argument_group("sources and thresholds"))
     _add_run_args(ap.add_argument_group("where and how it runs"))
     args = ap.parse_args(argv)
+    _check_paths(ap, args)
     _check_table_args(ap, args)
     _check_values(ap, args)
+    _check_stage_flags(ap, args)
+    _check_schedules(ap, args)
+    _note_ignored(args)
     return args
+
+
+def _note(text: str) -> None:
+    print(f"note: {text}", file=sys.stderr)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _check_paths(ap, args) -> None:
+    """Empty paths (``--out ""`` would write into the working directory), before anything reads them."""
+    for flag, path in (("--out", args.out), ("--cache-dir", args.cache_dir), ("--xla-cache", args.xla_cache),
+                       *(("--reuse", d) for d in args.reuse)):
+        if path is not None and not path.strip():
+            ap.error(f"{flag} is empty: give a directory (an empty path would write into the working directory)")
+    if args.xla_cache and args.no_xla_cache:
+        ap.error(f"--xla-cache {args.xla_cache} and --no-xla-cache contradict each other: give one")
 
 
 def _check_table_args(ap, args) -> None:
@@ -102,8 +124,7 @@ def _check_values(ap, args) -> None:
                         ("chunk", args.chunk), ("max_batch", args.max_batch), ("devices", args.devices)):
         if value is not None and value < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    opts = tdef.ppo_options  # one evaluation period of the table's PPO (the PPOConfig defaults: 1 env × 128 steps)
-    period = opts.get("n_envs", 1) * opts.get("n_steps", 128) * opts.get("eval_every", 1)
+    period = tdef.eval_period()  # a run trains whole evaluation periods of its budget
     for name, value in (("budget", args.budget), ("source_budget", args.source_budget)):
         if value is not None and value < period:
             ap.error(f"--{name.replace('_', '-')} = {value} is less than one evaluation period of table "
@@ -111,6 +132,18 @@ def _check_values(ap, args) -> None:
         if value is not None and value > MAX_BUDGET:
             ap.error(f"--{name.replace('_', '-')} = {value} exceeds the step counters' range ({MAX_BUDGET}); split "
                      f"the run or lower the budget")
+        if value is not None and value % period:
+            _note(f"{_flag(name)} {value} is not a whole number of table {args.table}'s evaluation periods "
+                  f"({period} env steps): each {'run' if name == 'budget' else 'source candidate'} trains "
+                  f"{value // period * period} (the run ids keep {value}; the log and every record's budget say "
+                  f"{value // period * period}); {value // period * period + period} is the next whole budget")
+    for name, (lo, hi) in FLOAT_RANGES.items():
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and lo <= value <= hi):
+            allowed = f"in [{lo:g}, {hi:g}]" if math.isfinite(hi) else f">= {lo:g}"
+            ap.error(f"{_flag(name)} must be a finite number {allowed}, got {value:g}")
+    if not (math.isfinite(args.distributed_timeout) and args.distributed_timeout > 0):
+        ap.error(f"--distributed-timeout must be a finite number of seconds > 0, got {args.distributed_timeout:g}")
     if args.devices is not None and args.devices > (os.cpu_count() or 1):
         print(f"note: --devices {args.devices} is more than the {os.cpu_count()} cores here: the devices share "
               f"them and each runs slower", file=sys.stderr)
@@ -125,16 +158,113 @@ def _check_values(ap, args) -> None:
         why = _distributed_error(args.distributed)
         if why:
             ap.error(f"--distributed {args.distributed!r}: {why}")
+        n = _n_processes(args.distributed)
+        if args.stop_at_success and n != 1:
+            ap.error(f"--stop-at-success needs one process (a pool refills its slots on one host), and --distributed "
+                     f"{args.distributed} runs {n or 'several'}: drop one of them")
     for name in ("plateau_window", "rollback_window", "relax_streak"):
         if getattr(args, name) is not None and getattr(args, name) < 0:
             ap.error(f"--{name.replace('_', '-')} must be >= 0 (0 = off), got {getattr(args, name)}")
-    for name in ("plateau_delta", "rollback_drop", "stage_cap"):
-        if getattr(args, name) is not None and not getattr(args, name) >= 0:
-            ap.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     for flag, path in (("--out", args.out), ("--cache-dir", args.cache_dir)):
         why = _unwritable(Path(path)) if path else None
         if why:
             ap.error(f"cannot write {flag} {path}: {why}")
+
+
+#: the online protocol's stage flags (``--protocol threshold`` and ``reference`` end stages by their own rules);
+#: the rollback flags act on every method's single stage too, so they are not among them
+ONLINE_FLAGS = ("stage_cap", "plateau_window", "plateau_delta", "watch_target", "relax_by_return", "relax_gate",
+                "relax_left", "relax_streak")
+ROLLBACK_FLAGS = ("rollback_window", "rollback_drop")
+
+
+def _given(args, names) -> list[str]:
+    return [_flag(n) for n in names if getattr(args, n) not in (None, False)]
+
+
+def _check_stage_flags(ap, args) -> None:
+    """Stage flags that contradict each other (one would silently win)."""
+    if args.relax_left and args.relax_by_return:
+        ap.error("--relax-left and --relax-by-return contradict each other: the first makes the relaxed plateau wait "
+                 "until the evaluation has left the source class, the second ends it without; give one")
+    for flag, why in (("return_only", "drops the homotopy class those flags read"),
+                      ("relax_by_return", "takes the gate of the relaxed plateau away")):
+        clash = _given(args, ("relax_left", "relax_gate", "relax_streak") if flag == "return_only"
+                       else ("relax_gate", "relax_streak"))
+        if getattr(args, flag) and clash:
+            verb = "gates" if len(clash) == 1 else "gate"
+            ap.error(f"{' and '.join(clash)} {verb} the relaxed stage's plateau, and {_flag(flag)} {why}: give one or "
+                     f"the other")
+
+
+def _check_schedules(ap, args) -> None:
+    """Every curriculum method's schedule in every column, and the reference protocol's fixed stage steps, as
+    phase 2 would build them (a table without the schedule, or the protocol without its steps, refuses here, not
+    after phase 1 has trained)."""
+    from eieo_jax.methods import METHODS
+
+    from experiments.tables.tabledef import SCHEDULE_KINDS, schedule_kind
+
+    tdef = table_def(args.table)
+    budget = args.budget or (tdef.quick_budget if args.quick else tdef.budget)
+    methods = tdef.run_methods(args.methods, args.curriculum)
+    for m in (m for m in methods if METHODS[m].curriculum):
+        given = (f"--methods {m}" if m in (args.methods or []) else
+                 f"--curriculum {m[len('ours-'):]}" if m[len("ours-"):] in args.curriculum else f"method {m}")
+        kind = schedule_kind(m)
+        for col in args.columns:
+            try:
+                plan = tdef.plan(col, kind, budget)
+            except ValueError:
+                have = [k for k in dict.fromkeys(SCHEDULE_KINDS.values()) if _has_schedule(tdef, col, k, budget)]
+                ap.error(f"{given}: table {args.table} has no {kind!r} schedule for {tdef.column_label(col)} (it "
+                         f"has {', '.join(have)}); drop it")
+            if args.protocol == "reference" and plan.kind == "auto-barrier":
+                ap.error(f"{given}: the reference protocol has no automatic barrier curriculum (the paper's code has "
+                         f"none); drop it or use --protocol online")
+            if args.protocol == "reference" and not args.quick:
+                try:
+                    tdef.reference_steps(len(plan.threshold_names))
+                except ValueError as e:
+                    ap.error(f"--protocol reference with {given} on table {args.table}: {e}")
+
+
+def _has_schedule(tdef, column, kind: str, budget: int) -> bool:
+    try:
+        tdef.plan(column, kind, budget)
+        return True
+    except ValueError:
+        return False
+
+
+def _note_ignored(args) -> None:
+    """One line per flag (or set of flags) that the chosen protocol, methods or table ignore."""
+    from eieo_jax.methods import METHODS
+
+    tdef = table_def(args.table)
+    staged = [m for m in tdef.run_methods(args.methods, args.curriculum) if METHODS[m].curriculum]
+    online, rollback = _given(args, ONLINE_FLAGS), _given(args, ROLLBACK_FLAGS)
+    if online and args.protocol != "online":
+        _note(f"{', '.join(online)}: online-protocol stage flags, ignored under --protocol {args.protocol}")
+    elif online and not staged:
+        _note(f"{', '.join(online)}: stage flags, ignored (no method of this sweep has curriculum stages)")
+    if rollback and args.protocol != "online" and staged:
+        _note(f"{', '.join(rollback)}: the curriculum methods' stages ignore them under --protocol {args.protocol} "
+              f"(they act on the other methods only)")
+    window = args.rollback_window if args.rollback_window is not None else tdef.stage_rule.get("rollback_window", 0)
+    if args.rollback_drop is not None and window == 0:
+        _note("--rollback-drop is ignored while the rollback window is 0 (off): give --rollback-window too")
+    plateau = args.plateau_window if args.plateau_window is not None else tdef.stage_rule.get("plateau_window")
+    if plateau == 0 and (args.plateau_delta is not None or args.watch_target):
+        _note(f"{', '.join(_given(args, ('plateau_delta', 'watch_target')))}: ignored while the plateau window is 0 "
+              f"(off)")
+    if args.compile_ahead != "auto" and not args.stop_at_success:
+        _note(f"--compile-ahead {args.compile_ahead} is ignored without --stop-at-success (it compiles the next pool)")
+    if not tdef.calibrate and (args.paper_thresholds or args.calibration_runs is not None):
+        _note(f"{', '.join(_given(args, ('paper_thresholds', 'calibration_runs')))}: ignored, table {args.table} "
+              f"always uses the paper's thresholds")
+    elif args.paper_thresholds and args.calibration_runs is not None:
+        _note("--calibration-runs is ignored with --paper-thresholds (nothing is calibrated)")
 
 
 def _add_grid_args(ap) -> None:
@@ -146,10 +276,13 @@ def _add_grid_args(ap) -> None:
                          "'table2' = the LL row)")
     ap.add_argument("--curriculum", nargs="+", choices=CURRICULA, default=[],
                     help="add the automatic Ours curricula (methods ours-auto-reward / ours-auto-barrier)")
-    ap.add_argument("--seeds", type=int, default=None, help="seeds per method and column (nav1 5, nav2 10; quick 2). 3 seeds cannot show a "
+    ap.add_argument("--seeds", type=int, default=None,
+                    help="seeds per method and column (nav1 5, nav2 10; quick 2). 3 seeds cannot show a "
                     "difference; the verdict section of a table says, per comparison, how many runs per cell would "
                     "detect the observed difference with 80%% power: choose from it")
-    ap.add_argument("--budget", type=int, default=None, help="env steps per run (nav1 256000, nav2 300000)")
+    ap.add_argument("--budget", type=int, default=None,
+                    help="env steps per run (nav1 256000, nav2 300000); a run trains the whole evaluation periods "
+                         "of it (a note, the log and each record's budget say how many when that is fewer)")
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
 
 
@@ -187,8 +320,8 @@ def _add_rule_args(ap) -> None:
                     help="how curriculum stages end: online (default: threshold, plateau or cap; every step counted), "
                          "threshold (every stage at its threshold only, earlier versions), reference (the paper's "
                          "code: fixed steps per stage, counted afterwards; its table shows counted and spent steps)")
-    ap.add_argument("--stage-cap", type=float, default=0.25,
-                    help="online: a stage's step cap as a fraction of the budget (default 0.25; 0 = none)")
+    ap.add_argument("--stage-cap", type=float, default=None,
+                    help="online: a stage's step cap as a fraction of the budget, in [0, 1] (default 0.25; 0 = none)")
     ap.add_argument("--plateau-window", type=int, default=None,
                     help="online: evaluations without a gain that end a stage (default 20, the lander 5; 0 = off)")
     ap.add_argument("--plateau-delta", type=float, default=None,
@@ -244,7 +377,9 @@ def _add_run_args(ap) -> None:
     ap.add_argument("--xla-cache", default=None, metavar="DIR",
                     help="JAX's persistent compilation cache: a rerun or a resumed sweep loads its compiled programs "
                          "instead of compiling them again (from the command line: <cache-dir>/xla unless "
-                         "--no-xla-cache; main(argv) from Python leaves JAX's global config alone unless given)")
+                         "--no-xla-cache; main(argv) from Python leaves JAX's global config alone unless given). "
+                         "It holds executable code that the sweep runs: it is kept private to the user (0700), and "
+                         "one owned by another user is refused")
     ap.add_argument("--no-xla-cache", action="store_true", help="compile every program afresh")
     ap.add_argument("--chunk", type=int, default=None, help="updates per chunk between progress reports (100)")
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
@@ -252,15 +387,24 @@ def _add_run_args(ap) -> None:
                     help="runs per vmapped batch (larger groups run as several batches of one compiled program)")
     ap.add_argument("--distributed", default=None, metavar="HOST:PORT,N,I",
                     help="one sweep over several processes/hosts (jax.distributed): start the same command in every "
-                         "process with its index I of N (process 0 listens on PORT and writes the records), or "
-                         "'auto' under SLURM / Open MPI; --devices is then per process")
+                         "process with its index I of N (process 0 listens on HOST:PORT and writes the records), or "
+                         "'auto' under SLURM / Open MPI; --devices is then per process. JAX's coordinator has no "
+                         "authentication: process 0 binds to HOST itself when HOST is a loopback or a specific "
+                         "address (0.0.0.0 or :: binds every interface), so give a host that only the sweep's "
+                         "machines reach")
+    ap.add_argument("--distributed-timeout", type=float, default=60.0, metavar="SECONDS",
+                    help="how long the processes wait for each other to join the coordinator before the sweep ends "
+                         "with one line naming HOST:PORT (default 60)")
     ap.add_argument("--stop-at-success", action="store_true",
                     help="early stop: a run leaves its vmapped batch at its first success (or failure) and a queued "
-                         "run of the same program takes the slot (experiments.pipeline.pool.run_pool); steps-to-threshold "
-                         "are unchanged, learning curves end where runs stopped")
+                         "run of the same program takes the slot (experiments.pipeline.pool.run_pool); "
+                         "steps-to-threshold are unchanged, learning curves end where runs stopped")
     ap.add_argument("--reuse", nargs="+", default=[],
                     help="result directories whose records of identical runs (same run id: table, column, method, "
-                         "seed, budget, config, source, stage settings) are copied instead of rerun")
+                         "seed, budget, config, source, stage settings) are copied instead of rerun. Each record "
+                         "is checked against the run it claims to be (its stored run key must be this sweep's key "
+                         "for its id, its settings this sweep's) and refused otherwise; its results (steps, "
+                         "returns) cannot be checked: the directories are trusted")
     ap.add_argument("--checkpoint-every", type=float, default=30.0, metavar="SECONDS",
                     help="write a group's or pool's checkpoint after a chunk only when this many seconds have passed "
                          "since the last (30; 0: after every chunk): a crash loses at most that much training, and "
@@ -272,6 +416,16 @@ def _add_run_args(ap) -> None:
                          "639 s without, 670 s with)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--crash-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
+
+
+def _n_processes(spec: str) -> int | None:
+    """The number of processes of a valid ``--distributed`` spec (None: 'auto' without the launcher's count)."""
+    if spec != "auto":
+        return int(spec.split(",")[1])
+    for var in ("SLURM_NTASKS", "OMPI_COMM_WORLD_SIZE"):
+        if os.environ.get(var, "").isdigit():
+            return int(os.environ[var])
+    return None
 
 
 def _distributed_error(spec: str) -> str | None:
@@ -290,6 +444,12 @@ def _distributed_error(spec: str) -> str | None:
         return "N and I must be integers (HOST:PORT,N,I)"
     if n < 1 or not 0 <= i < n:
         return f"the process index I = {i} must be in [0, N = {n})"
+    import socket
+
+    try:  # an unresolvable host would leave every process waiting in silence
+        socket.getaddrinfo(host.strip("[]"), int(port), type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as e:
+        return f"cannot resolve the host {host!r} ({getattr(e, 'strerror', None) or e})"
     return None
 
 
@@ -336,7 +496,7 @@ def main(argv=None) -> dict:
     use_host_devices(args.devices)
     from experiments.pipeline.hostdevices import init_distributed
 
-    init_distributed(args.distributed)
+    init_distributed(args.distributed, timeout_s=args.distributed_timeout)
     xla_cache = args.xla_cache or (str(Path(args.cache_dir) / "xla") if from_command_line else None)
     if xla_cache and not args.no_xla_cache:
         use_compilation_cache(xla_cache)
@@ -359,10 +519,22 @@ def main(argv=None) -> dict:
 
 def use_compilation_cache(directory: str) -> None:
     """Turn on JAX's persistent compilation cache in ``directory`` for this process (programs that took at least
-    a second to compile). A cached program is the same executable, so results do not change."""
+    a second to compile). A cached program is the same executable, so results do not change.
+
+    The directory holds executables that the sweep loads and runs: whoever can write it can run code as the sweep's
+    user. It is created private to the user (0700), an existing one of the user's is narrowed to 0700, and one
+    owned by another user is refused (exit 2)."""
     import jax
 
-    Path(directory).mkdir(parents=True, exist_ok=True)
+    path = Path(directory)
+    path.mkdir(parents=True, exist_ok=True, mode=0o700)
+    st = path.stat()
+    if st.st_uid != os.getuid():
+        print(f"error: the XLA cache {path} belongs to another user (uid {st.st_uid}) and its compiled programs run as "
+              f"code in this sweep: give a directory of your own (--xla-cache DIR) or --no-xla-cache", file=sys.stderr)
+        raise SystemExit(2)
+    if st.st_mode & 0o077:
+        path.chmod(0o700)  # only this user may write (or read) the programs this sweep will run
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
@@ -429,6 +601,9 @@ def _parse_hp(ap, items: list) -> dict:
 HP_RANGES = {"learning_rate": (0.0, 1.0, True), "gamma": (0.0, 1.0, True), "gae_lambda": (0.0, 1.0, False),
              "clip_eps": (0.0, math.inf, True), "max_grad_norm": (0.0, math.inf, True),
              "reward_scale": (0.0, math.inf, True)}
+#: [low, high] of the float flags (every one finite)
+FLOAT_RANGES = {"stage_cap": (0.0, 1.0), "plateau_delta": (0.0, math.inf), "rollback_drop": (0.0, math.inf),
+                "checkpoint_every": (0.0, math.inf)}
 #: env-step counters are int32 inside the jit: a budget must leave room for one more update
 MAX_BUDGET = 2**31 - 2**20
 

@@ -21,7 +21,7 @@ from experiments.pipeline.pool import compile_pool_programs, pool_size, run_pool
 from experiments.pipeline.runkey import migrate_records
 from experiments.pipeline.runner import Group, run_group, split_batches
 from experiments.pipeline.sources import CacheDamaged
-from experiments.pipeline.store import Locked, OutLock, ResultStore
+from experiments.pipeline.store import Locked, NoSpace, OutLock, ResultStore, no_space
 from experiments.report.summary import report
 
 
@@ -63,6 +63,14 @@ def run_table(args, tdef) -> dict:
     except CacheDamaged as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+    except Exception as e:  # a full disk anywhere (records, checkpoints, caches, the log) ends in one line
+        if not no_space(e):
+            raise
+        if not isinstance(e, NoSpace):
+            where = getattr(e, "filename", None) or f"under {s.out} or {s.cache}"
+            e = NoSpace(where)
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(1) from None
     finally:
         lock.release()
 
@@ -93,18 +101,22 @@ def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
         logfile.flush()
 
     crash = {"left": args.crash_after_chunks}
+    period = tdef.eval_period()
+    trained = s.budget // period * period
+    budget = f"budget {s.budget}" + (f" ({trained} trained per run: whole evaluation periods of {period} env steps)"
+                                     if trained != s.budget else "")
     log(f"== sweep {tdef.name} ({s.protocol} protocol): columns {[tdef.column_label(c) for c in s.columns]}, "
-        f"methods {s.methods}, {s.seeds} seeds, budget {s.budget}, {jax.device_count()} device(s), out {s.out}")
+        f"methods {s.methods}, {s.seeds} seeds, {budget}, {jax.device_count()} device(s), out {s.out}")
     prep = prepare(s, tdef, log, crash)
     plan = plan_grid(s, tdef, prep)
 
     store = ResultStore(s.out / "results.jsonl", read_only=rank > 0)
     n_done = len(store.load())
     if store.torn:
-        log(f"WARNING {store.path}: skipped {len(store.torn)} torn line(s) (line {store.torn}; a crash mid-write): "
-            f"those runs are redone; {n_done} records kept")
+        log(f"WARNING {store.path}: skipped {len(store.torn)} torn or non-record line(s) (line {store.torn}; a crash "
+            f"mid-write, or JSON that is not a record): those runs are redone; {n_done} records kept")
     migrate_store(store, plan.renames, log)
-    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.renames)
+    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.renames, expected=plan.metas())
     run_grid(s, tdef, plan, store, log, crash, prep.base)
     if rank:  # process 0 writes the records, the table and the figures
         return {"process": rank, "n_records": len(store.load())}
@@ -127,22 +139,67 @@ def migrate_store(store, renames: dict, log) -> int:
     return n
 
 
-def reuse_records(store, dirs: list, wanted: list, log, renames: dict | None = None) -> int:
+def reuse_records(store, dirs: list, wanted: list, log, renames: dict | None = None,
+                  expected: dict | None = None) -> int:
     """Copy into ``store`` the records of ``dirs``' stores whose run ids this sweep wants and has not recorded
     (a run id pins every input of the run, so the record is the one this sweep would compute); a record under
-    its schema-1 or schema-2 id (``renames``) is copied under its new one."""
+    its schema-1 or schema-2 id (``renames``) is copied under its new one.
+
+    ``expected``: run id -> the metadata this sweep gives that run (``GridPlan.metas``). Each candidate record is
+    checked against it first (:func:`reuse_mismatch`: its stored run key must digest to its id and equal this
+    sweep's, its identity fields must be this sweep's) and refused with a log line naming the field otherwise.
+    What a record reports (steps, returns) cannot be checked: the directories are trusted for that."""
 
     have, want = store.finished(), set(wanted)
-    copied = []
+    copied, refused = [], []
     for d in dirs:
         for r in migrate_records(ResultStore(d / "results.jsonl").load(), renames or {})[0]:
             if r["run_id"] in want and r["run_id"] not in have:
+                why = reuse_mismatch(r, expected[r["run_id"]]) if expected and r["run_id"] in expected else None
+                if why:
+                    refused.append(f"{d}: {r['run_id']} ({why})")
+                    continue
                 copied.append({**r, "reused_from": str(d)})
                 have.add(r["run_id"])
+    for line in refused[:5]:
+        log(f"WARNING --reuse refused {line}: that run is trained here")
+    if len(refused) > 5:
+        log(f"WARNING --reuse refused {len(refused) - 5} more record(s) the same way")
     if copied:
         store.append(copied)
         log(f"reused {len(copied)} finished run(s) from {[str(d) for d in dirs]}")
     return len(copied)
+
+
+#: the metadata a reused record must share with the run this sweep plans under its id (what a record says of
+#: its own identity; its results are not among them)
+REUSE_FIELDS = ("table", "column", "method", "seed", "threshold", "target_class", "success_rule", "protocol",
+                "stage_thresholds", "stage_caps", "count_thresholds", "source", "source_index")
+
+
+def reuse_mismatch(record: dict, meta: dict) -> str | None:
+    """Why ``record`` is not the run this sweep plans under its id (``meta``: that run's metadata), None if it is.
+
+    A record written since run keys were stored (``run_key``) must carry a key whose digest is its id's last part
+    (the id is this sweep's, so the key is then this sweep's key for the run: what it trained is what this sweep
+    would train); every record (older ones have no key) must agree with ``meta`` on :data:`REUSE_FIELDS`, what
+    the run key does not name (the success threshold) included."""
+    from experiments.pipeline import runkey
+
+    key = record.get("run_key")
+    if key is not None and (not isinstance(key, dict) or runkey.digest(key) != record["run_id"].rsplit("/", 1)[-1]):
+        return "its stored run key does not digest to its id"
+    for field in REUSE_FIELDS:
+        if field in meta and _as_json(record.get(field)) != _as_json(meta[field]):
+            return f"its {field} {record.get(field)!r} is not this sweep's {meta[field]!r}"
+    return None
+
+
+def _as_json(x):
+    """``x`` as a record holds it once written and read back (tuples as lists, NumPy scalars as numbers)."""
+    from experiments.pipeline.store import _jsonable
+
+    return json.loads(json.dumps(x, default=_jsonable))
 
 
 def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None:

@@ -89,6 +89,10 @@ class Settings:
     relax_gate: str = "class+return"
 
 
+#: the online protocol's stage cap as a fraction of the budget (``--stage-cap``)
+DEFAULT_STAGE_CAP = 0.25
+
+
 def _compile_ahead(option: str) -> bool:
     if option != "auto":
         return option == "on"
@@ -100,12 +104,11 @@ def _compile_ahead(option: str) -> bool:
 def resolve(args, tdef) -> Settings:
     quick = args.quick
     budget = args.budget or (tdef.quick_budget if quick else tdef.budget)
-    methods = list(args.methods or tdef.methods)
-    methods += [f"ours-{c}" for c in args.curriculum if f"ours-{c}" not in methods]
-    if len(set(methods)) < len(methods):
-        dupes = sorted({m for m in methods if methods.count(m) > 1})
+    given = list(args.methods or [])
+    if len(set(given)) < len(given):
+        dupes = sorted({m for m in given if given.count(m) > 1})
         print(f"note: method(s) {dupes} given more than once; each runs once", file=sys.stderr)
-        methods = list(dict.fromkeys(methods))
+    methods = tdef.run_methods(args.methods, args.curriculum)
     rule = {**tdef.stage_rule,
             **{k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
                                  ("relax_streak", args.relax_streak),
@@ -128,7 +131,8 @@ def resolve(args, tdef) -> Settings:
         out=Path(args.out or f"results/{tdef.name}{'-' + args.protocol if args.protocol != 'online' else ''}"
                  f"{'-quick' if quick else ''}"),
         cache=Path(args.cache_dir), protocol=args.protocol, return_only=args.return_only, rule=rule,
-        stage_cap=args.stage_cap, max_batch=args.max_batch, stop_at_success=args.stop_at_success, quick=quick,
+        stage_cap=DEFAULT_STAGE_CAP if args.stage_cap is None else args.stage_cap, max_batch=args.max_batch,
+        stop_at_success=args.stop_at_success, quick=quick,
         plots=not args.no_plots,
         # the crash hook (tests) counts chunks after a checkpoint: keep one per chunk there
         ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every,
@@ -154,6 +158,8 @@ class Prepared:
     missing: dict
     threshold: dict  # task name (TaskKey.name) -> threshold
     tasks: dict  # task name -> TaskKey
+    #: what is suspect about the thresholds (:func:`threshold_warnings`), in the log and under the table
+    warnings: list = dataclasses.field(default_factory=list)
 
 
 def _arch_tag(net) -> str:
@@ -188,8 +194,49 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
         if not phase.todo:
             break
     threshold, tasks = phase.thresholds(calibrated, cal_specs, thr_path)
+    warnings = []
+    if s.calibrate and not s.quick:  # a quick sweep's thresholds are not a result
+        warnings = threshold_warnings(tdef, env, threshold, tasks, s.columns, {
+            (arch, skey): (phase.src_trainer[arch], found) for (arch, skey), found in phase.source_of.items()})
+    for w in warnings:
+        log(f"WARNING {w}")
     return Prepared(env=env, base=base, source_of=phase.source_of, missing=phase.missing, threshold=threshold,
-                    tasks=tasks)
+                    tasks=tasks, warnings=warnings)
+
+
+#: a calibrated threshold further than this fraction of the paper's from it is reported (Table 1's calibrated
+#: values are within 6 % of the paper's; Feeding's, whose env drops the reward's contact terms, within 22 %)
+FAR_FROM_PAPER = 0.25
+
+
+def threshold_warnings(tdef, env, threshold: dict, tasks: dict, columns, sources_of: dict) -> list[str]:
+    """What is suspect about calibrated thresholds: one further than :data:`FAR_FROM_PAPER` from the paper's, and
+    one that a source already reaches on a column's target task (its deterministic episode's return; a threshold
+    that needs no transfer measures nothing). ``sources_of``: (arch, source key) -> (the trainer the sources were
+    trained with, the sources)."""
+    out = []
+    for name, value in threshold.items():
+        if not _has_paper(tdef, tasks[name]):
+            continue
+        paper = tdef.paper_threshold(tasks[name])
+        off = abs(value - paper) / max(abs(paper), 1e-6)
+        if off > FAR_FROM_PAPER:
+            out.append(f"the calibrated threshold of {name} ({value:.2f}) is {off:.0%} "
+                       f"{'below' if value < paper else 'above'} the paper's {paper:.2f}: check the calibration "
+                       f"runs (--hp, --budget) or use --paper-thresholds")
+    for (arch, skey), (trainer, found) in sources_of.items():
+        for col in (c for c in columns if tdef.source_key(c) == skey):
+            name = tdef.success_task(col).name
+            success = threshold[name] - tdef.margin
+            for j, src in enumerate(found):
+                check = sources.policy_check(trainer, src.params, tdef.target_task(env, col), tdef.class_name)
+                if check["return"] >= success:
+                    out.append(f"source {_tag(skey)} #{j} ({trainer.config.network.hidden}) already reaches the "
+                               f"success threshold of {tdef.column_label(col)} on its target task (return "
+                               f"{check['return']:.2f} >= {success:.2f}, class {check['class']}): the calibrated "
+                               f"{name} threshold measures no transfer; check the calibration runs or use "
+                               f"--paper-thresholds")
+    return out
 
 
 @dataclasses.dataclass
@@ -226,6 +273,13 @@ class _Phase1:
                 found = sources.load_sources(s.cache / "sources" / d, like)
                 if found is None:
                     found = _migrate_sources(s.cache / "sources", d1, d, like, self.log)
+                if found is not None:
+                    sources.check_sweep_sources(s.cache / "sources" / d, found)
+                why = sources.unusable_for(found, s.quick) if found is not None else None
+                if why:  # a full sweep never builds on a quick sweep's or an unverified source: it trains its own
+                    self.log(f"WARNING cached sources {s.cache / 'sources' / d} of {skey} ({net.hidden}): {why}; "
+                             f"training them again for this full sweep (the new ones replace them)")
+                    found = None
                 if found is not None:
                     self.source_of[(arch_key, skey)] = found
                     for j, src in enumerate(found):
@@ -330,8 +384,10 @@ class _Phase1:
             summary = [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]
             found = []
             for j, c in enumerate(chosen):
+                # class_ok and quick: a full sweep refuses a cached source that failed the check or came from a
+                # --quick sweep (sources.unusable_for)
                 meta = {"key": _tag(skey), "index": j, "seed": c["seed"], "best_return": c["best_return"],
-                        "check": c["check"], "class_ok": c["class_ok"], "digest": f"{d}/s{j}",
+                        "check": c["check"], "class_ok": c["class_ok"], "quick": s.quick, "digest": f"{d}/s{j}",
                         "digest_v1": f"{d1}/s{j}", "candidates": summary, "rounds": rnd + 1}
                 found.append(sources.Source(c["params"], meta))
                 _log_source(self.log, skey, self.archs[arch_key], j, meta)
@@ -399,6 +455,13 @@ class GridPlan:
     #: defined as it was then (the one-time migrations, :func:`experiments.pipeline.runkey.renamable`)
     renames: dict = dataclasses.field(default_factory=dict)
 
+    def metas(self) -> dict:
+        """Run id -> the metadata its record will carry (its run key included), for every planned run."""
+        out = {p.run_id: p.meta for p in self.auto_specs}
+        for _, specs in self.groups.values():
+            out.update({spec.run_id: spec.meta for spec in specs})
+        return out
+
 
 def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
     """A curriculum method's stage thresholds, caps, rule and budget under the sweep's protocol.
@@ -421,7 +484,8 @@ def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
     if s.protocol == "threshold":
         gate = "none" if s.return_only else "left"
         return stage_thr, [0] * n, StageRule.threshold_only(stage_gate=gate, scale=scale), s.budget
-    cap = max(128, int(s.stage_cap * s.budget) // 128 * 128)
+    # --stage-cap 0 is no cap (0 in the table), not the 128-step floor of a small fraction
+    cap = max(128, int(s.stage_cap * s.budget) // 128 * 128) if s.stage_cap > 0 else 0
     rule = StageRule.online(scale=scale, **s.rule)
     gated = int(rule.relax_gate) != RELAX_GATES["none"] and s.relax_gate == "class+return"
     relax_thr = stage_thr[0] if gated else float("inf")  # a gate of the relaxed plateau, +inf: none
@@ -468,7 +532,8 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 run_spec = (stage_thr, rule_name, plan, s.protocol, caps, rule, tdef.hp)
                 head = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}"
                 source = src.meta["digest"] if src else None
-                rid = f"{head}/{runkey.digest(runkey.run_key(env, cfg, method, schedule, source, *run_spec))}"
+                key_data = runkey.canonical(runkey.run_key(env, cfg, method, schedule, source, *run_spec))
+                rid = f"{head}/{runkey.digest(key_data)}"
                 if runkey.renamable(method, schedule):  # the one-time migrations (their ids did not name the method)
                     renames[f"{head}/{runkey.digest(runkey.run_key_v2(env, cfg, source, *run_spec))}"] = rid
                     if src is None or "digest_v1" in src.meta:
@@ -482,7 +547,11 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                         "count_thresholds": count_thr,
                         "stage_rule": runkey.canonical(rule), "source": src.meta["digest"] if src else None,
                         "source_index": src.meta.get("index", 0) if src else None,
-                        "curriculum": dataclasses.asdict(plan) if plan else None}
+                        "curriculum": dataclasses.asdict(plan) if plan else None,
+                        # the key the id's digest names, so that --reuse can check a record against its id
+                        "run_key": key_data}
+                if cfg.n_updates * cfg.batch_size != budget:
+                    meta["requested_budget"] = budget  # the id's budget; the record's "budget" is what it trained
                 if plan and plan.kind == "auto-barrier":
                     auto_specs.append(autobarrier.Pending(rid, meta, key, col, plan, target, success, src,
                                                           tgt_code, src_code, rule))

@@ -3,7 +3,8 @@
 * Sources (SPEC §2.5): PPO from scratch on the *source* class, the best evaluation checkpoint kept, checked by
   the homotopy-class oracle to really pass on the source side without colliding, saved with orbax under
   ``<cache>/sources/<digest>/`` with a ``meta.json``. The digest covers everything that determines the source
-  (its key, :func:`experiments.pipeline.runkey.source_key`: env, PPO config, task, seeds, pick), so sweeps reuse saved ones.
+  (its key, :func:`experiments.pipeline.runkey.source_key`: env, PPO config, task, seeds, pick), so sweeps reuse saved
+  ones.
 * Thresholds (SPEC §2.4, the paper's rule): the mean of the best evaluation returns of ``n`` from-scratch runs on
   a task; a run has converged at the first evaluation with return ≥ threshold − margin (margin 2). Cached as
   JSON under ``<cache>/thresholds/``.
@@ -130,10 +131,35 @@ def load_source(directory: Path, like: Any) -> Source | None:
     try:
         params = ocp.StandardCheckpointer().restore(directory / "params", abstract)
         meta = json.loads((directory / "meta.json").read_text())
+        why = None if isinstance(meta, dict) else f"meta.json holds a {type(meta).__name__}, not an object"
     except Exception as e:  # noqa: BLE001 - name the file and the fix, whatever broke it
-        raise CacheDamaged(f"the cached source {directory} cannot be read ({type(e).__name__}); delete that "
-                           f"directory (rm -r {directory}) and rerun: the sweep trains it again") from None
+        why = type(e).__name__
+    if why:
+        raise CacheDamaged(f"the cached source {directory} cannot be read ({why}); delete that directory "
+                           f"(rm -r {directory}) and rerun: the sweep trains it again")
     return Source(params=params, meta=meta)
+
+
+#: the fields of a sweep's source ``meta.json`` that the sweep reads, and their types
+META_FIELDS = {"seed": int, "digest": str, "check": dict, "best_return": (int, float)}
+
+
+def check_sweep_sources(directory: Path, found: list[Source]) -> None:
+    """:class:`CacheDamaged` naming the directory and its ``rm`` when a cached set's ``meta.json`` lacks a field
+    the sweep reads (:data:`META_FIELDS`, the check's class and collision) or holds it with the wrong type."""
+    for j, src in enumerate(found):
+        meta, why = src.meta, None
+        for name, kind in META_FIELDS.items():
+            if not isinstance(meta.get(name), kind) or isinstance(meta.get(name), bool):
+                why = f"its {name} is {meta.get(name)!r}"
+                break
+        else:
+            if not isinstance(meta["check"].get("class"), str) or not isinstance(meta["check"].get("collided"), bool):
+                why = "its check has no class or collided"
+        if why:
+            raise CacheDamaged(f"the cached source {Path(directory) / f's{j}'} has a meta.json of the wrong shape "
+                               f"({why}); delete that directory (rm -r {directory}) and rerun: the sweep trains it "
+                               f"again")
 
 
 class CacheDamaged(RuntimeError):
@@ -141,20 +167,39 @@ class CacheDamaged(RuntimeError):
 
 
 def load_thresholds(path: Path) -> dict | None:
+    """The cached thresholds ``{task name: finite number}`` in ``path`` (None if absent); anything else there is
+    :class:`CacheDamaged` naming the file and its ``rm``."""
     if not path.exists():
         return None
     try:
-        return json.loads(path.read_text())
+        payload = json.loads(path.read_text())
+        why = None
+        if not isinstance(payload, dict):
+            why = f"it holds a {type(payload).__name__}, not an object of task: threshold"
+        else:
+            bad = [k for k, v in payload.items()
+                   if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)]
+            why = f"task(s) {bad} have no finite number" if bad else None
     except (OSError, ValueError) as e:
-        raise CacheDamaged(f"the cached thresholds {path} cannot be read ({type(e).__name__}); delete the file "
-                           f"(rm {path}) and rerun: the sweep calibrates them again") from None
+        why = type(e).__name__
+    if why:
+        raise CacheDamaged(f"the cached thresholds {path} cannot be read ({why}); delete the file (rm {path}) and "
+                           f"rerun: the sweep calibrates them again")
+    return payload
 
 
 def save_thresholds(path: Path, payload: dict) -> None:
+    """Written to a temporary file and renamed, so that a crash or a full disk never leaves half a cache file."""
     if jax.process_index():  # process 0 writes for a multi-process sweep
         return
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2))
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(payload, indent=2))
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(path)
 
 
 def passes(candidate: dict, want_class: str) -> bool:
@@ -212,8 +257,29 @@ def load_sources(directory: Path, like: Any) -> list[Source] | None:
     index = Path(directory) / "sources.json"
     if not index.exists():
         return None
-    found = [load_source(Path(directory) / f"s{j}", like) for j in range(json.loads(index.read_text())["n"])]
+    try:
+        n = json.loads(index.read_text()).get("n")
+    except (OSError, ValueError, AttributeError) as e:
+        n = e
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise CacheDamaged(f"the cached sources' index {index} cannot be read (it must be {{\"n\": <count>}}); delete "
+                           f"that directory (rm -r {directory}) and rerun: the sweep trains them again")
+    found = [load_source(Path(directory) / f"s{j}", like) for j in range(n)]
     return None if any(f is None for f in found) else found
+
+
+def unusable_for(found: list[Source], quick: bool) -> str | None:
+    """Why a cached set of sources may not serve a sweep (None: it may). A full sweep takes only sources that
+    passed the source-class check and were not made by a ``--quick`` sweep (``meta["quick"]``; older entries
+    without it are judged by their check alone); a quick sweep takes any."""
+    if quick:
+        return None
+    failed = [j for j, src in enumerate(found) if not src.meta.get("class_ok", True)]
+    if failed:
+        return f"source(s) {failed} failed the source-class check (kept by a --quick sweep)"
+    if any(src.meta.get("quick") for src in found):
+        return "it was made by a --quick sweep"
+    return None
 
 
 # ---- policies that must fail: the physics tables' sanity rows ----------------------------------------------------

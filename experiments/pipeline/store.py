@@ -11,8 +11,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import logging
 import os
+import sys
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -29,7 +33,8 @@ class ResultStore:
         self.path = Path(path)
         self.read_only = read_only
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        #: line numbers (1-based) of the torn or unparsable lines the last :meth:`load` skipped
+        #: line numbers (1-based) of the lines the last :meth:`load` skipped: torn or unparsable, or JSON that is
+        #: not a record (not an object with a text ``run_id``)
         self.torn: list[int] = []
 
     def load(self) -> list[dict]:
@@ -49,6 +54,9 @@ class ResultStore:
                 except json.JSONDecodeError:  # a torn line from a crash: that run is redone
                     self.torn.append(n)
                     continue
+                if not isinstance(record, dict) or not isinstance(record.get("run_id"), str):
+                    self.torn.append(n)  # JSON but not a record ({}, null, a list): skipped the same way
+                    continue
                 if record.get("run_id") in seen:
                     continue
                 seen.add(record.get("run_id"))
@@ -67,11 +75,18 @@ class ResultStore:
         if not lines:
             return
         with self.path.open("ab") as fh:
-            if fh.tell() > 0 and not _ends_with_newline(self.path):
+            start = fh.tell()
+            if start > 0 and not _ends_with_newline(self.path):
                 lines = "\n" + lines
-            fh.write(lines.encode())
-            fh.flush()
-            os.fsync(fh.fileno())
+            try:
+                fh.write(lines.encode())
+                fh.flush()
+                os.fsync(fh.fileno())
+            except OSError as e:
+                if not no_space(e):
+                    raise
+                _truncate(fh, start)  # the records before stay whole; the runs of the lost lines are redone
+                raise NoSpace(self.path) from None
 
 
     def rewrite(self, records: list[dict]) -> None:
@@ -80,11 +95,95 @@ class ResultStore:
         if self.read_only:
             return
         tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("wb") as fh:
-            fh.write("".join(json.dumps(r, default=_jsonable) + "\n" for r in records).encode())
-            fh.flush()
-            os.fsync(fh.fileno())
+        try:
+            with tmp.open("wb") as fh:
+                fh.write("".join(json.dumps(r, default=_jsonable) + "\n" for r in records).encode())
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as e:
+            tmp.unlink(missing_ok=True)  # the store itself is untouched
+            if no_space(e):
+                raise NoSpace(tmp) from None
+            raise
         os.replace(tmp, self.path)
+
+
+class NoSpace(OSError):
+    """A write that found the disk full: the message names the path; what was written before is intact."""
+
+    def __init__(self, path):
+        super().__init__(errno.ENOSPC, "no space left on device", str(path))
+
+    def __str__(self) -> str:
+        return (f"no space left on device writing {self.filename}: free some space and rerun the same command (every "
+                f"finished run is kept, and a group resumes from its last complete checkpoint)")
+
+
+def no_space(exc: BaseException) -> bool:
+    """Whether ``exc`` or an exception it wraps (``__cause__``, ``__context__``, an exception group's members) is
+    a full disk (``ENOSPC``; orbax re-raises a failed write inside its own exceptions)."""
+    seen, todo = set(), [exc]
+    while todo:
+        e = todo.pop()
+        if e is None or id(e) in seen:
+            continue
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)):
+            return True
+        if any(text in str(e) for text in _NO_SPACE_TEXTS):  # tensorstore's (orbax's writer) is a ValueError
+            return True
+        todo += [e.__cause__, e.__context__, *getattr(e, "exceptions", ())]
+    return False
+
+
+#: how a full disk reads inside another exception's message (tensorstore: "RESOURCE_EXHAUSTED: … No space left on
+#: device [os_error_code='28']")
+_NO_SPACE_TEXTS = ("No space left on device", f"os_error_code='{errno.ENOSPC}'")
+
+
+class _DiskFullNoise(logging.Filter):
+    """Drops the log records of a full disk and of its aftermath (an asyncio loop closed under a pending write):
+    orbax's writer threads log each failed write with its traceback, dozens for one full disk."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        return not (_disk_full_noise(exc) or any(t in record.getMessage() for t in _NO_SPACE_TEXTS))
+
+
+def _disk_full_noise(exc) -> bool:
+    return exc is not None and (no_space(exc) or (isinstance(exc, RuntimeError) and "Event loop is closed" in str(exc)))
+
+
+@contextlib.contextmanager
+def _quiet_disk_full():
+    """While a checkpoint is written, orbax's log records and unraisable exceptions of a full disk are dropped (the
+    save raises :class:`NoSpace`, one line). After a full disk they stay dropped: the writer threads may still be
+    failing when the sweep ends."""
+    noise, logger, hook = _DiskFullNoise(), logging.getLogger("absl"), sys.unraisablehook
+
+    def unraisable(info) -> None:
+        if not _disk_full_noise(info.exc_value):
+            hook(info)
+
+    logger.addFilter(noise)
+    sys.unraisablehook = unraisable
+    full = False
+    try:
+        yield
+    except BaseException as e:
+        full = no_space(e)
+        raise
+    finally:
+        if not full:
+            logger.removeFilter(noise)
+            sys.unraisablehook = hook
+
+
+def _truncate(fh, size: int) -> None:
+    try:
+        fh.truncate(size)
+    except OSError:  # nothing more to do: a torn last line is skipped on load
+        pass
 
 
 def _ends_with_newline(path: Path) -> bool:
@@ -186,11 +285,19 @@ class Checkpoint:
         return self._manager().latest_step() if self.directory.exists() else None
 
     def save(self, step: int, tree: Any) -> None:
+        """Save ``tree`` as ``step``; a full disk is :class:`NoSpace` naming the directory (the last complete
+        checkpoint stays the one a rerun resumes from)."""
         import orbax.checkpoint as ocp
 
         mngr = self._manager()
-        mngr.save(int(step), args=ocp.args.StandardSave(to_raw(tree)), force=True)
-        mngr.wait_until_finished()
+        try:
+            with _quiet_disk_full():
+                mngr.save(int(step), args=ocp.args.StandardSave(to_raw(tree)), force=True)
+                mngr.wait_until_finished()
+        except Exception as e:  # noqa: BLE001 - orbax wraps the failed write in its own exceptions
+            if no_space(e):
+                raise NoSpace(self.directory) from None
+            raise
 
     def restore(self, like: Any) -> tuple[int, Any]:
         """``(step, tree)`` of the latest checkpoint; raises ``ValueError`` if its shapes differ from ``like``'s."""

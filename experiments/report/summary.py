@@ -42,6 +42,7 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
            f"included). Thresholds ({'calibrated' if s.calibrate else 'paper'}): {thr_line}. Budget {s.budget}; "
            f"{s.seeds} seeds; failed or unconverged runs count as the budget. Stage protocol: {s.protocol}"
            f"{_protocol_note(s)}.{plateau_note(s, prep)}\n")
+    md += "".join(f"\n**Warning**: {w}.\n" for w in prep.warnings)  # suspect thresholds (plan.threshold_warnings)
     md += scoring.stage_summary_markdown(records, s.methods, cols, column_name=lambda c: label[c])
     md += scoring.per_source_markdown(records, s.methods, cols, lambda c: label[c], lambda r: r["threshold"])
     if s.protocol == "reference":
@@ -113,9 +114,9 @@ def plateau_note(s: Settings, prep: Prepared) -> str:
     where it exceeds :data:`PLATEAU_SHARE` of the budget)."""
     if s.protocol != "online":
         return ""
-    steps, cap = plateau_window_steps(s, prep), s.stage_cap * s.budget
+    steps, cap = plateau_window_steps(s, prep), (s.stage_cap or float("inf")) * s.budget  # --stage-cap 0: none
     note = (f" Plateau window: {steps / 1000:g} k env steps, {steps / s.budget:.1%} of the budget"
-            f" (stage cap {cap / 1000:g} k)")
+            + (f" (stage cap {cap / 1000:g} k)" if s.stage_cap else " (no stage cap)"))
     if steps > PLATEAU_SHARE * s.budget:
         note += (f"; **more than {PLATEAU_SHARE:.0%} of the budget**: a stage that plateaus at once still runs "
                  f"{min(steps, cap) / 1000:g} k steps, so a curriculum's steps are partly a constant of the protocol")

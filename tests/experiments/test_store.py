@@ -152,12 +152,12 @@ def test_sigterm_stops_the_sweep_with_one_line_saying_it_resumes(tmp_path):
     assert "the same command resumes" in err and "Traceback" not in err
 
 
-def _grid(tmp_path, methods):
+def _grid(tmp_path, methods, extra=()):
     """The nav1 / size 1 grid of ``methods`` as the sweep plans it (phase 1 faked: one untrained source, the
-    paper's thresholds; nothing is trained)."""
+    paper's thresholds; nothing is trained); ``extra``: more command-line flags."""
     tdef = sweep.table_def("nav1")
     s = plan.resolve(sweep.parse_args(["nav1", "--quick", "--methods", *methods, "--sizes", "1", "--out",
-                                       str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache")]), tdef)
+                                       str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache"), *extra]), tdef)
     env = tdef.make_env()
     base = ej.PPOConfig(total_steps=s.budget, with_bss=False, **tdef.ppo_options)
     params = ej.make_train(env, base).network.init(jax.random.key(0), env.obs_size)
@@ -198,3 +198,11 @@ def test_no_record_is_served_under_an_id_whose_method_changed(tmp_path, monkeypa
     monkeypatch.setitem(ej.METHODS, "l2sp", l2sp)  # the method as it was: its schema-2 records are renamed once
     assert execute.migrate_store(store, _grid(tmp_path, methods).renames, print) == 2
     assert store.finished() == set(v2)
+
+
+def test_a_budget_of_partial_evaluation_periods_is_recorded_as_asked_and_as_trained(tmp_path):
+    grid = _grid(tmp_path, ["finetune"], ["--budget", "1000"])
+    (trainer, specs), = grid.groups.values()
+    assert trainer.config.n_updates * trainer.config.batch_size == 896  # what the record's "budget" says
+    assert all(sp.meta["requested_budget"] == 1000 and "/1000/" in sp.run_id for sp in specs)
+    assert "requested_budget" not in next(iter(_grid(tmp_path, ["finetune"]).metas().values()))

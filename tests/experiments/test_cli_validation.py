@@ -1,0 +1,87 @@
+"""The command line refuses, before any training, every combination a later stage would refuse, every numeric flag
+out of its range (NaN and ±inf included) and empty paths; it notes the flags the chosen protocol ignores and a
+budget that is not a whole number of evaluation periods (issue 45, item 2)."""
+
+import pytest
+
+from experiments import sweep
+from experiments.pipeline import execute, plan
+
+REFUSED = [
+    # combinations that used to train phase 1 first
+    (["nav1", "--protocol", "reference", "--curriculum", "auto-barrier"],
+     "--curriculum auto-barrier: the reference protocol has no automatic barrier curriculum"),
+    (["fetch", "--curriculum", "auto-barrier"], "table fetch has no 'auto-barrier' schedule"),
+    (["lunar", "--curriculum", "auto-barrier"], "table lunar has no 'auto-barrier' schedule"),
+    (["fetch", "--protocol", "reference"], "--protocol reference with method ours on table fetch: the Fetch reference"),
+    (["ant", "--protocol", "reference"], "the Ant reference ran every stage until its threshold"),
+    (["feeding", "--protocol", "reference"], "the Feeding reference ran 2 M steps per stage"),
+    (["nav1", "--stop-at-success", "--distributed", "localhost:12355,2,0"], "--stop-at-success needs one process"),
+    # numbers out of range, NaN, ±inf
+    (["nav1", "--stage-cap", "inf"], "--stage-cap must be a finite number in [0, 1], got inf"),
+    (["nav1", "--stage-cap", "2"], "--stage-cap must be a finite number in [0, 1], got 2"),
+    (["nav1", "--checkpoint-every", "-5"], "--checkpoint-every must be a finite number >= 0, got -5"),
+    (["nav1", "--checkpoint-every", "nan"], "--checkpoint-every must be a finite number >= 0, got nan"),
+    (["nav1", "--plateau-delta", "inf"], "--plateau-delta must be a finite number >= 0, got inf"),
+    (["nav1", "--rollback-drop=-inf"], "--rollback-drop must be a finite number >= 0, got -inf"),
+    (["nav1", "--distributed-timeout", "0"], "--distributed-timeout must be a finite number of seconds > 0"),
+    # empty paths (they wrote into the working directory) and contradictions
+    (["nav1", "--out", ""], "--out is empty"),
+    (["nav1", "--cache-dir", ""], "--cache-dir is empty"),
+    (["nav1", "--reuse", ""], "--reuse is empty"),
+    (["nav1", "--xla-cache", "x", "--no-xla-cache"], "--xla-cache x and --no-xla-cache contradict each other"),
+    (["nav1", "--relax-left", "--relax-by-return"], "--relax-left and --relax-by-return contradict each other"),
+    (["nav1", "--relax-gate", "class", "--return-only"], "--relax-gate gates the relaxed stage's plateau, and "
+                                                         "--return-only drops the homotopy class"),
+    (["nav1", "--distributed", "no-such-host.invalid:12355,2,0"], "cannot resolve the host 'no-such-host.invalid'"),
+]
+
+
+@pytest.mark.parametrize("argv,message", REFUSED, ids=[" ".join(a) for a, _ in REFUSED])
+def test_a_refused_input_is_one_line_and_exit_2_before_any_training(argv, message, capsys, monkeypatch):
+    def trained(*a, **k):
+        raise AssertionError("the sweep started before refusing its input")
+
+    monkeypatch.setattr(execute, "run_table", trained)
+    for var in ("SLURM_JOB_ID", "OMPI_COMM_WORLD_SIZE"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(SystemExit) as exc:
+        sweep.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert len([line for line in err.splitlines() if line.startswith("python -m experiments.sweep: error:")]) == 1
+
+
+NOTED = [
+    (["nav1", "--protocol", "threshold", "--plateau-window", "3", "--relax-left"],
+     "note: --plateau-window, --relax-left: online-protocol stage flags, ignored under --protocol threshold"),
+    (["nav1", "--methods", "finetune", "--stage-cap", "0.5"],
+     "note: --stage-cap: stage flags, ignored (no method of this sweep has curriculum stages)"),
+    (["nav1", "--rollback-drop", "0.1"], "note: --rollback-drop is ignored while the rollback window is 0"),
+    (["nav1", "--compile-ahead", "on"], "note: --compile-ahead on is ignored without --stop-at-success"),
+    (["nav2", "--paper-thresholds"], "note: --paper-thresholds: ignored, table nav2 always uses the paper's"),
+    (["nav1", "--budget", "1000"], "note: --budget 1000 is not a whole number of table nav1's evaluation periods "
+                                   "(128 env steps): each run trains 896"),
+]
+
+
+@pytest.mark.parametrize("argv,message", NOTED, ids=[" ".join(a) for a, _ in NOTED])
+def test_an_ignored_flag_gets_a_one_line_note(argv, message, capsys):
+    sweep.parse_args(argv)
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_accepted_defaults_print_nothing(capsys):
+    for argv in (["nav1"], ["fetch", "--quick", "--protocol", "reference"], ["nav1", "--curriculum", "auto-barrier"]):
+        sweep.parse_args(argv)
+    assert capsys.readouterr().err == ""
+
+
+def test_a_stage_cap_of_0_is_no_cap_not_the_128_step_floor():
+    tdef = sweep.table_def("nav1")
+    for cap, want in (("0", [0, 0, 0]), ("0.25", [64000] * 3)):
+        s = plan.resolve(sweep.parse_args(["nav1", "--stage-cap", cap]), tdef)
+        stage_plan = tdef.plan(1, "paper", s.budget)
+        assert plan.stage_protocol(s, tdef, stage_plan, [1.0, 2.0, 3.0], 3.0)[1] == want
