@@ -80,7 +80,7 @@ def _flag(name: str) -> str:
 def _check_paths(ap, args) -> None:
     """Empty paths (``--out ""`` would write into the working directory), before anything reads them."""
     for flag, path in (("--out", args.out), ("--cache-dir", args.cache_dir), ("--xla-cache", args.xla_cache),
-                       *(("--reuse", d) for d in args.reuse)):
+                       ("--parts", args.parts), *(("--reuse", d) for d in args.reuse)):
         if path is not None and not path.strip():
             ap.error(f"{flag} is empty: give a directory (an empty path would write into the working directory)")
     if args.xla_cache and args.no_xla_cache:
@@ -399,6 +399,11 @@ def _add_run_args(ap) -> None:
                     help="early stop: a run leaves its vmapped batch at its first success (or failure) and a queued "
                          "run of the same program takes the slot (experiments.pipeline.pool.run_pool); "
                          "steps-to-threshold are unchanged, learning curves end where runs stopped")
+    ap.add_argument("--parts", default=None, metavar="DIR",
+                    help="build the table in parts (experiments/parts.py): DIR (meant to be committed) holds the "
+                         "compact records of runs finished by earlier parts, on this machine or others, and the "
+                         "sources and thresholds they used; those runs count as done, the others are trained and "
+                         "added to DIR as this process's part, and the table joins them all")
     ap.add_argument("--reuse", nargs="+", default=[],
                     help="result directories whose records of identical runs (same run id: table, column, method, "
                          "seed, budget, config, source, stage settings) are copied instead of rerun. Each record "
@@ -502,13 +507,18 @@ def main(argv=None) -> dict:
         use_compilation_cache(xla_cache)
     from experiments.pipeline import execute  # JAX's programs start here, on the devices set above
 
+    parts = None
+    if args.parts:
+        from experiments.parts import Parts
+
+        parts = Parts.open(args.parts, argv)
     if not from_command_line:
-        return execute.run_table(args, table_def(args.table))
+        return execute.run_table(args, table_def(args.table), parts)
     import signal
 
     signal.signal(signal.SIGTERM, execute.request_stop)  # a scheduler's SIGTERM ends the sweep like Ctrl-C
     try:
-        return execute.run_table(args, table_def(args.table))
+        return execute.run_table(args, table_def(args.table), parts)
     except KeyboardInterrupt:
         out = args.out or "the output directory"
         print(f"\ninterrupted: every finished run is in {out}/results.jsonl and unfinished batches keep their last "

@@ -36,9 +36,10 @@ def request_stop(signum=None, frame=None) -> None:
     _STOP["requested"] = True
 
 
-def run_table(args, tdef) -> dict:
+def run_table(args, tdef, parts=None) -> dict:
     """The whole sweep of one table: :func:`prepare` (sources, thresholds), :func:`plan_grid`, :func:`run_grid`,
-    :func:`report`."""
+    :func:`report`. ``parts``: an :class:`experiments.parts.Parts` (``--parts DIR``): its sources and thresholds
+    seed the cache, its finished runs are not trained again, and this process's runs are added to it."""
     t_start = time.perf_counter()
     s = resolve(args, tdef)
     s.out.mkdir(parents=True, exist_ok=True)
@@ -59,7 +60,7 @@ def run_table(args, tdef) -> dict:
             raise SystemExit(2)
 
     try:
-        return _run_table(args, tdef, s, t_start)
+        return _run_table(args, tdef, s, t_start, parts)
     except CacheDamaged as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -85,7 +86,7 @@ def _unappendable(path: Path) -> str:
     return ""
 
 
-def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
+def _run_table(args, tdef, s: Settings, t_start: float, parts=None) -> dict:
 
     logfile = (s.out / "sweep.log").open("a")
     rank = jax.process_index()
@@ -107,8 +108,13 @@ def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
                                      if trained != s.budget else "")
     log(f"== sweep {tdef.name} ({s.protocol} protocol): columns {[tdef.column_label(c) for c in s.columns]}, "
         f"methods {s.methods}, {s.seeds} seeds, {budget}, {jax.device_count()} device(s), out {s.out}")
+    if parts is not None:
+        parts.import_caches(s.cache, log)
     prep = prepare(s, tdef, log, crash)
     plan = plan_grid(s, tdef, prep)
+    if parts is not None and rank == 0:
+        used = {m["source"].split("/")[0] for m in plan.metas().values() if m.get("source")}
+        parts.export_caches(s.cache, used, log)
 
     store = ResultStore(s.out / "results.jsonl", read_only=rank > 0)
     n_done = len(store.load())
@@ -117,10 +123,15 @@ def _run_table(args, tdef, s: Settings, t_start: float) -> dict:
             f"mid-write, or JSON that is not a record): those runs are redone; {n_done} records kept")
     migrate_store(store, plan.renames, log)
     reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.renames, expected=plan.metas())
+    if parts is not None:
+        done = parts.done(plan.wanted)
+        log(f"parts {parts.directory}: {len(done)} of {len(plan.wanted)} runs recorded by earlier parts "
+            f"({len(parts.manifests)} part(s)); training the others, this process's part is {parts.stem}")
+        store = parts.wrap(store)
     run_grid(s, tdef, plan, store, log, crash, prep.base)
     if rank:  # process 0 writes the records, the table and the figures
         return {"process": rank, "n_records": len(store.load())}
-    summary = report(s, tdef, prep, plan, store, vars(args))
+    summary = report(s, tdef, prep, plan, store, vars(args), parts=parts)
     summary["wall_time_s"] = time.perf_counter() - t_start
     (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
     log(f"== done in {summary['wall_time_s']:.0f}s: {s.out / 'table.md'}, {s.out / 'results.jsonl'}")

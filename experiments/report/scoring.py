@@ -102,6 +102,21 @@ def cell(records: Iterable[dict], threshold_of) -> Cell:
     return Cell(np.asarray(scores, float), successes, budget, diverged)
 
 
+def build_from_runs(runs: list[dict], methods: list[str], columns: list) -> dict:
+    """:func:`build` from compact runs (:func:`experiments.report.runs.compact`: ``success``, ``time``, ``budget``,
+    ``diverged``; a table joined from parts has no histories for the runs of earlier parts). The same cells as
+    :func:`build` on the full records."""
+    out = {}
+    for col in columns:
+        out[col] = {}
+        for m in methods:
+            rs = [r for r in runs if r["method"] == m and r["column"] == col]
+            scores = [r["time"] if r["success"] else r["budget"] for r in rs]
+            out[col][m] = Cell(np.asarray(scores, float), sum(bool(r["success"]) for r in rs),
+                               max((r["budget"] for r in rs), default=0), sum(bool(r["diverged"]) for r in rs))
+    return out
+
+
 def beats(ours: Cell, other: Cell, alpha: float = 0.05) -> bool:
     """Ours has the lower mean and the two-sided Welch t-test rejects equal means at ``alpha``."""
     if ours.n < 2 or other.n < 2 or not ours.scores.mean() < other.scores.mean():

@@ -15,15 +15,19 @@ from experiments.report import runs as runs_file
 from experiments.report import scoring, survival
 
 
-def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict) -> dict:
-    """The table (Markdown, LaTeX; the reference protocol adds counted vs spent steps), figures, summary."""
+def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict, parts=None) -> dict:
+    """The table (Markdown, LaTeX; the reference protocol adds counted vs spent steps), figures, summary.
+    ``parts``: the :class:`experiments.parts.Parts` of a table built in parts, whose earlier runs join the
+    paper-style cells and the verdicts (their histories are not kept, so the other blocks show this process's)."""
 
     from experiments.report import plots  # matplotlib only when the report draws
 
     wanted = set(plan.wanted)
     records = [r for r in store.load() if r["run_id"] in wanted]
     cols = [_tag(c) for c in s.columns]
-    table = scoring.build(records, s.methods, cols, lambda r: r["column"], lambda r: r["threshold"])
+    imported = parts.imported(plan.wanted, {r["run_id"] for r in records}) if parts is not None else []
+    compact = [runs_file.compact(r) for r in records] + imported
+    table = scoring.build_from_runs(compact, s.methods, cols)
     label = {_tag(c): tdef.column_label(c) for c in s.columns}
     paper = {m: {_tag(c): v for c, v in by_col.items()} for m, by_col in tdef.paper.items()}
     letters = {(m, _tag(c)): v for (m, c), v in tdef.paper_letters.items()}
@@ -52,8 +56,12 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
         md += f"\nNo source for {skey} ({arch}): its transfer cells are empty. {why}\n"
     sanity = score_null_policies(s, tdef, prep) if tdef.sanity_rows else {}
     md += scoring.sanity_markdown(sanity, column_name=lambda c: label[c], episodes=prep.base.eval_episodes)
+    if imported:
+        md += (f"\n**Built in parts** ({parts.directory}): the cells above and the verdicts below join "
+               f"{len(imported)} run(s) of earlier parts to the {len(records)} trained here; the stage, per-source, "
+               f"reference and sanity blocks and the learning-curve figures show the runs trained here. Parts: "
+               + ", ".join(f"{m['part']} ({m['runs']} runs, {m['commit']})" for m in parts.summary()) + ".\n")
     # the verdicts: survival analysis of the compact per-run file (small enough to commit with a snapshot)
-    compact = [runs_file.compact(r) for r in records]
     runs_file.write_runs(s.out / "runs.jsonl.gz", compact)
     analysis = survival.analyse(compact, paper=tdef.paper, paper_letters=tdef.paper_letters, columns=cols)
     md += ("\nThe table above follows the paper's convention (mean ± std of steps with failures at the budget, "
@@ -76,6 +84,7 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict)
             "cells": {m: {c: table[c][m].summary() for c in cols} for m in s.methods},
             "policy": s.policy, "sanity": sanity,
             "verdict": {**analysis.to_json(), "verdict_lines": verdict_lines},
+            "parts": parts.summary() if parts is not None else None, "n_imported_runs": len(imported),
             "sources": {f"{_tag(skey)} {arch}": [{f: src.meta.get(f) for f in ("seed", "best_return", "check", "digest",
                                                                                "rounds")} for src in found]
                         for (arch, skey), found in prep.source_of.items()},
