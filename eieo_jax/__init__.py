@@ -2,14 +2,21 @@
 
 from eieo_jax import curriculum
 from eieo_jax.curriculum import Curriculum, StageRule
+from eieo_jax.inference import (ActionSaturation, PolicyScore, Rollout, evaluate, make_inference_fn, rollout,
+                                saturation, saturation_warning)
 from eieo_jax.loop import CurriculumTrainer, Run, TrainOutput, TrainState, UpdateRecord, make_train
 from eieo_jax.methods import METHODS, Method, get_method, make_run, stack_runs
 from eieo_jax.networks import NetworkConfig, make_network
-from eieo_jax.ppo import Hyperparams, PPOConfig, PPOState, Trainer, make_ppo
+from eieo_jax.ppo import MAJORITY, Hyperparams, PPOConfig, PPOState, Trainer, make_ppo
+from eieo_jax.progress import train_batch, use_compilation_cache
+from eieo_jax.sources import SourceResult, SourceRule, train_source
 from eieo_jax.transfers import TransferResult, transfer
 
 __all__ = [
-    "METHODS", "Curriculum", "CurriculumTrainer", "Hyperparams", "StageRule", "Method", "NetworkConfig", "PPOConfig",
-    "PPOState", "Run", "TrainOutput", "TrainState", "Trainer", "UpdateRecord", "get_method", "make_network",
-    "make_ppo", "make_run", "make_train", "curriculum", "stack_runs", "TransferResult", "transfer",
+    "MAJORITY", "METHODS", "ActionSaturation", "Curriculum", "CurriculumTrainer", "Hyperparams", "StageRule",
+    "Method", "NetworkConfig", "PPOConfig", "PPOState", "PolicyScore", "Rollout", "Run", "SourceResult",
+    "SourceRule", "TrainOutput", "TrainState", "Trainer", "TransferResult", "UpdateRecord", "curriculum",
+    "evaluate", "get_method", "make_inference_fn", "make_network", "make_ppo", "make_run", "make_train", "rollout",
+    "saturation", "saturation_warning", "stack_runs", "train_batch", "train_source", "transfer",
+    "use_compilation_cache",
 ]
