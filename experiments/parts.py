@@ -126,12 +126,21 @@ class Parts:
             log(f"parts {self.directory}: {n} source(s)/threshold file(s) copied into {cache}")
 
     def export_caches(self, cache: Path, source_digests, log) -> None:
-        """Copy the grid's sources (``source_digests``) and every cached threshold file into the parts folder."""
+        """Copy the grid's sources (``source_digests``) and every cached threshold file into the parts folder;
+        ``PartsConflict`` where this process's phase 1 replaced one the earlier parts used (their runs and this
+        part's would come from two different sources under one name)."""
         n = 0
         items = [cache / "sources" / d for d in sorted(source_digests)] + sorted((cache / "thresholds").glob("*.json"))
         for item in items:
             target = self.directory / item.parent.name / item.name
-            if not item.exists() or target.exists():
+            if not item.exists():
+                continue
+            if target.exists():
+                if not _same(item, target):
+                    raise PartsConflict(
+                        f"{item} was trained again by this part and differs from the earlier parts' {target}; their "
+                        f"runs would mix two sources under one run id: rerun without the cache entry's replacement "
+                        f"(the parts' copy is authoritative), or start a new parts folder")
                 continue
             target.parent.mkdir(parents=True, exist_ok=True)
             (shutil.copytree if item.is_dir() else shutil.copy2)(item, target)

@@ -58,3 +58,7 @@ def test_the_parts_sources_seed_a_fresh_cache_and_a_different_one_is_refused(tmp
     (cache_b / "sources" / "d1" / "s0" / "meta.json").write_text('{"seed": 1}')  # another source, same name
     with pytest.raises(PartsConflict, match="differs from the parts"):
         Parts.open(tmp_path / "parts", ["t"]).import_caches(cache_b, print)
+
+    (cache_a / "sources" / "d1" / "s0" / "meta.json").write_text('{"seed": 2}')  # phase 1 replaced a used source
+    with pytest.raises(PartsConflict, match="trained again"):
+        Parts.open(tmp_path / "parts", ["t"]).export_caches(cache_a, {"d1"}, print)
