@@ -186,3 +186,38 @@ def _commit() -> str:
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
     return out.stdout.strip() or "unknown"
+
+
+def adopt(out: Path, directory: Path, cache: Path, command: str, commit: str, log=print) -> Parts:
+    """A part made from a sweep that ran without ``--parts``: the records of ``out/results.jsonl`` and the sources
+    they name (and every threshold file) from ``cache``, as one part of ``directory``, so that a later sweep with
+    ``--parts directory`` continues that table. ``command``/``commit``: what made the records (for the manifest)."""
+    from experiments.pipeline.store import ResultStore
+
+    records = ResultStore(Path(out) / "results.jsonl").load()
+    parts = Parts.open(directory, [])
+    parts.manifest.update(command=command, commit=commit, adopted_from=str(out))
+    parts.export_caches(Path(cache), {r["source"].split("/")[0] for r in records if r.get("source")}, log)
+    parts.record(records)
+    log(f"{parts.directory / parts.stem}: {len(parts.mine)} run(s) of {out} adopted as a part")
+    return parts
+
+
+def main(argv=None) -> None:
+    """``python -m experiments.parts OUT PARTS_DIR --cache-dir C --command CMD --commit SHA``: :func:`adopt`."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m experiments.parts", description=adopt.__doc__)
+    ap.add_argument("out", type=Path, help="a sweep's --out directory (its results.jsonl)")
+    ap.add_argument("parts", type=Path, help="the parts folder to add the part to")
+    ap.add_argument("--cache-dir", type=Path, default=Path("results/cache"))
+    ap.add_argument("--command", required=True, help="the command that made the records")
+    ap.add_argument("--commit", required=True, help="the commit that made them")
+    args = ap.parse_args(argv)
+    if not (args.out / "results.jsonl").exists():
+        ap.error(f"{args.out / 'results.jsonl'} does not exist")
+    adopt(args.out, args.parts, args.cache_dir, args.command, args.commit)
+
+
+if __name__ == "__main__":
+    main()

@@ -62,3 +62,17 @@ def test_the_parts_sources_seed_a_fresh_cache_and_a_different_one_is_refused(tmp
     (cache_a / "sources" / "d1" / "s0" / "meta.json").write_text('{"seed": 2}')  # phase 1 replaced a used source
     with pytest.raises(PartsConflict, match="trained again"):
         Parts.open(tmp_path / "parts", ["t"]).export_caches(cache_a, {"d1"}, print)
+
+
+def test_a_sweep_without_parts_is_adopted_as_a_part(tmp_path):
+    from experiments.parts import adopt
+
+    store = ResultStore(tmp_path / "out" / "results.jsonl")
+    store.append([_record("t/1/ours/s0", "ours", 0, 500)])
+    (tmp_path / "cache" / "sources" / "abc" / "s0").mkdir(parents=True)
+    (tmp_path / "cache" / "sources" / "abc" / "s0" / "meta.json").write_text("{}")
+    parts = adopt(tmp_path / "out", tmp_path / "parts", tmp_path / "cache", "sweep t", "abc1234", log=print)
+    assert (tmp_path / "parts" / "sources" / "abc" / "s0" / "meta.json").exists()
+    again = Parts.open(tmp_path / "parts", ["t"])
+    assert again.done(["t/1/ours/s0", "t/1/ours/s1"]) == {"t/1/ours/s0"}
+    assert again.manifests[0]["commit"] == "abc1234" and parts.manifest["runs"] == 1
