@@ -1,6 +1,6 @@
 """The transfer methods of the paper as data: initial parameters, loss-term coefficients, architecture.
 
-Every method is a :class:`Method` preset turned into a traced :class:`~eieo_jax.ppo.Run` by :func:`make_run`.
+Every method is a :class:`Method` preset turned into a traced :class:`~eieo_jax.loop.Run` by :func:`make_run`.
 Methods that share a network architecture (``Method.network``) share one compiled program: Fine-tune, L²-SP,
 BSS, entropy bonus, Ours and Random all use the reference MLP; PNN, deeper and dropout have their own.
 """
@@ -118,7 +118,7 @@ def make_run(
     """Build the traced :class:`Run` of one method. Curriculum methods need ``curriculum`` (at most
     ``trainer.config.n_stages`` rows; padded); the others train on ``target`` alone. ``target_class`` /
     ``source_class``: homotopy-class codes (``envs.LEFT`` ...; one per barrier or a scalar for all) for the
-    success and stage-convergence rules of :class:`~eieo_jax.ppo.Run`; None = no class requirement.
+    success and stage-convergence rules of :class:`~eieo_jax.loop.Run`; None = no class requirement.
     ``stage_budget``: env steps after which a stuck reward-weight stage gets a midpoint stage inserted (0 = off;
     needs free rows: ``trainer.config.n_stages`` larger than the curriculum). ``max_stages``: rows the table may
     grow to (default: the program's ``n_stages``). ``rule``: the :class:`~eieo_jax.curriculum.StageRule`

@@ -14,7 +14,7 @@ same number of rows):
   first; ``ours-reward`` — the reward-weight schedule;
 * ``ours-auto-reward`` — relaxed stage, then the target at α = 1; a stage that has not converged within its
   share of the budget (budget / ``rows``) gets a stage at the midpoint α inserted before it, inside the jit
-  (:func:`eieo_jax.ppo.insert_midpoint`), while the table has fewer than ``rows`` stages;
+  (:func:`eieo_jax.curriculum.insert_midpoint`), while the table has fewer than ``rows`` stages;
 * ``ours-auto-barrier`` — relaxed stage, then Algorithm 2 (:mod:`eieo_jax.homotopy`) builds the barrier-set
   schedule from the source and the relaxed trajectories (two phases; see ``experiments.sweep``).
 """
@@ -45,7 +45,7 @@ def schedule_kind(method: str) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class StagePlan:
-    """A column's curriculum for one Ours variant, before it becomes a :class:`~eieo_jax.ppo.Curriculum`.
+    """A column's curriculum for one Ours variant, before it becomes a :class:`~eieo_jax.curriculum.Curriculum`.
 
     kind: ``"scale"`` (``values`` are barrier sizes/width vectors of ``field``), ``"reward"`` (``values`` are
     weights α) or ``"auto-barrier"`` (``n_stages`` barrier sets from Algorithm 2). threshold_names: the task
