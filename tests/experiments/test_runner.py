@@ -3,6 +3,7 @@
 import math
 
 import jax
+import jax.numpy as jnp
 import pytest
 
 import eieo_jax as ej
@@ -24,9 +25,10 @@ def test_chunk_size_divides_the_updates():
 def test_non_finite_run_is_recorded_as_failed_with_reason():
     trainer = ej.make_train(ENV, TINY)
     target = ENV.make_params(barrier_size=3.0)
-    specs = [RunSpec(f"r{i}", {"method": "random", "seed": i}, jax.random.key(i),
-                     ej.make_run(trainer, jax.random.key(i), "random", target, 0.0,
-                                 learning_rate=math.nan if i == 0 else 1e-3)) for i in range(2)]
+    runs = [ej.make_run(trainer, jax.random.key(i), "random", target, 0.0, learning_rate=1e-3) for i in range(2)]
+    # a NaN learning rate is refused by make_run; set on the built run, it makes the run diverge in training
+    runs[0] = runs[0].replace(hp=runs[0].hp.replace(learning_rate=jnp.float32(math.nan)))
+    specs = [RunSpec(f"r{i}", {"method": "random", "seed": i}, jax.random.key(i), run) for i, run in enumerate(runs)]
     # two runs, as the checkpoint test below and test_distributed's group: one compiled program for them
     result = run_group(Group("tiny", trainer, specs), chunk_updates=1, log=lambda s: None)
     failed = [r["failed"] for r in result.records]
