@@ -150,31 +150,42 @@ def saturation(trainer, params: Any, env_params: Any, key: jax.Array, episodes: 
     return _saturation(trainer, params, env_params, key, episodes)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 4))
-def _saturation(trainer, params, env_params, key, episodes: int) -> ActionSaturation:
+def saturation_steps(trainer, params: Any, env_params: Any, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """One deterministic episode from ``key`` (:func:`envs.run_episode`'s reset and step keys), step by step with the
+    network's outputs: per step and action dimension whether the action is pinned at a bound and how many σ the
+    policy's centre lies past the box's edge (0 once the episode has ended), and whether the step is live.
+    Returns ``(pinned: bool[T, A], excess: f[T, A], live: bool[T])`` (traceable; a continuous policy)."""
     env, dist, net = trainer.env, trainer.distribution, trainer.network
     policy = trainer.deterministic_policy(params)
 
-    def episode(key):  # run_episode's episode (same reset and step keys), with the network's outputs per step
-        def body(carry, step_key):
-            state, finished = carry
-            out = net.apply(params, state.obs, step_key, train=False)
-            sat = dist.saturation(out.pi, out.log_std)
-            nxt = env.step(state, policy(state.obs, step_key), env_params)
-            live = ~finished
-            state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), nxt, state)
-            return (state, finished | nxt.done), (sat.pinned & live, jnp.where(live, sat.excess, 0.0), live)
+    def body(carry, step_key):
+        state, finished = carry
+        out = net.apply(params, state.obs, step_key, train=False)
+        sat = dist.saturation(out.pi, out.log_std)
+        nxt = env.step(state, policy(state.obs, step_key), env_params)
+        live = ~finished
+        state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), nxt, state)
+        return (state, finished | nxt.done), (sat.pinned & live, jnp.where(live, sat.excess, 0.0), live)
 
-        reset_key, policy_key = jax.random.split(key)
-        state = env.reset(reset_key, env_params)
-        _, steps = jax.lax.scan(body, (state, jnp.zeros((), bool)), jax.random.split(policy_key, env.max_steps))
-        return steps
+    reset_key, policy_key = jax.random.split(key)
+    state = env.reset(reset_key, env_params)
+    _, steps = jax.lax.scan(body, (state, jnp.zeros((), bool)), jax.random.split(policy_key, env.max_steps))
+    return steps
 
-    pinned, excess, live = jax.vmap(episode)(jax.random.split(key, episodes))  # [E, T, A], [E, T, A], [E, T]
+
+def reduce_saturation(pinned: jax.Array, excess: jax.Array, live: jax.Array) -> ActionSaturation:
+    """:class:`ActionSaturation` from :func:`saturation_steps`' outputs (any leading axes before ``[T, A]``)."""
+    lead = tuple(range(live.ndim))
     n = jnp.maximum(jnp.sum(live), 1)
     stuck = live[..., None] & (excess > STUCK_SIGMA)
-    return ActionSaturation(pinned=jnp.sum(pinned, (0, 1)) / n, stuck=jnp.sum(stuck, (0, 1)) / n,
-                            excess_sigma=jnp.sum(excess, (0, 1)) / n)
+    return ActionSaturation(pinned=jnp.sum(pinned, lead) / n, stuck=jnp.sum(stuck, lead) / n,
+                            excess_sigma=jnp.sum(excess, lead) / n)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _saturation(trainer, params, env_params, key, episodes: int) -> ActionSaturation:
+    steps = jax.vmap(lambda k: saturation_steps(trainer, params, env_params, k))(jax.random.split(key, episodes))
+    return reduce_saturation(*steps)  # [E, T, A], [E, T, A], [E, T]
 
 
 def saturation_warning(sat: ActionSaturation | None, limit: float = PINNED_LIMIT) -> str | None:

@@ -24,6 +24,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from eieo_jax import distributions
+from eieo_jax.inference import STUCK_SIGMA, reduce_saturation, saturation_steps
 from eieo_jax.ppo import MAJORITY, class_fraction
 from envs.core import CLASS_NAMES, run_episode
 from envs.spaces import Discrete
@@ -38,11 +39,8 @@ class Source:
 
 #: a source is reported as saturated when some action dimension is pinned on more than this fraction of steps
 PINNED_WARN = 0.5
-#: a step is *stuck* when the policy's centre lies more than this many σ past the box's edge: fewer than 2.3 % of
-#: its samples then fall inside the box, so fine-tuning has next to no gradient toward the inside. A pinned step
-#: need not be stuck: where the task's optimum is a full-lock action (Navigation 1 steers at its bound for most of
-#: an episode), a policy sits at the bound by design and stays steerable while its centre is within ~2 σ of it.
-STUCK_SIGMA = 2.0
+# a step is *stuck* when the policy's centre lies more than STUCK_SIGMA σ past the box's edge (the library's
+# constant, eieo_jax.inference.STUCK_SIGMA, which says why)
 
 
 @functools.lru_cache(maxsize=16)
@@ -50,7 +48,7 @@ def _check_program(trainer):
     """One jitted program: the deterministic episode's summary and, for a continuous policy, per action dimension
     the fraction of live steps pinned at a bound and the mean σ past the box's edge
     (:meth:`eieo_jax.distributions.Gaussian.saturation` and its siblings)."""
-    env, dist, net = trainer.env, trainer.distribution, trainer.network
+    env, dist = trainer.env, trainer.distribution
     continuous = distributions.is_continuous(dist)
 
     def check(params, env_params):
@@ -60,23 +58,9 @@ def _check_program(trainer):
         if not continuous:
             return summary, None
 
-        def body(carry, step_key):  # the same episode as run_episode's (same reset key), step by step
-            state, finished = carry
-            out = net.apply(params, state.obs, step_key, train=False)
-            sat = dist.saturation(out.pi, out.log_std)
-            nxt = env.step(state, policy(state.obs, step_key), env_params)
-            live = ~finished
-            state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), nxt, state)
-            return (state, finished | nxt.done), (sat.pinned & live, jnp.where(live, sat.excess, 0.0), live)
-
-        reset_key, policy_key = jax.random.split(key)
-        state = env.reset(reset_key, env_params)
-        _, (pinned, excess, live) = jax.lax.scan(body, (state, jnp.zeros((), bool)),
-                                                 jax.random.split(policy_key, env.max_steps))
-        n = jnp.maximum(jnp.sum(live), 1)
-        stuck = live[:, None] & (excess > STUCK_SIGMA)
-        return summary, {"pinned": jnp.sum(pinned, 0) / n, "stuck": jnp.sum(stuck, 0) / n,
-                         "excess_sigma": jnp.sum(excess, 0) / n}
+        # the same episode as run_episode's (same key), step by step with the network's outputs
+        sat = reduce_saturation(*saturation_steps(trainer, params, env_params, key))
+        return summary, {"pinned": sat.pinned, "stuck": sat.stuck, "excess_sigma": sat.excess_sigma}
 
     return jax.jit(check)
 
