@@ -36,7 +36,10 @@ TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Le
           "fetch": "Table 4 — Fetch Reach around a wall (contact-free kinematic arm), L → R and R → L",
           "feeding": "Table 5, Feeding column — Assistive Feeding (contact-free PR2 arm), spoon-roll band, Up → "
                      "Down (CPU-sized budget)",
-          "ant": "Table 5, Ant column — MuJoCo Ant (MJX), hip-angle band, Down → Up (CPU-sized budget)",
+          "ant": "Table 5, Ant column — MuJoCo Ant (MJX), hip-angle band, Down → Up, the reference's bar (1200 on "
+                 "sampled-action episodes; 3 M steps, 5 seeds)",
+          "ant-walk": "Table 5, Ant column as a walking task — the bar 2200 (a PD stand earns ≈ 1990; not the "
+                      "paper's)",
           "regularisers": "Appendix — deeper net, dropout, entropy bonus beside the baselines: Lunar Lander (both "
                           "directions) and Navigation 1 size 7"}
 CURRICULA = ("auto-reward", "auto-barrier")
@@ -478,7 +481,7 @@ def table_def(name: str):
     if name in COMPOSITES:
         raise ValueError(f"{name} is a composite of other tables ({COMPOSITES[name]})")
     return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE, "fetch": table4.TABLE,
-            "ant": table5.TABLE, "feeding": table5_feeding.TABLE}[name]
+            "ant": table5.TABLE, "ant-walk": table5.WALK_TABLE, "feeding": table5_feeding.TABLE}[name]
 
 
 def _columns(tdef, given) -> list:

@@ -267,8 +267,11 @@ class _Phase1:
             trainer = self.src_trainer[arch_key]
             for skey in dict.fromkeys(tdef.source_key(c) for c in s.columns):
                 spec = (self.env, trainer.config, skey, tdef.source_class_name(skey), s.n_src, s.n_sources,
-                        s.source_rounds, tdef.hp, s.source_pick)
-                d, d1 = runkey.digest(runkey.source_key(*spec)), runkey_v1.source_digest(*spec)
+                        s.source_rounds, tdef.hp, s.source_pick, tdef.source_bar)
+                # schema 1 never had a bar: with one, its digest names no old entry (the bar is part of the v1 text)
+                d1 = runkey_v1.source_digest(*spec[:-1])
+                d1 += "" if tdef.source_bar is None else f"-bar{tdef.source_bar:g}"
+                d = runkey.digest(runkey.source_key(*spec))
                 like = trainer.network.init(jax.random.key(0), self.env.obs_size)
                 found = sources.load_sources(s.cache / "sources" / d, like)
                 if found is None:
@@ -366,7 +369,7 @@ class _Phase1:
         s = self.s
         for (arch_key, skey), cands in list(self.candidates.items()):
             want, hidden = self.tdef.source_class_name(skey), self.archs[arch_key].hidden
-            passed = sum(sources.passes(c, want) for c in cands)
+            passed = sum(sources.passes(c, want, self.tdef.source_bar) for c in cands)
             if passed < s.n_sources and rnd < s.source_rounds - 1:
                 self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates pass on the {want} side, "
                          f"{s.n_sources} wanted: another round of {s.n_src}")
@@ -374,7 +377,8 @@ class _Phase1:
             d, d1 = self.todo.pop((arch_key, skey))
             del self.candidates[(arch_key, skey)]
             try:
-                chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick, by=s.source_pick)
+                chosen = sources.pick_sources(cands, want, s.n_sources, require_class=not s.quick, by=s.source_pick,
+                                              bar=None if s.quick else self.tdef.source_bar)
             except RuntimeError as e:  # the other sources' columns go on; this one is reported, not run
                 self.missing[(arch_key, skey)] = str(e)
                 self.log(f"ERROR source {skey} ({hidden}): {e}; its columns are skipped for transfer methods")

@@ -186,11 +186,13 @@ def save_thresholds(path: Path, payload: dict) -> None:
     tmp.replace(path)
 
 
-def passes(candidate: dict, want_class: str) -> bool:
-    """A candidate passes the source check: it did not diverge, and its deterministic episode is in ``want_class``
-    and does not collide."""
+def passes(candidate: dict, want_class: str, bar: float | None = None) -> bool:
+    """A candidate passes the source check: it did not diverge, its deterministic episode is in ``want_class``
+    and does not collide, and (where the table sets a bar, ``TableDef.source_bar``) its best training-time
+    evaluation (``best_return``: the table's own evaluation, sampled actions where the table evaluates so) reached
+    ``bar``."""
     return (not candidate.get("diverged", False) and candidate["check"]["class"] == want_class
-            and not candidate["check"]["collided"])
+            and not candidate["check"]["collided"] and (bar is None or candidate["best_return"] >= bar))
 
 
 def pinned_share(candidate: dict) -> float:
@@ -204,7 +206,7 @@ PICK_ORDERS = {"return": lambda c: -c["best_return"], "steerable": lambda c: (pi
 
 
 def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool,
-                 by: str = "return") -> list[dict]:
+                 by: str = "return", bar: float | None = None) -> list[dict]:
     """Up to ``k`` candidates among those that pass (:func:`passes`), each marked ``class_ok``: ``by="return"``
     the best returns first; ``by="steerable"`` the least saturated first (:func:`pinned_share`), ties by return.
 
@@ -212,16 +214,17 @@ def pick_sources(candidates: list[dict], want_class: str, k: int, require_class:
     ``RuntimeError`` if ``require_class``, otherwise the ``k`` best returns, marked unverified (quick mode)."""
     if by not in PICK_ORDERS:
         raise ValueError(f"pick_sources: by must be one of {sorted(PICK_ORDERS)}, got {by!r}")
-    ok = sorted((c for c in candidates if passes(c, want_class)), key=PICK_ORDERS[by])
+    ok = sorted((c for c in candidates if passes(c, want_class, bar)), key=PICK_ORDERS[by])
     if ok:
         return [dict(c, class_ok=True) for c in ok[:k]]
     if require_class:
         seen = [(c["seed"], "diverged" if c.get("diverged") else c["check"]["class"], c["check"]["collided"],
                  round(c["best_return"], 2)) for c in candidates]
         raise RuntimeError(
-            f"no source candidate passes on the {want_class} side without colliding (seed, class, collided, "
-            f"best return): {seen}; train more candidates (--source-candidates, --source-rounds) or a longer "
-            f"budget")
+            f"no source candidate passes on the {want_class} side without colliding"
+            + (f" and with a best evaluation >= {bar:g}" if bar is not None else "")
+            + f" (seed, class, collided, best return): {seen}; train more candidates (--source-candidates, "
+            f"--source-rounds) or a longer budget")
     usable = [c for c in candidates if not c.get("diverged")] or candidates
     return [dict(c, class_ok=False) for c in sorted(usable, key=lambda c: -c["best_return"])[:k]]
 

@@ -1,42 +1,38 @@
 """Table 5 of the paper, left column: MuJoCo Ant, the barrier a band of the hip_1 angle, Down → Up (PAPER.md
 Table 5, SPEC §6), on the MJX Ant of :mod:`envs.ant`.
 
-The one column is the pair ``("Down", "Up")``. The source is trained from scratch on Down with the band and checked
-by the class oracle (the side of zero the hip spends most steps on). Ours relaxes the band (the reference's
+The one column is the pair ``("Down", "Up")``. The source is trained from scratch on Down with the band, checked
+by the class oracle (the side of zero the hip spends most steps on) and must pass the table's bar on Down
+(``source_bar``: its best sampled-action evaluation ≥ 1200). Ours relaxes the band (the reference's
 ``HomotopyRelaxUpAnt``), then re-introduces it by its half-width (0.01, 0.1, 1 × 0.2 rad: the paper's text gives
 the widths 0.002, 0.02, 0.2, the same numbers; "Ours: band") or by its weight (α 0.001, 0.01, 0.1, 1 × 1000, "Ours:
-reward"). Every stage but the last ends at an evaluation above 2000, the last at 2200; the code's implied levels
-were 1000 and 1200 (the paper quotes none). A stage may also end at a plateau or its cap (the online protocol).
+reward"). A stage may also end at a plateau or its cap (the online protocol).
 
-**The bar.** 1200 needs no walking: the alive bonus and the homotopy term pay +1 each per step, so an ant that
-stands with hip_1 on the target side earns ≈ 2 per step. :func:`standing_policy` (a PD controller holding the pose
-with hip_1 at +0.4 rad) scores 1 987–1 990 on the Up task (4 episodes, 1000 steps each, class Up); the zero action
-−349 844 (it sits in the band: −1000 per step) and uniform-random actions −6 890 (8 episodes). The bar is therefore
-the standing return plus ≈ 200 of forward reward (10 m in the 50 s episode): **2200**, and 2000 for the earlier
-stages (the reference's 1200 − 1000 gap kept). Every sweep prints the three policies' scores under the table.
-At this CPU budget nothing reaches it: PPO from scratch on Up (491 k steps, 3 seeds,
-``experiments/results/ant_bar.md``) peaks at 668–1 517 in a deterministic evaluation and ends at −1 250 … −1 960
-(−2 170 … −1 690 with sampled actions, the evaluation this table uses), so the Ant column needs the paper's 10 M
-steps (an accelerator) before it can say anything about transfer.
+**The bar is the reference's** (``ant/transfer/main_homotopy.py``; the paper writes "1100 ± 100"): every stage but
+the last ends at a mean return above 1000, the last stage and success at 1200, on the mean of **sampled-action**
+episodes (``eval_stochastic``). Under sampled actions the bar is not trivial for a learned policy: the control cost
+alone is ≈ 4 per step at σ = 1 and ≈ 0.6 at σ = 0.4, so a policy must stand on the target side *and* shrink its
+noise. :func:`standing_policy` (a PD controller holding hip_1 at ±0.4 rad, deterministic) scores ≈ 1 990 on Up
+and passes it: a reference point, printed under every table with the zero-action and uniform-random policies
+(``sanity_rows``), not a failure of the bar. The walking task of the 2026-12 tables (2200 on the target and the
+last stage, 2000 earlier: standing plus ≈ 200 of forward reward) is the table ``ant-walk`` (:data:`WALK`).
 
-**The learner is PPO, not the reference's TRPO** (SPEC §6.2: 50 000-step batches, max KL 0.01, L-BFGS value fit).
-Settings follow the field's PPO-on-Ant practice (Brax's and SB3's Ant configurations) scaled to a CPU: 32 envs ×
-64 steps per update (2 048), 8 minibatches of 256, 4 epochs, Adam 3e-4, clip 0.2, no entropy bonus, running
-observation normalisation, rewards over the running std of the discounted return (``normalize_reward``, the
-field's setting for this reward: SB3 zoo's Ant runs ``VecNormalize`` on rewards, Brax scales them; the value clip
-of 0.2 then acts on returns of order 1, not thousands), bootstrapping at the 1000-step time limit, the reference's
-64×64 tanh towers; γ 0.99 and GAE λ 0.95 by default, the reference's γ 0.995 / λ 0.97 with ``--hp gamma=0.995
-gae_lambda=0.97``. Evaluation: the reference's kind, **sampled actions** (``eval_stochastic``), 8 episodes every
-10 updates (20 480 steps); the reference ran 100 sampled episodes every 5 iterations (250 k steps), which here would
-cost 5× the training between evaluations.
+Evaluation: 16 sampled episodes every 20 updates (40 960 env steps; the reference ran 100 sampled episodes every
+5 TRPO iterations, 250 k steps); success needs the bar and more than half of the episodes in the target class
+(``eieo_jax.ppo.MAJORITY``). The plateau window is 3 evaluations (123 k steps, 4.1 % of the budget); a stage's cap
+is ¼ of the budget.
 
-Budget: the paper's is 10 M steps per run, 10 seeds (``--budget 10000000 --seeds 10``: an accelerator's job).
-The CPU defaults (``SEEDS`` 3, ``BUDGET`` 500 k) were sized from ``experiments.bench.ppo --env ant --runs 4
---steps 40960`` (4.6 k training env steps/s here with the old 4-iteration solver; 12.9 k with the current one, 2
-host devices): 21 runs × 500 k + 4 source candidates × 1 M. That benchmark also checked the reference's threshold:
-2 of 4 (3 of 4 with the current solver) from-scratch runs passed 1200 within 41 k steps, by standing (see the bar
-above). Note the paper's counting: ``compute_iter_num.py`` multiplies iterations by
-5 000 while the batch was 50 000 steps (SPEC §6.3), so its step counts may be 10× low.
+**The learner is PPO, not the reference's TRPO** (SPEC §6.2: 50 000-step batches, max KL 0.01, L-BFGS value fit),
+with the reference's γ 0.995 and GAE λ 0.97. Settings otherwise follow the field's PPO-on-Ant practice (Brax's and
+SB3's Ant configurations) scaled to a CPU: 32 envs × 64 steps per update (2 048), 8 minibatches of 256, 4 epochs,
+Adam 3e-4, clip 0.2, no entropy bonus, running observation normalisation, rewards over the running std of the
+discounted return (``normalize_reward``: SB3 zoo's Ant runs ``VecNormalize`` on rewards, Brax scales them),
+bootstrapping at the 1000-step time limit, the reference's 64×64 tanh towers.
+
+Budget: 3 M steps per run and 5 seeds by default (the paper: 10 M, 10 seeds; ``--budget 10000000 --seeds 10`` is
+an accelerator's job); the Down source gets 4 candidates per round × 3 M. Note the paper's counting:
+``compute_iter_num.py`` multiplies iterations by 5 000 while the batch was 50 000 steps (SPEC §6.3), so its step
+counts may be 10× low. Measurements of the bar and of PPO from scratch: ``experiments/results/ant_bar.md``.
 """
 
 from __future__ import annotations
@@ -45,21 +41,21 @@ from envs.core import LEFT, RIGHT
 from experiments.tables.tabledef import PairTable, StagePlan, TaskKey, auto_reward_plan, reward_plan
 
 NAME = "ant"
-TITLE = "Table 5 (Ant) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 2200)"
+TITLE = "Table 5 (Ant) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 1200, sampled actions)"
 CLASSES = ("Down", "Up")
 PAIRS = (("Down", "Up"),)
 METHODS = ("ours", "ours-reward", "pnn", "l2sp", "bss", "finetune", "random")
 ALL_METHODS = METHODS + ("entropy", "deeper", "dropout", "ours-head", "ours-auto-reward")
-SEEDS = 3
-BUDGET = 500_000
-THRESHOLD = 2200.0  # the last stage and success: standing still earns ≈ 1990 (see the module docstring)
-STAGE_THRESHOLD = 2000.0  # every earlier stage, the relaxed one included
-REFERENCE_THRESHOLDS = (1200.0, 1000.0)  # the reference's main_homotopy*.py (last stage, earlier stages)
+SEEDS = 5
+BUDGET = 3_000_000
+THRESHOLD = 1200.0  # the last stage and success: the reference's main_homotopy*.py
+STAGE_THRESHOLD = 1000.0  # every earlier stage, the relaxed one included (the reference's)
+WALK = (2200.0, 2000.0)  # the walking task's bar (table ant-walk): standing still earns ≈ 1990
 BAND_RATIOS = (0.01, 0.1, 1.0)
 REWARD_WEIGHTS = (0.001, 0.01, 0.1, 1.0)
 AUTO_REWARD_ROWS = 6
-EVAL_EVERY = 10
-EVAL_EPISODES = 8  # sampled-action episodes per evaluation (the reference: 100)
+EVAL_EVERY = 20
+EVAL_EPISODES = 16  # sampled-action episodes per evaluation (the reference: 100)
 
 #: the paper's Table 5, Ant column (thousands of steps; None = "> 10000"); it has one "Ours" row
 PAPER = {
@@ -107,22 +103,23 @@ class Table5Ant(PairTable):
     name, title, methods, all_methods = NAME, TITLE, METHODS, ALL_METHODS
     columns, seeds, budget, margin, calibrate = PAIRS, SEEDS, BUDGET, 0.0, False
     paper, paper_letters = PAPER, PAPER_LETTERS
-    paper_thresholds_note = ("2200 on the target and the last stage, 2000 on earlier stages (standing still earns "
-                             "≈ 1990; the code's rule was 1200 / 1000)")
+    paper_thresholds_note = ("the reference's: 1200 on the target and the last stage, 1000 on earlier stages, on "
+                             "the mean of sampled-action episodes (a deterministic PD stand earns ≈ 1990)")
     column_sets = {"all": PAIRS}
     classes, env_label, example, env_name, class_code = CLASSES, "Ant", "Down-Up", "ant", _CODE
-    #: 2 candidates × 500 k both ended Up on the Down task (the class is settled in the first steps: the band
-    #: costs 1000 per step from the second step on), so the Down source gets 4 candidates × 1 M
-    source_budget_factor, source_candidates = 2, 4
+    #: the class is settled in the first steps (the band costs 1000 per step from the second step on) and 2 of 2
+    #: candidates once ended Up on Down, so the Down source gets 4 candidates per round, each of which must also
+    #: pass the bar on Down
+    source_budget_factor, source_candidates, source_bar = 1, 4, THRESHOLD
     curve_ylim, stage_ylim, curves_per_row = (-3000.0, 3000.0), (-3000.0, 3000.0), 4
     ppo_options = {"n_envs": 32, "n_steps": 64, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": EVAL_EPISODES,
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True,
                    "normalize_reward": True, "eval_stochastic": True}
-    hp = {"learning_rate": 3e-4, "ent_coef": 0.0, "gamma": 0.99, "gae_lambda": 0.95}
+    hp = {"learning_rate": 3e-4, "ent_coef": 0.0, "gamma": 0.995, "gae_lambda": 0.97}
     sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 32 * 64 * EVAL_EVERY * 2
     merge_groups = True  # one compile per architecture: each MJX Ant program takes minutes to compile here
-    stage_rule = {"relax_gate": "left", "plateau_window": 5}
+    stage_rule = {"relax_gate": "left", "plateau_window": 3}
 
     def sanity_policies(self, env, column):
         return {"stand": standing_policy(env, HOMOTOPY_SIGN[column[1]])}
@@ -131,8 +128,11 @@ class Table5Ant(PairTable):
         raise ValueError("the Ant reference ran every stage until its threshold (no fixed steps per stage); "
                          "use --protocol online or threshold")
 
+    #: (the last stage and success, every earlier stage)
+    bar = (THRESHOLD, STAGE_THRESHOLD)
+
     def paper_threshold(self, key):
-        return THRESHOLD if key.role == "target" else STAGE_THRESHOLD
+        return self.bar[0] if key.role == "target" else self.bar[1]
 
     def plan(self, column, kind, budget):
         tgt = column[1]
@@ -147,4 +147,17 @@ class Table5Ant(PairTable):
         raise ValueError(f"the Ant table has no {kind!r} schedule")
 
 
+class Table5AntWalk(Table5Ant):
+    """The walking task: the Ant table with the bar 2200 on the target and the last stage, 2000 on earlier stages
+    (standing still earns ≈ 1990, so the policy must also move ≈ 10 m forward in the 50 s episode), and the source
+    checked by its class only."""
+
+    name = "ant-walk"
+    title = "Table 5 (Ant, walking) — MuJoCo Ant, hip-angle band, Down → Up (steps ×1000 to reach 2200)"
+    paper_thresholds_note = ("not the paper's: 2200 on the target and the last stage, 2000 on earlier stages (a PD "
+                             "stand earns ≈ 1990; the reference's bar is 1200 / 1000, table ant)")
+    bar, source_bar = WALK, None
+
+
 TABLE = Table5Ant()
+WALK_TABLE = Table5AntWalk()

@@ -126,6 +126,9 @@ class TableDef:
     column_sets: dict = {}  # named column lists for that flag (e.g. nav2 --pairs table2)
     source_budget_factor: int = 1  # sources train for this many × the budget
     source_candidates: int = 2  # source candidates per round and source task (the best passing ones kept)
+    #: the return a source candidate's best training-time evaluation must reach to pass (besides its class), or
+    #: None (the class check only): the Ant's Down source must pass the table's own bar on Down
+    source_bar: float | None = None
     n_sources: int = 1  # independent sources per source task (--sources); transfer seeds are spread over them
     #: which passing candidates become the sources (``--source-pick``): "return" (the best returns) or "steerable"
     #: (the least pinned at an action bound first; ``experiments.pipeline.sources.PICK_ORDERS``)

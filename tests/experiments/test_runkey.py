@@ -80,6 +80,12 @@ def test_cache_keys_and_schema_2_run_ids_keep_their_digests():
     key = runkey.source_key(envs.Navigation1(), _config(), "size1", "left", 3, 1, 3, {}, "return")
     assert key["schema"] == runkey.CACHE_SCHEMA == 2 and key["config"]["lr_decay"] is False  # listed as in schema 2
     assert "eval_group" not in key["config"] and runkey.config_key(ej.PPOConfig(eval_group=16))["eval_group"] == 16
+    assert "bar" not in key and runkey.source_key(*_source_args(), bar=None) == key  # no bar: the old key
+    assert runkey.source_key(*_source_args(), bar=1200.0)["bar"] == 1200.0
+
+
+def _source_args():
+    return envs.Navigation1(), _config(), "size1", "left", 3, 1, 3, {}, "return"
 
 
 def test_run_keys_are_data_with_stable_digests():

@@ -25,6 +25,15 @@ def test_pick_sources_takes_the_best_passing_candidates():
     assert [c["seed"] for c in quick] == [1, 3] and not any(c["class_ok"] for c in quick)
 
 
+def test_a_source_bar_keeps_only_candidates_whose_best_evaluation_reached_it():
+    cands = [_cand(0, "right", 1250.0), _cand(1, "right", 1190.0), _cand(2, "left", 1400.0)]
+    assert [c["seed"] for c in sources.pick_sources(cands, "right", 2, True, bar=1200.0)] == [0]
+    assert [sources.passes(c, "right", 1200.0) for c in cands] == [True, False, False]
+    with pytest.raises(RuntimeError, match="best evaluation >= 1300"):
+        sources.pick_sources(cands, "right", 1, True, bar=1300.0)
+    assert [c["seed"] for c in sources.pick_sources(cands, "right", 2, True)] == [0, 1]  # no bar: the class only
+
+
 def test_steerable_pick_prefers_the_least_saturated_passing_candidates():
     cands = [_cand(0, "right", 60.0), _cand(1, "right", 55.0), _cand(2, "right", 50.0), _cand(3, "left", 70.0)]
     for c, pinned in zip(cands, ([0.98], [0.14], [0.14], [0.0])):

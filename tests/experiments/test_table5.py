@@ -1,4 +1,5 @@
-"""Table 5's Ant column as the sweep sees it: the pair, the stage thresholds (2000, the last 2200), both curricula,
+"""Table 5's Ant column as the sweep sees it: the pair, the stage thresholds (the reference's 1000, the last 1200;
+2000 / 2200 for the walking variant), the source bar, both curricula,
 the table's learner hyperparameters and ``--hp``. Host-side only (the Ant's jitted paths are tested in tests/envs)."""
 
 import numpy as np
@@ -17,8 +18,15 @@ def test_pair_classes_and_stage_thresholds():
     assert sweep.parse_args(["ant"]).columns == [("Down", "Up")]
     assert TABLE.class_codes(("Down", "Up")) == ([RIGHT], [LEFT])
     assert [t.name for t in TABLE.threshold_tasks(TABLE.columns, TABLE.methods)] == ["Up", "relaxed-Up", "stage-Up"]
-    assert TABLE.paper_threshold(TaskKey(target="Up")) == 2200.0
-    assert TABLE.paper_threshold(TaskKey("relaxed", "Up")) == 2000.0
+    assert TABLE.paper_threshold(TaskKey(target="Up")) == 1200.0
+    assert TABLE.paper_threshold(TaskKey("relaxed", "Up")) == 1000.0
+    assert TABLE.paper_threshold(TaskKey("stage", "Up")) == 1000.0
+    assert TABLE.source_bar == 1200.0 and TABLE.ppo_options["eval_stochastic"]
+    walk = sweep.table_def("ant-walk")
+    assert walk.name == "ant-walk" and walk.source_bar is None
+    assert walk.paper_threshold(TaskKey(target="Up")) == 2200.0
+    assert walk.paper_threshold(TaskKey("relaxed", "Up")) == 2000.0
+    assert sweep.parse_args(["ant-walk"]).columns == [("Down", "Up")]
     band = TABLE.plan(("Down", "Up"), "paper", TABLE.budget)
     assert band.threshold_names == ("relaxed-Up", "stage-Up", "stage-Up", "Up")
     with pytest.raises(ValueError, match="no fixed steps"):
@@ -44,10 +52,11 @@ def test_table_hyperparameters_sit_below_the_methods_and_hp_overrides_them():
     s = plan.resolve(sweep.parse_args(["ant"]), TABLE)
     assert s.budget == table5.BUDGET and s.seeds == table5.SEEDS
     assert TABLE.hp["learning_rate"] == 3e-4
-    sweep.parse_args(["ant", "--hp", "gamma=0.995", "gae_lambda=0.97"])
-    assert TABLE.hp["gamma"] == 0.995 and TABLE.hp["learning_rate"] == 3e-4
+    assert TABLE.hp["gamma"] == 0.995 and TABLE.hp["gae_lambda"] == 0.97  # the reference's
+    sweep.parse_args(["ant", "--hp", "gamma=0.99", "gae_lambda=0.95"])
+    assert TABLE.hp["gamma"] == 0.99 and TABLE.hp["learning_rate"] == 3e-4
     sweep.parse_args(["ant"])  # the next parse starts again from the table's own
-    assert TABLE.hp["gamma"] == 0.99
+    assert TABLE.hp["gamma"] == 0.995
     env = TABLE.make_env()
     trainer = ej.make_train(env, ej.PPOConfig(n_envs=2, n_steps=8, n_minibatches=2, total_steps=16))
     import jax
