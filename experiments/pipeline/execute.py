@@ -76,6 +76,32 @@ def run_table(args, tdef, parts=None) -> dict:
         lock.release()
 
 
+def throughput(records: list[dict], before: set, source_steps: int, wall_s: float) -> dict:
+    """The sweep's all-in throughput: env steps this process trained (its new runs' steps spent, plus the source
+    candidates and calibration runs of phase 1) over the whole wall time (planning, compiles, evaluation, figures
+    and the report included). ``before``: the run ids already finished when the grid started (not trained here)."""
+    runs = [r for r in records if r["run_id"] not in before]
+    run_steps = sum(_spent(r) for r in runs)
+    total = run_steps + int(source_steps)
+    return {"runs_trained": len(runs), "run_steps": run_steps, "source_steps": int(source_steps),
+            "env_steps": total, "wall_s": wall_s, "steps_per_s": total / wall_s if wall_s > 0 else None}
+
+
+def throughput_line(t: dict) -> str:
+    rate = f"{t['steps_per_s']:,.0f}" if t["steps_per_s"] else "n/a"
+    return (f"throughput (all-in): {t['env_steps']:,} env steps trained ({t['runs_trained']} runs: "
+            f"{t['run_steps']:,}; sources and calibration: {t['source_steps']:,}) in {t['wall_s']:.0f} s of wall "
+            f"time = {rate} env steps/s, compiles, evaluation and the report included")
+
+
+def _spent(record: dict) -> int:
+    """Env steps one record's run trained: where it stopped, else the end of its history, else its budget."""
+    if record.get("steps_spent") is not None:
+        return int(record["steps_spent"])
+    steps = record.get("history", {}).get("steps") or []
+    return int(steps[-1]) if steps else int(record["budget"])
+
+
 def _unappendable(path: Path) -> str:
     """Why the records cannot be appended to ``path`` ("" if they can), checked before any training."""
     try:
@@ -128,11 +154,14 @@ def _run_table(args, tdef, s: Settings, t_start: float, parts=None) -> dict:
         log(f"parts {parts.directory}: {len(done)} of {len(plan.wanted)} runs recorded by earlier parts "
             f"({len(parts.manifests)} part(s)); training the others, this process's part is {parts.stem}")
         store = parts.wrap(store)
+    before = store.finished()
     run_grid(s, tdef, plan, store, log, crash, prep.base)
     if rank:  # process 0 writes the records, the table and the figures
         return {"process": rank, "n_records": len(store.load())}
     summary = report(s, tdef, prep, plan, store, vars(args), parts=parts)
     summary["wall_time_s"] = time.perf_counter() - t_start
+    summary["throughput"] = throughput(store.load(), before, prep.trained_steps, summary["wall_time_s"])
+    log(throughput_line(summary["throughput"]))
     (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
     log(f"== done in {summary['wall_time_s']:.0f}s: {s.out / 'table.md'}, {s.out / 'results.jsonl'}")
     return summary

@@ -160,6 +160,8 @@ class Prepared:
     tasks: dict  # task name -> TaskKey
     #: what is suspect about the thresholds (:func:`threshold_warnings`), in the log and under the table
     warnings: list = dataclasses.field(default_factory=list)
+    #: env steps of the source candidates and calibration runs this process trained (0 where all were cached)
+    trained_steps: int = 0
 
 
 def _arch_tag(net) -> str:
@@ -201,7 +203,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     for w in warnings:
         log(f"WARNING {w}")
     return Prepared(env=env, base=base, source_of=phase.source_of, missing=phase.missing, threshold=threshold,
-                    tasks=tasks, warnings=warnings)
+                    tasks=tasks, warnings=warnings, trained_steps=phase.trained_steps)
 
 
 #: a calibrated threshold further than this fraction of the paper's from it is reported (Table 1's calibrated
@@ -258,6 +260,7 @@ class _Phase1:
     todo: dict = dataclasses.field(default_factory=dict)
     candidates: dict = dataclasses.field(default_factory=dict)
     diverged: list = dataclasses.field(default_factory=list)
+    trained_steps: int = 0  # env steps of every candidate and calibration run trained so far
 
     def find_cached_sources(self) -> None:
         """Load the cached sources; every task without them goes to ``todo``."""
@@ -342,6 +345,7 @@ class _Phase1:
             result = run_group(Group(name, trainer, specs), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
                                log=self.log, crash_after_chunks=self.crash, record_trajectories=False,
                                ckpt_every_s=s.ckpt_every)
+            self.trained_steps += len(specs) * trainer.config.n_updates * trainer.config.batch_size
             self._collect(arch_key, trainer, specs, result, calibrated)
 
     def _collect(self, arch_key, trainer, specs, result, calibrated: dict) -> None:

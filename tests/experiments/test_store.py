@@ -206,3 +206,14 @@ def test_a_budget_of_partial_evaluation_periods_is_recorded_as_asked_and_as_trai
     assert trainer.config.n_updates * trainer.config.batch_size == 896  # what the record's "budget" says
     assert all(sp.meta["requested_budget"] == 1000 and "/1000/" in sp.run_id for sp in specs)
     assert "requested_budget" not in next(iter(_grid(tmp_path, ["finetune"]).metas().values()))
+
+
+def test_throughput_counts_only_the_runs_trained_here_and_the_sources():
+    records = [{"run_id": "a", "budget": 1000, "steps_spent": 300, "history": {"steps": [100, 200, 300]}},
+               {"run_id": "b", "budget": 1000, "history": {"steps": [500, 1000]}},
+               {"run_id": "c", "budget": 1000, "history": {"steps": []}},
+               {"run_id": "old", "budget": 1000, "history": {"steps": [1000]}}]
+    t = execute.throughput(records, {"old"}, source_steps=700, wall_s=10.0)
+    assert (t["runs_trained"], t["run_steps"], t["env_steps"], t["steps_per_s"]) == (3, 2300, 3000, 300.0)
+    assert "300 env steps/s" in execute.throughput_line(t)
+    assert execute.throughput([], set(), 0, 0.0)["steps_per_s"] is None
