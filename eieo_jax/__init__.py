@@ -10,13 +10,14 @@ from eieo_jax.networks import NetworkConfig, make_network
 from eieo_jax.ppo import MAJORITY, Hyperparams, PPOConfig, PPOState, Trainer, make_ppo
 from eieo_jax.progress import train_batch, use_compilation_cache
 from eieo_jax.sources import SourceResult, SourceRule, train_source
+from eieo_jax.tracking import TensorBoardTracker, Tracker
 from eieo_jax.transfers import TransferResult, transfer
 
 __all__ = [
     "MAJORITY", "METHODS", "ActionSaturation", "Curriculum", "CurriculumTrainer", "Hyperparams", "StageRule",
     "Method", "NetworkConfig", "PPOConfig", "PPOState", "PolicyScore", "Rollout", "Run", "SourceResult",
-    "SourceRule", "TrainOutput", "TrainState", "Trainer", "TransferResult", "UpdateRecord", "curriculum",
-    "evaluate", "get_method", "make_inference_fn", "make_network", "make_ppo", "make_run", "make_train", "rollout",
-    "saturation", "saturation_warning", "stack_runs", "train_batch", "train_source", "transfer",
-    "use_compilation_cache",
+    "SourceRule", "TensorBoardTracker", "Tracker", "TrainOutput", "TrainState", "Trainer", "TransferResult",
+    "UpdateRecord", "curriculum", "evaluate", "get_method", "make_inference_fn", "make_network", "make_ppo",
+    "make_run", "make_train", "rollout", "saturation", "saturation_warning", "stack_runs", "train_batch",
+    "train_source", "transfer", "use_compilation_cache",
 ]

@@ -2,6 +2,7 @@
 
     out = train_batch(trainer, keys, runs, log=print, name="ours")   # = jax.jit(jax.vmap(trainer.train))(keys, runs)
     use_compilation_cache("~/.cache/eieo-xla")                       # later processes skip the ~40 s compiles
+    train_batch(trainer, keys, runs, tracking="tensorboard:runs/x")  # every evaluation to TensorBoard
 
 :func:`train_batch` runs :meth:`~eieo_jax.loop.CurriculumTrainer.init` and then
 :meth:`~eieo_jax.loop.CurriculumTrainer.updates` chunk by chunk (as the sweep's runner does), so the host can
@@ -15,13 +16,14 @@ import functools
 import os
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import jax
 import numpy as np
 
 from eieo_jax import validate
 from eieo_jax.loop import CurriculumTrainer, Run, TrainOutput
+from eieo_jax.tracking import Tracker, log_history, open_tracker
 
 #: about how many progress lines :func:`train_batch` prints by default
 DEFAULT_CHUNKS = 10
@@ -34,10 +36,13 @@ def chunk_evals(n_evals: int, target: int) -> int:
 
 
 def train_batch(trainer: CurriculumTrainer, keys: jax.Array, runs: Run, *, chunk_updates: int | None = None,
-                log: Callable[[str], None] | None = print, name: str = "train") -> TrainOutput:
+                log: Callable[[str], None] | None = print, name: str = "train",
+                tracking: Tracker | str | None = None, labels: Sequence[str] | None = None) -> TrainOutput:
     """``jax.vmap(trainer.train)(keys, runs)`` (keys: key[R]; runs: a :class:`~eieo_jax.loop.Run` stacked
     ``[R]``), trained ``chunk_updates`` updates at a time (rounded to whole evaluation periods that divide the
-    budget; None: about a tenth of it), with a line to ``log`` after each chunk (None: silent). Returns the
+    budget; None: about a tenth of it), with a line to ``log`` after each chunk (None: silent). ``tracking``
+    (:func:`eieo_jax.tracking.make_tracker`: None, ``"tensorboard:DIR"`` or a Tracker) gets every evaluation of
+    every run after its chunk, run ``r``'s under ``labels[r]`` (default ``f"{name}/{r}"``). Returns the
     ``TrainOutput`` on the host (numpy leaves; history ``[R, n_evals + 1]``)."""
     cfg = trainer.config
     every = cfg.eval_every
@@ -45,14 +50,30 @@ def train_batch(trainer: CurriculumTrainer, keys: jax.Array, runs: Run, *, chunk
         chunk_updates = -(-cfg.n_updates // DEFAULT_CHUNKS)
     validate.integer("chunk_updates (updates per progress line)", chunk_updates, lo=1)
     chunk = chunk_evals(cfg.n_evals, max(1, chunk_updates // every))
+    n_runs = int(keys.shape[0])
+    labels = [f"{name}/{r}" for r in range(n_runs)] if labels is None else [str(x) for x in labels]
+    if len(labels) != n_runs:
+        raise ValueError(f"labels: {len(labels)} for {n_runs} runs; give one label per run (or None)")
+    with open_tracker(tracking) as tracker:
+        return _chunks(trainer, keys, runs, chunk, log, name, tracker, labels)
+
+
+def _chunks(trainer: CurriculumTrainer, keys: jax.Array, runs: Run, chunk: int, log: Callable[[str], None] | None,
+            name: str, tracker: Tracker | None, labels: list[str]) -> TrainOutput:
+    """:func:`train_batch`'s loop, ``chunk`` evaluation periods at a time, each chunk's records to ``tracker`` on
+    the host."""
+    cfg, every, n_runs = trainer.config, trainer.config.eval_every, int(keys.shape[0])
     init, updates = _programs(trainer, chunk * every)
     t0 = time.perf_counter()
     state, first = init(keys, runs)
     history = [jax.tree.map(lambda x: np.asarray(x)[:, None], first)]
-    n_runs = int(keys.shape[0])
+    if tracker is not None:
+        log_history(tracker, labels, history[0])
     for c in range(cfg.n_evals // chunk):
         state, records = updates(state, runs)
         history.append(jax.device_get(records))
+        if tracker is not None:
+            log_history(tracker, labels, history[-1])
         if log is not None:
             solved = int(np.sum(np.asarray(state.solved_at) >= 0))
             failed = int(np.sum(np.asarray(state.failed)))

@@ -37,7 +37,8 @@ steps-to-threshold count every env step a run spent, the relaxed stage and every
 
 Progress: training runs in chunks (:func:`eieo_jax.progress.train_batch`, the result is one ``train`` call's) with
 a line ``update i/N … solved k`` per chunk. ``cache_dir`` turns on JAX's persistent compilation cache, so a later
-process skips the compiles (:func:`eieo_jax.progress.use_compilation_cache`).
+process skips the compiles (:func:`eieo_jax.progress.use_compilation_cache`). ``tracking="tensorboard:DIR"``
+writes every evaluation of every run to TensorBoard between chunks (:mod:`eieo_jax.tracking`; off by default).
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ from eieo_jax.methods import METHODS, get_method, make_run, stack_runs
 from eieo_jax.ppo import MAJORITY, PPOConfig
 from eieo_jax.progress import train_batch, use_compilation_cache
 from eieo_jax.sources import SourceResult, as_key, check_hp, load_params, progress_logger, save_params
+from eieo_jax.tracking import Tracker, open_tracker
 
 CURRICULA = ("barrier", "reward", "auto-reward")
 #: the default stage cap, a fraction of the budget (the sweep's ``--stage-cap``)
@@ -192,7 +194,7 @@ def transfer(env, source_params: Any, target: Any, *, threshold: float, methods:
              alphas: Sequence[float] = (0.1, 1.0), rows: int = 6, key: int | jax.Array = 0,
              stage_cap: float = DEFAULT_STAGE_CAP, rule: StageRule | None = None, hp: dict | None = None,
              class_quorum: float = MAJORITY, progress: bool | Callable = True, chunk_updates: int | None = None,
-             cache_dir: str | Path | None = None) -> TransferResult:
+             cache_dir: str | Path | None = None, tracking: Tracker | str | None = None) -> TransferResult:
     """Run ``methods`` × ``seeds`` from ``source_params`` (Flax params of the default network, or a
     :class:`~eieo_jax.sources.SourceResult`, whose ``source_class`` is the default) on ``target`` (the env's
     params) and tabulate them; see the module docstring. ``config``: the learner (``total_steps`` is every run's
@@ -201,7 +203,10 @@ def transfer(env, source_params: Any, target: Any, *, threshold: float, methods:
     ``hp``: :class:`~eieo_jax.ppo.Hyperparams` overrides for every method (a method's own terms win, e.g. the
     entropy method's ``ent_coef``); ``class_quorum``: the fraction of an evaluation's episodes the class rules need;
     ``progress``: a line per chunk of ``chunk_updates`` updates (a callable takes the lines; False: silent);
-    ``cache_dir``: a persistent compilation cache. Returns a :class:`TransferResult`."""
+    ``cache_dir``: a persistent compilation cache; ``tracking``: every evaluation of every run to TensorBoard
+    (``"tensorboard:DIR"``, needs the ``tracking`` extra) or to a :class:`~eieo_jax.tracking.Tracker`, run
+    ``f"{method}/seed{seed}"``'s scalars tagged ``ours/seed0/target_return`` …, written between chunks (None: off).
+    Returns a :class:`TransferResult`."""
     config = PPOConfig() if config is None else config
     if not isinstance(config, PPOConfig):
         raise TypeError(f"config must be an eieo_jax.PPOConfig, got {config!r}")
@@ -212,12 +217,14 @@ def transfer(env, source_params: Any, target: Any, *, threshold: float, methods:
         use_compilation_cache(cache_dir)
     if log is not None:
         log(_header(plan, config))
-    outputs = {}
-    for trainer, group, keys, runs in _batches(env, plan, config, target, threshold, target_class, hp, class_quorum):
-        out = train_batch(trainer, keys, runs, chunk_updates=chunk_updates, log=log, name="+".join(group))
-        n = len(plan.keys)
-        for i, name in enumerate(group):
-            outputs[name] = jax.tree.map(lambda x, i=i: x[i * n:(i + 1) * n], out)
+    outputs, n = {}, len(plan.keys)
+    with open_tracker(tracking) as tracker:  # one event file for every program
+        for trainer, group, keys, runs in _batches(env, plan, config, target, threshold, target_class, hp,
+                                                   class_quorum):
+            out = train_batch(trainer, keys, runs, chunk_updates=chunk_updates, log=log, name="+".join(group),
+                              tracking=tracker, labels=[f"{m}/seed{s}" for m in group for s in range(n)])
+            for i, name in enumerate(group):
+                outputs[name] = jax.tree.map(lambda x, i=i: x[i * n:(i + 1) * n], out)
     n_src = len(plan.sources)
     records = [_record(m, s, outputs[m], s % n_src if get_method(m).from_source else None)
                for m in plan.methods for s in range(len(plan.keys))]

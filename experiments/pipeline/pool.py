@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
+from eieo_jax.tracking import Tracker, check_tracker, log_history
 from experiments.pipeline.runner import (Group, GroupResult, Interrupted, _chunk_size, _pad, _programs, _record,
                                          _trajectories, _with_fallback, multi_process, restore_or_discard, run_mesh)
 from experiments.pipeline.store import Checkpoint, from_raw, to_raw
@@ -111,8 +112,10 @@ class Pool:
     :func:`run_pool` documents the behaviour; each method here is one step of its loop."""
 
     def __init__(self, group: Group, size: int, skipped: np.ndarray, ckpt: Checkpoint | None, sizes: dict,
-                 chunk_updates: int, log: Callable[[str], None], compiled: PoolPrograms | None):
+                 chunk_updates: int, log: Callable[[str], None], compiled: PoolPrograms | None,
+                 tracker: Tracker | None = None):
         cfg = group.trainer.config
+        self.tracker = tracker
         self.group, self.size, self.skipped, self.ckpt, self.sizes, self.log = group, size, skipped, ckpt, sizes, log
         self.n_runs = len(group.specs)
         self.queue = [r for r in range(self.n_runs) if not skipped[r]]  # in the program's order
@@ -172,6 +175,8 @@ class Pool:
             self.chunks_run = ckpt.latest_step() or 0
             self.log(f"[{self.group.name}] resumed pool from {ckpt.directory.name}: {int(self.book.finished.sum())} "
                      f"of {self.n_runs} runs done")
+        else:
+            self.track(self.book.busy(), first, evaluation=True)
         # recorded elsewhere: never handed over again (one that sat in a slot when the pool stopped trains on until
         # it leaves, unrecorded)
         self.book.finished |= self.skipped
@@ -201,6 +206,7 @@ class Pool:
         self.chunks_run += 1
         self.chunks_here += 1
         active = self.book.busy()
+        self.track(active, recs)
         for s in active:
             self.book.write_history(int(self.book.slot_run[s]), jax.tree.map(lambda x: x[s], recs))
         self.book.slot_chunks[active] += 1
@@ -235,7 +241,17 @@ class Pool:
             host = jax.tree.map(lambda h, f: np.where(mask.reshape((-1,) + (1,) * (h.ndim - 1)), f, h), host, fresh)
             for s in fill:
                 book.write_history(int(book.slot_run[s]), jax.tree.map(lambda x: np.asarray(x)[s:s + 1], first))
+            self.track(fill, first, evaluation=True)
         self.state = jax.device_put(from_raw(host, self.state), self.sharding)
+
+    def track(self, slots, recs, evaluation: bool = False) -> None:
+        """The records ``[size, n]`` of ``slots`` (``evaluation``: one record ``[size]``, ``init``'s) to the
+        tracker, each under its run's id."""
+        if self.tracker is not None and len(slots):
+            idx = np.asarray(slots)
+            labels = [self.group.specs[int(self.book.slot_run[s])].run_id for s in idx]
+            pick = (lambda x: np.asarray(x)[idx, None]) if evaluation else (lambda x: np.asarray(x)[idx])
+            log_history(self.tracker, labels, jax.tree.map(pick, recs))
 
     def emit(self, on_record: Callable[[dict], None] | None, trajectories: bool) -> None:
         """Each finished run's record, once, as its run leaves (its wall time: its share of the chunks it sat in
@@ -315,6 +331,7 @@ def run_pool(
     shrink: str = "auto",
     ckpt_every_s: float = 0.0,
     compiled: PoolPrograms | None = None,
+    tracker: Tracker | None = None,
 ) -> GroupResult:
     """Train every run of ``group`` (except the run ids in ``skip``: already recorded) in a pool of ``slots``
     vmapped slots (default: all runs to train, padded to the device count) with early stop (the module
@@ -342,7 +359,8 @@ def run_pool(
     sweep does: its records are in its store).
 
     ``compiled``: programs from :func:`compile_pool_programs`, used when their slot count is the pool's (else,
-    or should they refuse the arguments, the pool compiles its own)."""
+    or should they refuse the arguments, the pool compiles its own). ``tracker``: every evaluation of every run,
+    under its run id, as its chunk comes back (as :func:`~experiments.pipeline.runner.run_group`'s)."""
     if multi_process():
         raise ValueError("run pools (--stop-at-success) need one process: their slots are refilled on one host; "
                          "drop --stop-at-success or --distributed")
@@ -353,7 +371,7 @@ def run_pool(
         raise ValueError(f"[{group.name}] run_pool: every run is in skip; nothing to train")
     ckpt = Checkpoint(Path(ckpt_dir) / f"{group.name}-{group.digest}-pool") if ckpt_dir else None
     size, sizes = _slot_count(group, slots, skip, ckpt)
-    pool = Pool(group, size, skipped, ckpt, sizes, chunk_updates, log, compiled)
+    pool = Pool(group, size, skipped, ckpt, sizes, chunk_updates, log, compiled, check_tracker(tracker))
     pool.start()
     cfg = group.trainer.config
     log(f"[{group.name}] pool of {size} slots for {pool.n_runs} runs (early stop at success), {cfg.n_updates} "

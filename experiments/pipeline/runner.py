@@ -36,6 +36,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from eieo_jax.curriculum import END_NAMES
 from eieo_jax.loop import CurriculumTrainer, Run, TrainState, UpdateRecord
+from eieo_jax.tracking import Tracker, check_tracker, log_history
 from envs.core import run_episode
 from experiments.pipeline.store import Checkpoint, is_key
 
@@ -160,6 +161,7 @@ def run_group(
     pad_to: int | None = None,
     ckpt_every_s: float = 0.0,
     on_records: Callable[[list], None] | None = None,
+    tracker: Tracker | None = None,
 ) -> GroupResult:
     """Train every run of ``group``; see the module docstring. ``on_records`` receives the batch's records
     before its checkpoint is deleted (a store that fails to write them leaves the checkpoint, and the rerun resumes
@@ -167,11 +169,14 @@ def run_group(
     (``None``: no checkpoints); ``ckpt_every_s``: write one after a chunk only when at least this many seconds
     have passed since the last (0: after every chunk; a crash then loses at most that much training, and an
     orbax save costs ~0.2 s + 4 ms per MB here). ``pad_to``: pad the run axis to at least this many runs (so
-    batches of one group share a compiled program). Returns the final states and per-run records.
+    batches of one group share a compiled program). ``tracker``: every evaluation of every run, under its run id,
+    after each chunk (:func:`eieo_jax.tracking.log_history`; a resumed batch writes the chunks after its
+    checkpoint; the caller opens and closes it, on process 0 only). Returns the final states and per-run records.
 
     ``crash_after_chunks``: test hook, ``{"left": n}`` raises :class:`Interrupted` after ``n`` more chunks
     (counted across calls sharing the dict), right after a checkpoint was written."""
     trainer, cfg = group.trainer, group.trainer.config
+    tracker = check_tracker(tracker)
     n_runs = len(group.specs)
     n_dev = jax.device_count()
     padded = -(-max(n_runs, pad_to or 0) // n_dev) * n_dev
@@ -207,12 +212,17 @@ def run_group(
             log(f"[{group.name}] resumed from {ckpt.directory.name} at update {done_chunks * chunk * every}/"
                 f"{cfg.n_updates}")
 
+    labels = [spec.run_id for spec in group.specs]
+    if tracker is not None and done_chunks == 0:
+        log_history(tracker, labels, jax.tree.map(lambda x: x[:n_runs], history[0]))
     log(f"[{group.name}] {n_runs} runs (padded to {padded} over {n_dev} device(s)), {cfg.n_updates} updates of "
         f"{cfg.batch_size} steps, chunks of {chunk * every}, evaluation every {every}")
     t_start = last_save = time.perf_counter()
     for c in range(done_chunks, n_chunks):
         state, recs = updates(state, runs)
         history.append(jax.tree.map(np.asarray, fetch(recs)))
+        if tracker is not None:
+            log_history(tracker, labels, jax.tree.map(lambda x: x[:n_runs], history[-1]))
         done = (c + 1) * chunk * every
         if ckpt is not None and c + 1 < n_chunks and time.perf_counter() - last_save >= ckpt_every_s:
             ckpt.save(c + 1, (state, _stack_history(history, n_chunks * chunk + 1)))

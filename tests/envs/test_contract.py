@@ -38,8 +38,23 @@ def _brax_inverted_pendulum():
                           penalty=5.0, max_steps=30, classes=envs.regions.SideAtCrossing(along=1, at=0.1, side=0))
 
 
+def _playground_cartpole():
+    from mujoco_playground import registry
+
+    # MuJoCo Playground's DM Control cartpole (an MjxEnv: Brax's reset/step/State API, the MJX state in
+    # ``state.data``); impl "jax": the pure-JAX MJX pipeline (with warp-lang installed Playground would pick
+    # MuJoCo Warp, whose kernels compile for minutes on a CPU). qpos = (cart x, pole angle), as the Brax case
+    inner = registry.load("CartpoleBalance", config_overrides={"impl": "jax"})
+    return envs.from_brax(inner, feature=lambda s: s.data.qpos, region=envs.regions.band(0, 0.1, 0.4),
+                          penalty=5.0, max_steps=30, classes=envs.regions.SideAtCrossing(along=1, at=0.1, side=0))
+
+
 #: adapted envs (envs.adapters) checked by the same contract
-ADAPTED = {"gymnax:Pendulum-v1": _gymnax_pendulum, "brax:inverted_pendulum": _brax_inverted_pendulum}
+ADAPTED = {"gymnax:Pendulum-v1": _gymnax_pendulum, "brax:inverted_pendulum": _brax_inverted_pendulum,
+           "playground:CartpoleBalance": _playground_cartpole}
+#: adapted envs whose package is an optional extra (``pip install -e '.[playground]'``), checked by ``make
+#: test-slow`` where it is installed (its first compile takes minutes on 2 cores)
+OPTIONAL = {"playground:CartpoleBalance": "mujoco_playground"}
 
 
 def _make(name):
@@ -61,7 +76,17 @@ def _mixed_params(env):
     return jax.tree.map(lambda *x: jnp.stack(x), *rows)
 
 
-@pytest.fixture(scope="module", params=sorted(envs.REGISTRY) + sorted(ADAPTED))
+def _param(name):
+    if name not in OPTIONAL:
+        return name
+    import importlib.util
+
+    missing = importlib.util.find_spec(OPTIONAL[name]) is None
+    return pytest.param(name, marks=[pytest.mark.slow, pytest.mark.skipif(
+        missing, reason=f"{OPTIONAL[name]} is not installed (pip install -e '.[playground]')")])
+
+
+@pytest.fixture(scope="module", params=[_param(n) for n in sorted(envs.REGISTRY) + sorted(ADAPTED)])
 def case(request):
     env = _make(request.param)
     wrapped = AutoReset(env)
