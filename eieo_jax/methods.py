@@ -31,6 +31,9 @@ class Method:
     reset_head: start from the source with its policy head and log-std re-initialised (the trunks and the value
     head kept): a saturated source's head points its mean past the action bound, a fresh one starts inside.
     plan_as: the method whose curriculum (stage table) this one uses ("" = its own).
+    label, letter, colour: how tables and figures name it (its row label, default its name; the superscript
+    letter of the paper's Welch tests, "" for none; a matplotlib colour, "" for the cycle's next). Descriptive
+    only: none of them is part of a run's identity (``experiments.pipeline.runkey.DESCRIPTIVE_FIELDS``).
     """
 
     name: str
@@ -41,32 +44,47 @@ class Method:
     reset_head: bool = False
     plan_as: str = ""
     description: str = ""
+    label: str = ""
+    letter: str = ""
+    colour: str = ""
+
+    def __post_init__(self):
+        if not self.label:
+            object.__setattr__(self, "label", self.name)
 
 
+#: every method, in the tables' order (Ours and its variants, the paper's baselines, the appendix's regularisers)
 METHODS: dict[str, Method] = {m.name: m for m in [
-    Method("ours", curriculum=True, description="Ease-In-Ease-Out: relax the barrier, then the paper's schedule"),
-    Method("ours-forward", curriculum=True, description="Ours, Nav2 barrier sets growing the upper barrier first"),
-    Method("ours-backward", curriculum=True, description="Ours, Nav2 barrier sets growing the lower barrier first"),
-    Method("ours-reward", curriculum=True, description="Ours, reward-weight schedule (Nav2: α = 0.001 … 1)"),
-    Method("ours-auto-reward", curriculum=True,
+    Method("ours", curriculum=True, label="Ours", colour="tab:red",
+           description="Ease-In-Ease-Out: relax the barrier, then the paper's schedule"),
+    Method("ours-forward", curriculum=True, label="Ours: barrier (forward)", colour="tab:red",
+           description="Ours, Nav2 barrier sets growing the upper barrier first"),
+    Method("ours-backward", curriculum=True, label="Ours: barrier (backward)", colour="darkred",
+           description="Ours, Nav2 barrier sets growing the lower barrier first"),
+    Method("ours-reward", curriculum=True, label="Ours: reward", colour="tab:orange",
+           description="Ours, reward-weight schedule (Nav2: α = 0.001 … 1)"),
+    Method("ours-auto-reward", curriculum=True, label="Ours: auto-reward", colour="gold",
            description="Ours, α = 1 after relaxing; a stuck stage gets a midpoint-α stage inserted (in the jit)"),
-    Method("ours-auto-barrier", curriculum=True,
+    Method("ours-auto-barrier", curriculum=True, label="Ours: auto-barrier (Alg. 2)", colour="magenta",
            description="Ours, barrier-set schedule from Algorithm 2 on the source and relaxed trajectories"),
-    Method("ours-head", curriculum=True, reset_head=True, plan_as="ours",
+    Method("ours-head", curriculum=True, reset_head=True, plan_as="ours", label="Ours: fresh policy head",
            description="Ours with the source's policy head and log-std re-initialised (trunks and critic kept)"),
-    Method("finetune", description="naive fine-tuning of the source on the target"),
-    Method("l2sp", hp=dict(l2sp_alpha=0.01, l2sp_beta=5e-4),
-           description="L²-SP: 0.01·Σ mean((θ−θ_src)²) + 5e-4·Σ mean(θ²)"),
-    Method("bss", hp=dict(bss_eta=1e-3, l2sp_beta=5e-4),
-           description="BSS: 0.001·Σ σ_min(F)² (policy and value features) + 5e-4·Σ mean(θ²)"),
-    Method("entropy", hp=dict(ent_coef=0.05), description="fine-tune with entropy bonus 0.05"),
-    Method("pnn", network=NetworkConfig(kind="pnn"),
+    Method("pnn", network=NetworkConfig(kind="pnn"), label="PNN", letter="p", colour="tab:purple",
            description="progressive net: frozen source column, laterals inside the tanh, new heads"),
-    Method("deeper", network=NetworkConfig(hidden=(64, 64, 64, 64)),
+    Method("l2sp", hp=dict(l2sp_alpha=0.01, l2sp_beta=5e-4), label="L²-SP", letter="l", colour="tab:green",
+           description="L²-SP: 0.01·Σ mean((θ−θ_src)²) + 5e-4·Σ mean(θ²)"),
+    Method("bss", hp=dict(bss_eta=1e-3, l2sp_beta=5e-4), label="BSS", letter="b", colour="tab:brown",
+           description="BSS: 0.001·Σ σ_min(F)² (policy and value features) + 5e-4·Σ mean(θ²)"),
+    Method("finetune", label="Fine-tune", letter="f", colour="tab:blue",
+           description="naive fine-tuning of the source on the target"),
+    Method("random", from_source=False, label="Random", colour="tab:gray",
+           description="train from scratch on the target (reference)"),
+    Method("entropy", hp=dict(ent_coef=0.05), label="Entropy", colour="tab:olive",
+           description="fine-tune with entropy bonus 0.05"),
+    Method("deeper", network=NetworkConfig(hidden=(64, 64, 64, 64)), label="Deeper", colour="tab:cyan",
            description="fine-tune a 4×64 network (its source is trained with the same architecture)"),
-    Method("dropout", network=NetworkConfig(dropout=0.5),
+    Method("dropout", network=NetworkConfig(dropout=0.5), label="Dropout", colour="tab:pink",
            description="fine-tune with dropout 0.5 on the hidden layers (off at evaluation)"),
-    Method("random", from_source=False, description="train from scratch on the target (reference)"),
 ]}
 
 

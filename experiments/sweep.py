@@ -3,7 +3,8 @@
 Tables: ``nav1`` (Table 1: Navigation 1, barrier sizes 1/3/5/7, Right → Left) and ``nav2`` (Table 2 and its
 appendix: Navigation 2, the twelve ordered class pairs; ``--pairs LL-LR LL-RL LL-RR`` is Table 2 itself).
 
-This module is the command line (parsed and checked before JAX starts); :mod:`experiments.pipeline.execute` runs it.
+This module is the command line (parsed and checked before JAX starts); :mod:`experiments.pipeline.execute` runs it
+and hands the records back up to this module's report step (:func:`report_table`).
 
 Pipeline (DESIGN §5): (1) source policies per source task (PPO from scratch on the source class, best
 checkpoint, verified by the homotopy oracle, cached with orbax) and success thresholds (Table 1: the paper's
@@ -23,9 +24,11 @@ With no arguments it runs the README's default job: a reduced Table 1 (sizes 1 a
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 from experiments.pipeline.hostdevices import use_host_devices
@@ -88,6 +91,13 @@ def _check_paths(ap, args) -> None:
             ap.error(f"{flag} is empty: give a directory (an empty path would write into the working directory)")
     if args.xla_cache and args.no_xla_cache:
         ap.error(f"--xla-cache {args.xla_cache} and --no-xla-cache contradict each other: give one")
+    if args.tracking is not None:
+        if not args.tracking.strip():
+            ap.error("--tracking is empty: give the directory for the TensorBoard event files")
+        import importlib.util
+
+        if importlib.util.find_spec("tensorboardX") is None:
+            ap.error("--tracking needs tensorboardX: pip install 'eieo-jax[tracking]'")
 
 
 def _check_table_args(ap, args) -> None:
@@ -413,6 +423,11 @@ def _add_run_args(ap) -> None:
                          "is checked against the run it claims to be (its stored run key must be this sweep's key "
                          "for its id, its settings this sweep's) and refused otherwise; its results (steps, "
                          "returns) cannot be checked: the directories are trusted")
+    ap.add_argument("--tracking", default=None, metavar="DIR",
+                    help="write every evaluation of every run (target return, class fraction, stage, losses) to "
+                         "TensorBoard event files under DIR, one tag prefix per run id, from the host between chunks "
+                         "(off by default; needs the 'tracking' extra: pip install 'eieo-jax[tracking]'); view with "
+                         "tensorboard --logdir DIR")
     ap.add_argument("--checkpoint-every", type=float, default=30.0, metavar="SECONDS",
                     help="write a group's or pool's checkpoint after a chunk only when this many seconds have passed "
                          "since the last (30; 0: after every chunk): a crash loses at most that much training, and "
@@ -516,18 +531,37 @@ def main(argv=None) -> dict:
 
         parts = Parts.open(args.parts, argv)
     if not from_command_line:
-        return execute.run_table(args, table_def(args.table), parts)
+        return execute.run_table(args, table_def(args.table), parts, report_table)
     import signal
 
     signal.signal(signal.SIGTERM, execute.request_stop)  # a scheduler's SIGTERM ends the sweep like Ctrl-C
     try:
-        return execute.run_table(args, table_def(args.table), parts)
+        return execute.run_table(args, table_def(args.table), parts, report_table)
     except KeyboardInterrupt:
         out = args.out or "the output directory"
         print(f"\ninterrupted: every finished run is in {out}/results.jsonl and unfinished batches keep their last "
               f"checkpoint (at most --checkpoint-every seconds of training lost); the same command resumes",
               file=sys.stderr)
         raise SystemExit(130) from None
+
+
+def report_table(done) -> dict:
+    """The report step of one table's sweep once its grid has run (an :class:`experiments.pipeline.execute.Finished`;
+    process 0, called by ``run_table`` with the output directory still locked): the table, the figures and the
+    summary (:func:`experiments.report.summary.report`), the sweep's wall time and its all-in throughput
+    (:func:`experiments.pipeline.execute.throughput`, logged), ``summary.json``; returns the summary."""
+    from experiments.pipeline.execute import throughput, throughput_line
+    from experiments.report.summary import report
+
+    s, log = done.settings, done.log
+    summary = report(s, done.tdef, done.prep, done.plan, done.store, vars(done.args), parts=done.parts)
+    summary["wall_time_s"] = time.perf_counter() - done.t_start
+    summary["throughput"] = throughput(done.store.load(), done.before, done.prep.trained_steps,
+                                       summary["wall_time_s"])
+    log(throughput_line(summary["throughput"]))
+    (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    log(f"== done in {summary['wall_time_s']:.0f}s: {s.out / 'table.md'}, {s.out / 'results.jsonl'}")
+    return summary
 
 
 def use_compilation_cache(directory: str) -> None:

@@ -18,14 +18,10 @@ LIMITS = {"eieo_jax": 80, "envs": 80, "experiments": 120}
 LAYERS = (("envs",), ("eieo_jax",), ("experiments.pipeline",), ("experiments.report",), ("experiments.tables",),
           ("experiments", "experiments.sweep", "experiments.bench", "experiments.probes", "experiments.notebooks"))
 
-#: the upward imports of 2026-12-22, to be removed by "tables as data" (issue 44 items 1-2); a new one fails the test,
-#: and an entry whose import is gone fails it too, so this list only shrinks
-KNOWN_UPWARD = {
-    ("experiments.pipeline.plan", "experiments.tables.tabledef"),
-    ("experiments.pipeline.execute", "experiments.report.summary"),
-    ("experiments.pipeline.autobarrier", "experiments.report.scoring"),
-    ("experiments.report.check", "experiments.sweep"),
-}
+#: the upward imports still allowed: none since issue 44 item 2 removed the last four (pipeline.plan -> tables.tabledef,
+#: pipeline.execute -> report.summary, pipeline.autobarrier -> report.scoring, report.check -> sweep); a new one fails
+#: the test, and an entry whose import is gone fails it too, so this set only shrinks
+KNOWN_UPWARD: set[tuple[str, str]] = set()
 
 
 def _modules() -> dict[str, Path]:
@@ -40,7 +36,7 @@ def _modules() -> dict[str, Path]:
 
 def _imports(path: Path, known: set[str]) -> set[str]:
     """The project modules ``path`` imports (``from a.b import c`` names ``a.b.c`` when that is a module, else
-    ``a.b``)."""
+    ``a.b``; ``importlib.import_module("a.b")`` and ``__import__("a.b")`` with a literal name count too)."""
     deps = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and not node.level:
@@ -49,6 +45,10 @@ def _imports(path: Path, known: set[str]) -> set[str]:
                 deps.update([sub] if sub in known else [node.module] if node.module in known else [])
         elif isinstance(node, ast.Import):
             deps.update(a.name for a in node.names if a.name in known)
+        elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
+            func = getattr(node.func, "attr", None) or getattr(node.func, "id", None)
+            if func in ("import_module", "__import__") and node.args[0].value in known:
+                deps.add(node.args[0].value)
     return deps
 
 
@@ -104,6 +104,12 @@ def test_no_import_circle():
     modules = _modules()
     graph = {name: _imports(path, set(modules)) - {name} for name, path in modules.items()}
     assert _cycle(graph) is None, f"import circle: {' -> '.join(_cycle(graph))}"
+
+
+def test_a_dynamic_import_by_name_counts(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text("import importlib\nimportlib.import_module('experiments.sweep')\n__import__('envs')\n")
+    assert _imports(src, {"experiments.sweep", "envs", "eieo_jax"}) == {"experiments.sweep", "envs"}
 
 
 def test_every_module_is_read():

@@ -31,7 +31,7 @@ import numpy as np
 import eieo_jax as ej
 from eieo_jax import curriculum, homotopy
 from envs.core import Trajectory, run_episode
-from experiments.report import scoring
+from experiments.pipeline.counting import steps_to_threshold
 from experiments.pipeline.runner import Group, RunSpec, run_group, split_batches
 from experiments.pipeline.store import Checkpoint
 
@@ -157,7 +157,7 @@ def _fail(rec: dict, p: Pending, why: str, budget: int) -> dict:
     """Phase A's record as the run's: it stopped there (``stopped`` says why). Not a numerical failure: a target
     evaluation that already succeeded during the relax phase counts; otherwise the run counts as the budget."""
     return {**rec, "run_id": p.run_id, "stopped": why, "budget": budget,
-            "solved_at": scoring.steps_to_threshold(rec["history"], rec["threshold"], rec.get("target_class"))}
+            "solved_at": steps_to_threshold(rec["history"], rec["threshold"], rec.get("target_class"))}
 
 
 def _join(rec_a: dict, rec_b: dict, j: int, r: int, budget: int) -> dict:
@@ -175,7 +175,7 @@ def _join(rec_a: dict, rec_b: dict, j: int, r: int, budget: int) -> dict:
             tail = [s + r for s in tail]
         hist[name] = ha[name][: j + 1] + tail
     out = {**rec_b, "history": hist, "budget": budget}
-    out["solved_at"] = scoring.steps_to_threshold(hist, rec_b["threshold"], rec_b.get("target_class"))
+    out["solved_at"] = steps_to_threshold(hist, rec_b["threshold"], rec_b.get("target_class"))
     traj = dict(rec_b.get("trajectories", {}))
     if "trajectories" in rec_a:
         traj["initial"] = rec_a["trajectories"]["initial"]

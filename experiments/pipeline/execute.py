@@ -1,29 +1,32 @@
 """The sweep's execution: :func:`run_table` takes one table from the resolved settings through
-:func:`~experiments.pipeline.plan.prepare`, :func:`~experiments.pipeline.plan.plan_grid`, :func:`run_grid` (fixed
-batches, or pools with ``--stop-at-success``; records appended as runs finish) and
-:func:`~experiments.report.summary.report`. :mod:`experiments.sweep` parses the command line, sets the host devices,
-then imports this module (JAX starts here, once).
+:func:`~experiments.pipeline.plan.prepare`, :func:`~experiments.pipeline.plan.plan_grid` and :func:`run_grid` (fixed
+batches, or pools with ``--stop-at-success``; records appended as runs finish), then hands the records up
+(:class:`Finished`) to the caller's report step. :mod:`experiments.sweep` parses the command line, sets the host
+devices, then imports this module (JAX starts here, once), and passes its report step
+(:func:`experiments.sweep.report_table`: :func:`experiments.report.summary.report`, the wall time and the all-in
+:func:`throughput`). Records go up, the report never comes down (issue 44): nothing here imports the report.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any, Callable
 
 import jax
 
+from eieo_jax.tracking import open_tracker
 from experiments.pipeline import autobarrier
-from experiments.pipeline.plan import GridPlan, Settings, plan_grid, prepare, resolve
+from experiments.pipeline.plan import GridPlan, Prepared, Settings, plan_grid, prepare, resolve
 from experiments.pipeline.pool import compile_pool_programs, pool_size, run_pool
 from experiments.pipeline.runkey import migrate_records
 from experiments.pipeline.runner import Group, run_group, split_batches
 from experiments.pipeline.sources import CacheDamaged
 from experiments.pipeline.store import Locked, NoSpace, OutLock, ResultStore, no_space
-from experiments.report.summary import report
-
 
 _STOP = {"requested": False}
 
@@ -36,10 +39,31 @@ def request_stop(signum=None, frame=None) -> None:
     _STOP["requested"] = True
 
 
-def run_table(args, tdef, parts=None) -> dict:
+@dataclasses.dataclass
+class Finished:
+    """One table's grid once it has run, as process 0 hands it up to the report step (:func:`run_table`'s
+    ``report``): the command line's values, the table, the resolved settings, phase 1's results, the plan, the
+    result store (every record of the grid in it), its run ids recorded before the grid started (not trained
+    here), the sweep's start (``time.perf_counter``), its log (stderr and ``sweep.log``) and the parts, if any."""
+
+    args: Any
+    tdef: Any
+    settings: Settings
+    prep: Prepared
+    plan: GridPlan
+    store: Any
+    before: set
+    t_start: float
+    log: Callable[[str], None]
+    parts: Any = None
+
+
+def run_table(args, tdef, parts=None, report: Callable[[Finished], dict] | None = None) -> dict | Finished:
     """The whole sweep of one table: :func:`prepare` (sources, thresholds), :func:`plan_grid`, :func:`run_grid`,
-    :func:`report`. ``parts``: an :class:`experiments.parts.Parts` (``--parts DIR``): its sources and thresholds
-    seed the cache, its finished runs are not trained again, and this process's runs are added to it."""
+    then ``report`` on the :class:`Finished` grid (process 0, with the output directory still locked and a full
+    disk still one line), whose dict it returns (None: the :class:`Finished` itself, unreported). ``parts``: an
+    :class:`experiments.parts.Parts` (``--parts DIR``): its sources and thresholds seed the cache, its finished runs
+    are not trained again, and this process's runs are added to it."""
     t_start = time.perf_counter()
     s = resolve(args, tdef)
     s.out.mkdir(parents=True, exist_ok=True)
@@ -60,7 +84,7 @@ def run_table(args, tdef, parts=None) -> dict:
             raise SystemExit(2)
 
     try:
-        return _run_table(args, tdef, s, t_start, parts)
+        return _run_table(args, tdef, s, t_start, parts, report)
     except CacheDamaged as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -112,7 +136,7 @@ def _unappendable(path: Path) -> str:
     return ""
 
 
-def _run_table(args, tdef, s: Settings, t_start: float, parts=None) -> dict:
+def _run_table(args, tdef, s: Settings, t_start: float, parts=None, report=None) -> dict | Finished:
 
     logfile = (s.out / "sweep.log").open("a")
     rank = jax.process_index()
@@ -158,13 +182,9 @@ def _run_table(args, tdef, s: Settings, t_start: float, parts=None) -> dict:
     run_grid(s, tdef, plan, store, log, crash, prep.base)
     if rank:  # process 0 writes the records, the table and the figures
         return {"process": rank, "n_records": len(store.load())}
-    summary = report(s, tdef, prep, plan, store, vars(args), parts=parts)
-    summary["wall_time_s"] = time.perf_counter() - t_start
-    summary["throughput"] = throughput(store.load(), before, prep.trained_steps, summary["wall_time_s"])
-    log(throughput_line(summary["throughput"]))
-    (s.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    log(f"== done in {summary['wall_time_s']:.0f}s: {s.out / 'table.md'}, {s.out / 'results.jsonl'}")
-    return summary
+    done = Finished(args=args, tdef=tdef, settings=s, prep=prep, plan=plan, store=store, before=before,
+                    t_start=t_start, log=log, parts=parts)
+    return report(done) if report is not None else done
 
 
 def migrate_store(store, renames: dict, log) -> int:
@@ -250,6 +270,17 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
     skipped = len(set(plan.wanted) & finished)
     if skipped:
         log(f"resuming: {skipped} of {len(plan.wanted)} runs already recorded in {store.path}")
+    # process 0 writes the event files (the others' records are gathered to it)
+    with open_tracker(f"tensorboard:{s.tracking}" if s.tracking and jax.process_index() == 0 else None) as tracker:
+        _run_groups(s, plan, store, log, crash, finished, tracker)
+    if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
+        records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
+        store.append([r for r in records if r["run_id"] not in finished])
+
+
+def _run_groups(s: Settings, plan: GridPlan, store, log, crash, finished: set, tracker) -> None:
+    """Every group of ``plan``: pools (``--stop-at-success``) or fixed batches; ``tracker``: None or an open
+    :class:`eieo_jax.tracking.Tracker` every evaluation goes to."""
     n_dev = jax.device_count()
     if s.stop_at_success:  # one pool per program: each record is stored as its run leaves
         # the whole program with its recorded runs skipped, so a killed pool resumes its in-progress runs
@@ -258,7 +289,7 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
         for group, compiled in _compiled_ahead(pools, s, finished, log):
             run_pool(group, slots=s.max_batch, ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk, log=log,
                      crash_after_chunks=crash, on_record=lambda r: store.append([r]), skip=finished,
-                     ckpt_every_s=s.ckpt_every, compiled=compiled)
+                     ckpt_every_s=s.ckpt_every, compiled=compiled, tracker=tracker)
     else:
         for gname, (trainer, specs) in plan.groups.items():
             # Fixed batches over the *whole* group (finished runs included) keep every batch's composition, and so its
@@ -270,10 +301,8 @@ def run_grid(s: Settings, tdef, plan: GridPlan, store, log, crash, base) -> None
                 name = gname if len(batches) == 1 else f"{gname}-{i + 1}of{len(batches)}"
                 run_group(Group(name, trainer, batch), ckpt_dir=s.out / "checkpoints", chunk_updates=s.chunk,
                           log=log, crash_after_chunks=crash, pad_to=size, ckpt_every_s=s.ckpt_every,
-                          on_records=lambda recs: store.append([r for r in recs if r["run_id"] not in finished]))
-    if plan.auto_specs and not all(p.run_id in finished for p in plan.auto_specs):
-        records = autobarrier.run(tdef, plan.auto_specs, base, s.out, s.chunk, log, crash, s.max_batch)
-        store.append([r for r in records if r["run_id"] not in finished])
+                          on_records=lambda recs: store.append([r for r in recs if r["run_id"] not in finished]),
+                          tracker=tracker)
 
 
 def _compiled_ahead(pools: list, s: Settings, finished, log):

@@ -3,7 +3,10 @@ grid (:func:`plan_grid`: every run of columns × methods × seeds, grouped by co
 
     resolve (CLI values -> Settings) -> prepare (-> Prepared) -> plan_grid (-> GridPlan)
 
-:mod:`experiments.pipeline.execute` runs the plan, :mod:`experiments.report.summary` writes its table.
+:mod:`experiments.pipeline.execute` runs the plan; :mod:`experiments.sweep` then has
+:mod:`experiments.report.summary` write its table. ``tdef`` is a table's definition
+(:class:`experiments.tables.tabledef.TableDef`), read through its methods and the plain data of
+:mod:`.tablespec`; the pipeline imports no table.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from eieo_jax import curriculum
 from eieo_jax.curriculum import RELAX_GATES, StageRule
 from experiments.pipeline import autobarrier, runkey, runkey_v1, sources
 from experiments.pipeline.runner import Group, RunSpec, run_group
-from experiments.tables.tabledef import TableDef, schedule_kind
+from experiments.pipeline.tablespec import column_tag, schedule_kind
 
 
 def _key(text: str):
@@ -78,6 +81,7 @@ class Settings:
     plots: bool
     ckpt_every: float = 0.0
     compile_ahead: bool = False
+    tracking: str | None = None  # --tracking DIR: TensorBoard event files of every evaluation (eieo_jax.tracking)
     policy: str = "capg"
     init_std: str = "box"
     #: PPOConfig fields set from the command line over the table's ``ppo_options`` (--lr-decay, --reward-norm,
@@ -137,6 +141,7 @@ def resolve(args, tdef) -> Settings:
         # the crash hook (tests) counts chunks after a checkpoint: keep one per chunk there
         ckpt_every=0.0 if args.crash_after_chunks is not None else args.checkpoint_every,
         compile_ahead=_compile_ahead(args.compile_ahead),
+        tracking=getattr(args, "tracking", None),
         policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
         init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
         learner={**{name: value == "on" for name, value in (("lr_decay", args.lr_decay),
@@ -375,8 +380,12 @@ class _Phase1:
             want, hidden = self.tdef.source_class_name(skey), self.archs[arch_key].hidden
             passed = sum(sources.passes(c, want, self.tdef.source_bar) for c in cands)
             if passed < s.n_sources and rnd < s.source_rounds - 1:
-                self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates pass on the {want} side, "
-                         f"{s.n_sources} wanted: another round of {s.n_src}")
+                seen = [(c["seed"], "diverged" if c.get("diverged") else c["check"]["class"],
+                         round(c["best_return"], 1)) for c in cands]
+                self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates pass on the {want} side"
+                         + (f" with a best evaluation >= {self.tdef.source_bar:g}" if self.tdef.source_bar is not None
+                            else "")
+                         + f" (seed, class, best return: {seen}), {s.n_sources} wanted: another round of {s.n_src}")
                 continue
             d, d1 = self.todo.pop((arch_key, skey))
             del self.candidates[(arch_key, skey)]
@@ -579,7 +588,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
 
 def _tag(column) -> str:
 
-    return TableDef.tag(column)
+    return column_tag(column)
 
 
 def _has_paper(tdef, task) -> bool:

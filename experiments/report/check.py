@@ -6,8 +6,9 @@
     python -m experiments.report.check table2_online --with='--source-pick return'  # a default changed since
 
 The snapshot's ``<name>_summary.json`` holds the command that made it (``command``, written by
-``snapshot.py``) and its cells. The rerun uses that command with its own ``--out`` (sources and thresholds come
-from the cache, as for any sweep). A cell reproduces when
+``snapshot.py``) and its cells. The rerun runs that command with its own ``--out`` in a child process (sources and
+thresholds come from the cache, as for any sweep; the report never imports the sweep above it, issue 44). A cell
+reproduces when
 
 * its success count is within ``--successes`` runs of the committed one (default: 2, or 20 % of the runs when
   that is more — seeds are paired across the two runs, but a source trained afresh at HEAD is another source), and
@@ -66,6 +67,13 @@ def rerun_argv(command: str, out: Path) -> list[str]:
     return argv + ["--out", str(out)]
 
 
+def rerun_command(sweep_argv: list[str]) -> list[str]:
+    """The child process that reruns the sweep: ``python -m experiments.sweep *sweep_argv`` with this Python, as a
+    sweep called from code runs (no persistent XLA cache unless the command names one: ``--no-xla-cache`` added)."""
+    named = {a.split("=", 1)[0] for a in sweep_argv} & {"--xla-cache", "--no-xla-cache"}
+    return [sys.executable, "-m", "experiments.sweep", *sweep_argv, *([] if named else ["--no-xla-cache"])]
+
+
 def compare_cells(old: dict, new: dict, successes: int | None, alpha: float) -> list[dict]:
     """One row per (method, column) in the snapshot: the committed and the rerun cell and whether they agree."""
     rows = []
@@ -113,11 +121,11 @@ def main(argv=None) -> int:
               f"{' …' if len(stale) > 8 else ''}): the snapshot is stale, a mismatch is expected")
     out = Path(args.compare or args.out or ROOT / "results" / "check" / args.name)
     if not args.compare:
-        from experiments import sweep
-
         sweep_argv = rerun_argv(snap["command"], out) + shlex.split(args.extra)
         print(f"  rerun: python -m experiments.sweep {shlex.join(sweep_argv)}", flush=True)
-        sweep.main(sweep_argv)
+        code = subprocess.run(rerun_command(sweep_argv)).returncode  # this directory and environment
+        if code:
+            raise SystemExit(code)  # the sweep's own error is above
     summary_path = out / "summary.json"
     if not summary_path.exists():
         raise SystemExit(f"{summary_path} does not exist: the sweep did not finish")

@@ -11,13 +11,11 @@ import matplotlib.patches as patches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from eieo_jax.methods import METHODS  # noqa: E402
 from experiments.report.scoring import LABELS  # noqa: E402
 
-COLORS = {"ours": "tab:red", "ours-forward": "tab:red", "ours-backward": "darkred", "ours-reward": "tab:orange",
-          "ours-auto-reward": "gold", "ours-auto-barrier": "magenta",
-          "pnn": "tab:purple", "l2sp": "tab:green", "bss": "tab:brown",
-          "finetune": "tab:blue", "random": "tab:gray", "entropy": "tab:olive", "deeper": "tab:cyan",
-          "dropout": "tab:pink"}
+#: method -> its colour (``Method.colour``; a method without one takes matplotlib's next)
+COLORS = {n: m.colour for n, m in METHODS.items() if m.colour}
 
 
 def learning_curves(records: list[dict], methods: list[str], sizes: list, thresholds: dict, path: Path,

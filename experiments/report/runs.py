@@ -30,14 +30,8 @@ from typing import Iterable
 
 import numpy as np
 
+from experiments.pipeline.tablespec import column_tag  # noqa: F401  (a column's text: the report reads it here)
 from experiments.report.scoring import steps_to_threshold
-
-
-def column_tag(column) -> str:
-    """A table's column as text for run ids and records: ``7`` for a size, ``LL-LR`` for a pair
-    (``TableDef.tag``)."""
-    return "-".join(column) if isinstance(column, tuple) else f"{column:g}" if isinstance(column, float) \
-        else str(column)
 
 #: the most evaluations a compact run's learning curve keeps
 CURVE_POINTS = 32

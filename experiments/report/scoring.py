@@ -6,6 +6,8 @@ read from its kept per-update history, so any threshold can be applied afterward
 reaches it within the budget, or that failed, counts as the budget. A cell reads ``> budget`` when more than half
 of its runs did not succeed, and always shows the success count (e.g. ``4/5``). A letter marks a baseline that
 Ours beats — lower mean and a two-sided Welch t-test at p < 0.05 (``scipy.stats.ttest_ind(equal_var=False)``).
+The counting rule itself (:func:`steps_to_threshold`, :data:`MAJORITY`) lives below the pipeline, in
+:mod:`experiments.pipeline.counting`, which also stamps records with it; both names are public here too.
 """
 
 from __future__ import annotations
@@ -18,34 +20,14 @@ from typing import Iterable, Mapping
 import numpy as np
 from scipy import stats
 
-LETTERS = {"pnn": "p", "l2sp": "l", "bss": "b", "finetune": "f"}
-LABELS = {"ours": "Ours", "ours-forward": "Ours: barrier (forward)", "ours-backward": "Ours: barrier (backward)",
-          "ours-reward": "Ours: reward", "ours-auto-reward": "Ours: auto-reward",
-          "ours-auto-barrier": "Ours: auto-barrier (Alg. 2)", "ours-head": "Ours: fresh policy head",
-          "pnn": "PNN", "l2sp": "L²-SP", "bss": "BSS", "finetune": "Fine-tune",
-          "random": "Random", "entropy": "Entropy", "deeper": "Deeper", "dropout": "Dropout"}
+from eieo_jax.methods import METHODS
+from experiments.pipeline.counting import MAJORITY, steps_to_threshold  # noqa: F401  (public here)
+
+#: method -> its letter (``Method.letter``), in the paper's order (PNN, L²-SP, BSS, Fine-tune: ``METHODS``' order)
+LETTERS = {n: m.letter for n, m in METHODS.items() if m.letter}
+#: method -> its row label (``Method.label``), in the tables' order
+LABELS = {n: m.label for n, m in METHODS.items()}
 LATEX_LABELS = {**LABELS, "l2sp": r"L$^2$-SP"}
-
-
-#: the loop's class quorum, ``eieo_jax.ppo.MAJORITY`` (more than half of an evaluation's episodes), here without
-#: importing JAX (``tests/experiments/test_tables.py`` checks that the two agree)
-MAJORITY = 0.5 + 1.0 / 1024
-
-
-def steps_to_threshold(history: Mapping, threshold: float, required_class: int | None = None) -> int | None:
-    """First ``steps`` whose target return is ≥ ``threshold`` (and, if ``required_class`` is given — a code,
-    or one code per barrier — whose evaluation is in that homotopy class: more than half of its episodes, from the
-    history's ``target_class_fraction``, as the loop's rule; records made before 2026-12-22 have no fractions and
-    are read by the class of the evaluation's last episode, their rule then); None if never."""
-    rets = np.asarray([-np.inf if r is None else r for r in history["target_return"]])
-    ok = rets >= threshold
-    if required_class and "target_class_fraction" in history:
-        ok &= np.asarray(history["target_class_fraction"], float) >= MAJORITY
-    elif required_class:
-        seen = np.asarray(history["target_class"]).reshape(len(rets), -1)
-        ok &= np.all(seen == np.asarray(required_class).reshape(1, -1), axis=1)
-    hit = np.nonzero(ok)[0]
-    return int(history["steps"][hit[0]]) if hit.size else None
 
 
 @dataclasses.dataclass

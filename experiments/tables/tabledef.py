@@ -21,74 +21,11 @@ same number of rows):
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Hashable, Sequence
 
-from experiments.report.runs import column_tag
-
-#: the schedule kind each Ours method asks its table for (``TableDef.plan``): ``paper`` is the table's own
-#: schedule for the column (Navigation 1's barrier sizes, the lander's obstacle sizes, the Ant's band widths, the
-#: reference schedule of a Navigation 2 pair, the reward weights of Fetch and Feeding); the others name one
-SCHEDULE_KINDS = {"ours": "paper", "ours-forward": "forward", "ours-backward": "backward", "ours-reward": "reward",
-                  "ours-auto-reward": "auto-reward", "ours-auto-barrier": "auto-barrier"}
-
-
-def schedule_kind(method: str) -> str:
-    """The schedule kind of a curriculum method (``Method.plan_as`` first: ``ours-head`` plans as ``ours``)."""
-    from eieo_jax import get_method
-
-    name = get_method(method).plan_as or method
-    if name not in SCHEDULE_KINDS:
-        raise ValueError(f"method {method!r} has no curriculum schedule; curriculum methods: {sorted(SCHEDULE_KINDS)}")
-    return SCHEDULE_KINDS[name]
-
-
-@dataclasses.dataclass(frozen=True)
-class StagePlan:
-    """A column's curriculum for one Ours variant, before it becomes a :class:`~eieo_jax.curriculum.Curriculum`.
-
-    kind: ``"scale"`` (``values`` are barrier sizes/width vectors of ``field``), ``"reward"`` (``values`` are
-    weights α) or ``"auto-barrier"`` (``n_stages`` barrier sets from Algorithm 2). threshold_names: the task
-    whose threshold each stage (relaxed first) must reach. rows: table rows the program needs. stage_budget:
-    env steps before a stuck stage is split (auto-reward; 0 = off)."""
-
-    kind: str
-    values: tuple = ()
-    field: str = "barrier_size"
-    threshold_names: tuple = ()
-    rows: int = 0
-    stage_budget: int = 0
-    n_stages: int = 0
-
-
-@dataclasses.dataclass(frozen=True)
-class TaskKey:
-    """A task whose threshold a table calibrates (or takes from the paper).
-
-    role: ``"target"`` (a target task), ``"relaxed"`` (its barrier's penalty off) or ``"stage"`` (an intermediate
-    curriculum stage: the target's task with its threshold calibrated apart). target: the target class (pair
-    tables; None on Navigation 1). size: Navigation 1's barrier size (None elsewhere). ``name`` is the key's text
-    in the threshold caches, ``StagePlan.threshold_names`` and the run ids (``relaxed``, ``size7``, ``L``,
-    ``relaxed-L``, ``stage-L``); code reads the fields, never the name."""
-
-    role: str = "target"
-    target: str | None = None
-    size: float | None = None
-
-    def __post_init__(self):
-        if self.role not in ("target", "relaxed", "stage"):
-            raise ValueError(f"TaskKey.role must be target, relaxed or stage, got {self.role!r}")
-
-    @property
-    def name(self) -> str:
-        if self.size is not None:
-            return f"size{self.size:g}"
-        if self.target is None:
-            return self.role
-        return self.target if self.role == "target" else f"{self.role}-{self.target}"
-
-    def __str__(self) -> str:
-        return self.name
+# the plain data the pipeline plans from lives below it (issue 44), re-exported here for the tables and their tests
+from experiments.pipeline.tablespec import (  # noqa: F401
+    SCHEDULE_KINDS, StagePlan, TaskKey, column_tag, schedule_kind)
 
 
 def reward_plan(target: str, weights: tuple) -> StagePlan:

@@ -21,6 +21,7 @@ REFUSED = [
     (["nav1", "--stage-cap", "inf"], "--stage-cap must be a finite number in [0, 1], got inf"),
     (["nav1", "--stage-cap", "2"], "--stage-cap must be a finite number in [0, 1], got 2"),
     (["nav1", "--checkpoint-every", "-5"], "--checkpoint-every must be a finite number >= 0, got -5"),
+    (["nav1", "--tracking", " "], "--tracking is empty"),
     (["nav1", "--checkpoint-every", "nan"], "--checkpoint-every must be a finite number >= 0, got nan"),
     (["nav1", "--plateau-delta", "inf"], "--plateau-delta must be a finite number >= 0, got inf"),
     (["nav1", "--rollback-drop=-inf"], "--rollback-drop must be a finite number >= 0, got -inf"),

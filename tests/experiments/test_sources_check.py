@@ -82,6 +82,9 @@ def test_check_compares_cells_within_tolerance():
 def test_check_reruns_the_snapshot_command_elsewhere(tmp_path):
     argv = check.rerun_argv(".venv/bin/python -m experiments.sweep nav1 --seeds 10 --out results/t1", tmp_path)
     assert argv == ["nav1", "--seeds", "10", "--out", str(tmp_path)]
+    # a child process (the report imports no entry point), without the XLA cache as a sweep called from code
+    assert check.rerun_command(argv)[1:] == ["-m", "experiments.sweep", *argv, "--no-xla-cache"]
+    assert check.rerun_command(argv + ["--xla-cache=x"])[-1] == "--xla-cache=x"
     with pytest.raises(SystemExit, match="not a sweep"):
         check.rerun_argv("python experiments/tables/landscape.py", tmp_path)
     with pytest.raises(SystemExit, match="no snapshot 'nonexistent'"):

@@ -48,8 +48,9 @@ SHARED = ("--sources", "2", "--source-candidates", "2")
 
 def _check_quick_sweep(tmp_path, cache, methods, sizes):
     # two sources per column (two candidates, one vmapped program): seed i transfers from source i mod 2
-    summary = _quick(tmp_path, cache, methods, sizes=sizes, extra=SHARED)
+    summary = _quick(tmp_path, cache, methods, sizes=sizes, extra=(*SHARED, "--tracking", str(tmp_path / "tb")))
     records = _records(tmp_path)
+    _check_tracking(tmp_path / "tb", records)
     assert len(records) == len(methods) * len(sizes) * 2  # methods x sizes x seeds
     assert {r["method"] for r in records} == set(methods)
     for r in records:
@@ -65,6 +66,11 @@ def _check_quick_sweep(tmp_path, cache, methods, sizes):
     assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
     assert (tmp_path / "trajectories.png").stat().st_size > 10_000
     assert summary["n_records"] == len(records)
+    # the report step above the pipeline (experiments.sweep.report_table): summary.json, wall time, throughput, log
+    assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(json.dumps(summary))
+    assert summary["wall_time_s"] > 0 and summary["throughput"]["runs_trained"] == len(records)
+    log = (tmp_path / "sweep.log").read_text()
+    assert "throughput (all-in):" in log and "== done in" in log
     for r in records:
         if r["method"] in ("random", "ours-auto-reward") or r["source"] is None:
             continue
@@ -75,6 +81,21 @@ def _check_quick_sweep(tmp_path, cache, methods, sizes):
     # a rerun of the same command skips every finished run
     again = _quick(tmp_path, cache, methods, sizes=sizes, extra=SHARED)
     assert again["n_records"] == len(records) and _records(tmp_path) == records
+    assert again["throughput"]["runs_trained"] == 0
+
+
+def _check_tracking(logdir, records):
+    """``--tracking DIR``: every run's evaluations in TensorBoard's event files, read back by TensorBoard's own
+    reader, at the record's steps and with its returns."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    (events,) = list(logdir.glob("events.out.tfevents.*"))
+    acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+    acc.Reload()
+    for r in records:
+        got = acc.Scalars(f"{r['run_id']}/target_return")
+        assert [e.step for e in got] == r["history"]["steps"]
+        assert [e.value for e in got] == pytest.approx(r["history"]["target_return"], rel=1e-5)
 
 
 def test_quick_sweep_runs_every_mlp_method(tmp_path, cache):
