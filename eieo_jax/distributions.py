@@ -12,8 +12,8 @@ Policies for a ``Box`` (``BOX_POLICIES``; :func:`for_space`'s ``policy``):
 * ``"gaussian"`` — :class:`Gaussian`, the reference (SB's PPO2, SPEC §1.1): a diagonal Gaussian in the env's
   units with an unbounded mean, the sample stored unclipped and clipped on the way to the env, the likelihood
   blind to the clip. Nothing keeps the mean inside the box: a source trained this way drifts far past the bound
-  (measured: Fetch μ_y = 5.9 against a bound of 1; Navigation 1 |μ| = 5.7 against 0.04) and then has no gradient
-  toward the inside, so it cannot be fine-tuned into another class (DESIGN §3). ``--protocol reference`` uses it.
+  (the measured drifts: docs/results.md, "Measurements behind design choices") and then has no gradient toward
+  the inside, so it cannot be fine-tuned into another class (DESIGN §3). ``--protocol reference`` uses it.
 * ``"tanh"`` — :class:`TanhGaussian` (Brax's ``NormalTanhDistribution``): ``u ~ N(μ, σ)`` in a latent space,
   action ``c + h·tanh(u)`` (``c``, ``h`` the box's centre and half-width). PPO stores ``u``; the log-det-Jacobian
   ``Σ log(h(1 − tanh² u))`` is in ``log_prob`` (it cancels in the PPO ratio, which is why storing ``u`` is exact)

@@ -1,13 +1,13 @@
 """Contact-free kinematic arms on MJX: the shared module of the manipulation envs (Fetch Reach, Assistive Feeding).
 
-MJX steps serial-chain arms with contacts or meshes at 10–300 env steps/s on this CPU (``docs/physics.md``),
-so these arms have **no dynamics and no contacts**: a chain of hinge joints with capsule links, whose joint angles
-the env sets directly. The chain is written as MJCF (:func:`arm_xml`, ``contype``/``conaffinity`` 0: the model for
+MJX steps serial-chain arms with contacts or meshes far too slowly on a CPU (``docs/physics.md``), so these
+arms have **no dynamics and no contacts**: a chain of hinge joints with capsule links, whose joint angles the env
+sets directly. The chain is written as MJCF (:func:`arm_xml`, ``contype``/``conaffinity`` 0: the model for
 viewers and for validation), and its forward kinematics is evaluated by :meth:`KinematicArm.pose`, a pure-JAX
 product of the chain's fixed offsets and hinge rotations, checked against native MuJoCo's ``mj_kinematics`` on
-random configurations (``tests/envs/test_arm.py``). Not MJX's ``mjx.kinematics``: measured here (mujoco-mjx 3.17,
-CPU, a sweep sharing the cores) it took 13 ms per call unbatched, 0.66 s for 16 configurations and 10.3 s for 256,
-with 10–28 s compiles, against microseconds for the 7-joint product. Barrier and success tests are geometric
+random configurations (``tests/envs/test_arm.py``). Not MJX's ``mjx.kinematics``, which is orders of magnitude
+slower on a CPU than the 7-joint product (the measurement: docs/results.md, "Measurements behind design
+choices"). Barrier and success tests are geometric
 (:func:`envs.geometry.segment_distance` between link segments and a barrier shape).
 
 Control, both integrated kinematically (no forces, no lag):

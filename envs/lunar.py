@@ -12,14 +12,15 @@ numbers where they matter:
   a stiff spring (400 N·m/rad, damping 8) at gym's rest angle: gym's legs are held at their limit by a 40 N·m
   motor that yields on a hard impact, so a fast touchdown folds them and the hull hits the ground; the spring does
   the same (a free fall from the start crashes; gym's heuristic pilot lands and comes to rest, 323 ± 10 return,
-  32/32 episodes). ``legs="rigid"`` welds them to the hull: 2.6× faster (2 solver iterations suffice), but a
+  32/32 episodes). ``legs="rigid"`` welds them to the hull: faster (2 solver iterations suffice), but a
   free fall then lands unharmed on the soft contact, which makes the task trivial — kept only as an option for
   physics benchmarks.
 * **Engines**: gym's impulses (main 13, side 0.6, dispersion noise uniform ±1/30, the same application points),
   applied as forces and torques on the hull's centre of mass over the env step (``xfrc_applied``), so the
   impulse per step is gym's. 50 Hz: 2 Euler substeps of 0.01 s; Newton solver iterations / line-search steps
-  2 / 4 with MuJoCo's implicit joint damping (``eulerdamp``) off: ``experiments.bench.lander_solver`` measured it
-  1.55× faster than 4 / 8 with ``eulerdamp`` on (the setting every record before the switch was made with, still
+  2 / 4 with MuJoCo's implicit joint damping (``eulerdamp``) off: faster than 4 / 8 with ``eulerdamp`` on
+  (``experiments.bench.lander_solver``; its numbers: docs/results.md, "Measurements behind design choices"; the
+  setting every record before the switch was made with, still
   available as ``iterations=4, ls_iterations=8, eulerdamp=True``) with the same pilot landings at rest and
   free-fall crashes; 1 / 4 breaks the spring legs (no landing comes to rest).
 * **Observation** (gym's 8 numbers): ``x_n = (x−10)/10``, ``y_n = (y − (H/4 + 0.6))/(H/2)``, ``ẋ·10/50``,
