@@ -115,9 +115,10 @@ def _check_table_args(ap, args) -> None:
     tdef.hp = {**type(tdef).hp, **(type(tdef).online_hp if args.protocol != "reference" else {}),
                **_parse_hp(ap, args.hp)}
     tdef.env_options = _parse_env_options(ap, tdef, args.env_option)
-    bad = sorted(set(args.methods or []) - set(tdef.all_methods))
+    runnable = table_methods(tdef)
+    bad = sorted(set(args.methods or []) - set(runnable))
     if bad:
-        ap.error(f"table {args.table} has no method(s) {bad}; it has {list(tdef.all_methods)}")
+        ap.error(f"table {args.table} has no method(s) {bad}; it has {runnable}")
     flags = {"sizes": args.sizes, "pairs": args.pairs}
     for flag, value in flags.items():
         if value and flag != tdef.column_flag:
@@ -497,6 +498,16 @@ def table_def(name: str):
         raise ValueError(f"{name} is a composite of other tables ({COMPOSITES[name]})")
     return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE, "fetch": table4.TABLE,
             "ant": table5.TABLE, "ant-walk": table5.WALK_TABLE, "feeding": table5_feeding.TABLE}[name]
+
+
+def table_methods(tdef) -> list[str]:
+    """The methods a table runs: the curricula it plans (``tdef.all_methods``: a curriculum needs the table's stage
+    plan of its schedule kind) and every method without a curriculum (``eieo_jax.METHODS``: a baseline is a loss
+    term, a network or a start, which any table runs), in ``METHODS``' order after the table's own."""
+    from eieo_jax.methods import METHODS
+
+    baselines = [n for n, m in METHODS.items() if not m.curriculum]
+    return list(dict.fromkeys([*tdef.all_methods, *baselines]))
 
 
 def _columns(tdef, given) -> list:

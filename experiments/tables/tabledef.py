@@ -49,6 +49,8 @@ class TableDef:
     name: str
     title: str
     methods: tuple
+    #: the methods the table can run besides its defaults; a curriculum method must be listed (the table plans its
+    #: schedule kind), while every method without a curriculum runs on any table (``experiments.sweep.table_methods``)
     all_methods: tuple
     columns: tuple
     seeds: int

@@ -86,3 +86,18 @@ def test_a_stage_cap_of_0_is_no_cap_not_the_128_step_floor():
         s = plan.resolve(sweep.parse_args(["nav1", "--stage-cap", cap]), tdef)
         stage_plan = tdef.plan(1, "paper", s.budget)
         assert plan.stage_protocol(s, tdef, stage_plan, [1.0, 2.0, 3.0], 3.0)[1] == want
+
+
+def test_every_table_runs_every_baseline_and_only_the_curricula_it_plans(monkeypatch, capsys):
+    import dataclasses
+
+    import eieo_jax as ej
+
+    new = dataclasses.replace(ej.METHODS["l2sp"], name="l2sp-strong", hp={"l2sp_alpha": 0.1}, label="L²-SP (0.1)")
+    monkeypatch.setitem(ej.METHODS, "l2sp-strong", new)  # a new loss-term baseline: its Method only
+    for table in ("nav1", "nav2", "lunar", "fetch", "feeding", "ant"):
+        assert "l2sp-strong" in sweep.table_methods(sweep.table_def(table))
+        assert sweep.parse_args([table, "--methods", "l2sp-strong"]).methods == ["l2sp-strong"]
+    with pytest.raises(SystemExit):
+        sweep.parse_args(["nav1", "--methods", "ours-forward"])  # Navigation 2's barrier-set schedule
+    assert "table nav1 has no method(s) ['ours-forward']" in capsys.readouterr().err
