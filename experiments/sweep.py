@@ -33,22 +33,10 @@ from pathlib import Path
 
 from experiments.pipeline.hostdevices import use_host_devices
 
-TABLES = {"nav1": "Table 1 — Navigation 1, barrier sizes 1/3/5/7, Right → Left",
-          "nav2": "Table 2 + appendix — Navigation 2, the 12 ordered class pairs (Table 2 = LL-LR LL-RL LL-RR)",
-          "lunar": "Table 3 — Lunar Lander (MJX), L → R and R → L",
-          "fetch": "Table 4 — Fetch Reach around a wall (contact-free kinematic arm), L → R and R → L",
-          "feeding": "Table 5, Feeding column — Assistive Feeding (contact-free PR2 arm), spoon-roll band, Up → "
-                     "Down (CPU-sized budget)",
-          "ant": "Table 5, Ant column — MuJoCo Ant (MJX), hip-angle band, Down → Up, the reference's bar (1200 on "
-                 "sampled-action episodes; 3 M steps, 5 seeds)",
-          "ant-walk": "Table 5, Ant column as a walking task — the bar 2200 (a PD stand earns ≈ 1990; not the "
-                      "paper's)",
-          "regularisers": "Appendix — deeper net, dropout, entropy bonus beside the baselines: Lunar Lander (both "
-                          "directions) and Navigation 1 size 7"}
+from experiments.tables import COMPOSITES, TABLES, table_def  # noqa: F401  (table_def: public here)
+
 CURRICULA = ("auto-reward", "auto-barrier")
 PROTOCOLS = ("online", "threshold", "reference")
-#: composite tables: name -> the module whose ``main(argv, run_part)`` runs its parts' sweeps and merges them
-COMPOSITES = {"regularisers": "experiments.tables.regularisers"}
 DEFAULT_ARGS = ["nav1", "--sizes", "1", "7", "--seeds", "3", "--out", "results/default"]
 
 
@@ -491,15 +479,6 @@ def _unwritable(path: Path) -> str | None:
     return None
 
 
-def table_def(name: str):
-    from experiments.tables import table1, table2, table3, table4, table5, table5_feeding
-
-    if name in COMPOSITES:
-        raise ValueError(f"{name} is a composite of other tables ({COMPOSITES[name]})")
-    return {"nav1": table1.TABLE, "nav2": table2.TABLE, "lunar": table3.TABLE, "fetch": table4.TABLE,
-            "ant": table5.TABLE, "ant-walk": table5.WALK_TABLE, "feeding": table5_feeding.TABLE}[name]
-
-
 def table_methods(tdef) -> list[str]:
     """The methods a table runs: the curricula it plans (``tdef.all_methods``: a curriculum needs the table's stage
     plan of its schedule kind) and every method without a curriculum (``eieo_jax.METHODS``: a baseline is a loss
@@ -525,7 +504,7 @@ def main(argv=None) -> dict:
     if argv[0] in COMPOSITES:  # sweeps of other tables (each run by this function), merged
         import importlib
 
-        return importlib.import_module(COMPOSITES[argv[0]]).main(argv[1:], run_part=main)
+        return importlib.import_module(COMPOSITES[argv[0]][0]).main(argv[1:], run_part=main)
     args = parse_args(argv)
     use_host_devices(args.devices)
     from experiments.pipeline.hostdevices import init_distributed

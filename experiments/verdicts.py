@@ -50,7 +50,7 @@ def main(argv=None) -> dict:
 
 def _table_def(name: str):
     """The table's definition (imports its env module), or None for a table the sweep does not know."""
-    from experiments.sweep import table_def
+    from experiments.tables import table_def
 
     try:
         return table_def(name)
