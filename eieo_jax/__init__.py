@@ -5,7 +5,7 @@ from eieo_jax.curriculum import Curriculum, StageRule
 from eieo_jax.inference import (ActionSaturation, PolicyScore, Rollout, evaluate, make_inference_fn, rollout,
                                 saturation, saturation_warning)
 from eieo_jax.loop import CurriculumTrainer, Run, TrainOutput, TrainState, UpdateRecord, make_train
-from eieo_jax.methods import METHODS, Method, get_method, make_run, stack_runs
+from eieo_jax.methods import METHODS, Method, get_method, make_run, program_of, stack_runs
 from eieo_jax.networks import NetworkConfig, make_network
 from eieo_jax.ppo import MAJORITY, Hyperparams, PPOConfig, PPOState, Trainer, make_ppo
 from eieo_jax.progress import train_batch, use_compilation_cache
@@ -18,6 +18,6 @@ __all__ = [
     "Method", "NetworkConfig", "PPOConfig", "PPOState", "PolicyScore", "Rollout", "Run", "SourceResult",
     "SourceRule", "TensorBoardTracker", "Tracker", "TrainOutput", "TrainState", "Trainer", "TransferResult",
     "UpdateRecord", "curriculum", "evaluate", "get_method", "make_inference_fn", "make_network", "make_ppo",
-    "make_run", "make_train", "rollout", "saturation", "saturation_warning", "stack_runs", "train_batch",
+    "make_run", "make_train", "program_of", "rollout", "saturation", "saturation_warning", "stack_runs", "train_batch",
     "train_source", "transfer", "use_compilation_cache",
 ]

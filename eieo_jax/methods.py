@@ -18,7 +18,7 @@ from eieo_jax.networks import NetworkConfig, pnn_from_source
 from eieo_jax import curriculum as curricula
 from eieo_jax.curriculum import Curriculum, StageRule
 from eieo_jax.loop import CurriculumTrainer, Run
-from eieo_jax.ppo import Hyperparams
+from eieo_jax.ppo import Hyperparams, PPOConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +86,25 @@ METHODS: dict[str, Method] = {m.name: m for m in [
     Method("dropout", network=NetworkConfig(dropout=0.5), label="Dropout", colour="tab:pink",
            description="fine-tune with dropout 0.5 on the hidden layers (off at evaluation)"),
 ]}
+
+
+def program_of(method: Method, base: PPOConfig, n_stages: int, merge: bool = False) -> tuple[str, PPOConfig]:
+    """(program name, static config) of ``method``'s compiled program, the one rule the sweep and
+    :func:`eieo_jax.transfer` group methods by: one program per architecture (its ``network``), per loss set (only
+    a program whose methods use BSS pays for its eigendecompositions: ``with_bss``) and per curriculum (``n_stages``
+    rows compiled in; a method without one evaluates once). ``merge``: every reference-MLP method in one program
+    with the BSS term and the rows compiled in (fewer, larger programs: the MJX tables' ``merge_groups``). ``base``
+    is the learner (its ``with_bss`` False for the unmerged programs)."""
+    if merge and method.network == NetworkConfig():
+        return "mlp-all", dataclasses.replace(base, with_bss=True, n_stages=n_stages)
+    if method.hp.get("bss_eta", 0.0):
+        return "bss", dataclasses.replace(base, with_bss=True)
+    if method.network != NetworkConfig():
+        return method.name, dataclasses.replace(base, network=method.network)
+    if method.curriculum:
+        return "mlp-curriculum", dataclasses.replace(base, n_stages=n_stages)
+    # without a curriculum the stage evaluation would repeat the target's: a one-row program evaluates once
+    return "mlp", base
 
 
 def get_method(name: str) -> Method:

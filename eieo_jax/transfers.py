@@ -59,7 +59,7 @@ from eieo_jax import curriculum as curricula
 from eieo_jax import validate
 from eieo_jax.curriculum import END_NAMES, RELAX_GATES, Curriculum, StageRule
 from eieo_jax.loop import TrainOutput, make_train
-from eieo_jax.methods import METHODS, get_method, make_run, stack_runs
+from eieo_jax.methods import METHODS, get_method, make_run, program_of, stack_runs
 from eieo_jax.ppo import MAJORITY, PPOConfig
 from eieo_jax.progress import train_batch, use_compilation_cache
 from eieo_jax.sources import SourceResult, as_key, check_hp, load_params, progress_logger, save_params
@@ -166,13 +166,6 @@ def online_table(table: Curriculum, cap: int, relax_gate: int) -> Curriculum:
     return table.replace(thresholds=thresholds).with_caps(cap)
 
 
-def _program(config: PPOConfig, method, rows: int) -> PPOConfig:
-    """The static config a method's program needs: its network, the BSS term only when it uses it, and the
-    curriculum's rows."""
-    return dataclasses.replace(config, network=method.network, with_bss=bool(method.hp.get("bss_eta", 0.0)),
-                               n_stages=max(config.n_stages, rows))
-
-
 @dataclasses.dataclass(frozen=True)
 class _Plan:
     """What :func:`transfer` runs, checked: the stage table, its rows, the auto-reward flag, the rule, the sources
@@ -272,9 +265,10 @@ def _plan(env, source_params, target, threshold, methods, curriculum, seeds, con
 def _batches(env, plan: _Plan, config: PPOConfig, target, threshold, target_class, hp, class_quorum):
     """One ``(trainer, method names, keys [R], runs [R])`` per compiled program (methods × seeds)."""
     groups: dict = {}
+    base = dataclasses.replace(config, with_bss=False)
     for name in plan.methods:
         method = get_method(name)
-        cfg = _program(config, method, plan.n_rows if method.curriculum else 1)
+        _, cfg = program_of(method, base, plan.n_rows)  # the sweep's grouping
         groups.setdefault(cfg, []).append(method)
     source_class = plan.settings["source_class"]
     for cfg, group in groups.items():

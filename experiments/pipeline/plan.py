@@ -42,18 +42,7 @@ def _group_of(method, base, n_stages, budget=None, merge=False):
     if budget is not None and budget != base.total_steps:
         name, cfg = _group_of(method, base, n_stages, merge=merge)
         return f"{name}-{budget // 1000}k", ej.PPOConfig(**{**cfg.__dict__, "total_steps": budget})
-    if merge and method.network == ej.NetworkConfig():
-        # one program for every reference-MLP method (BSS term and K curriculum rows compiled in): on the lander
-        # an update costs about the same for 12 or 60 vmapped runs, so fewer, larger programs are faster
-        return "mlp-all", ej.PPOConfig(**{**base.__dict__, "with_bss": True, "n_stages": n_stages})
-    if method.hp.get("bss_eta", 0.0):  # only a program that needs the BSS eigendecompositions pays for them
-        return "bss", ej.PPOConfig(**{**base.__dict__, "with_bss": True})
-    if method.network != ej.NetworkConfig():
-        return method.name, ej.PPOConfig(**{**base.__dict__, "network": method.network})
-    if method.curriculum:
-        return "mlp-curriculum", ej.PPOConfig(**{**base.__dict__, "n_stages": n_stages})
-    # without a curriculum the stage evaluation would repeat the target's: a one-row program evaluates once
-    return "mlp", base
+    return ej.program_of(method, base, n_stages, merge=merge)
 
 
 @dataclasses.dataclass
