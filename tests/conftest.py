@@ -40,8 +40,8 @@ import pytest  # noqa: E402
 #: collection order
 LONGEST_FIRST = ("tests/eieo_jax/test_ppo.py", "tests/experiments/test_sweep.py",
                  "tests/experiments/test_own_env_notebook.py", "tests/envs/test_contract.py",
-                 "tests/eieo_jax/test_ppo_physics.py", "tests/experiments/test_pool.py",
-                 "tests/experiments/test_distributed.py", "tests/experiments/test_runner.py",
+                 "tests/eieo_jax/test_ppo_physics.py", "tests/experiments/pipeline/test_pool.py",
+                 "tests/experiments/test_distributed.py", "tests/experiments/pipeline/test_runner.py",
                  "tests/eieo_jax/test_transfers.py", "tests/envs/test_lunar.py", "tests/envs/test_navigation2.py",
                  "tests/envs/test_navigation.py", "tests/eieo_jax/test_losses.py", "tests/envs/test_ant.py",
                  "tests/envs/test_fetch.py")

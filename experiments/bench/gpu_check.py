@@ -4,9 +4,8 @@ wall time of its paper table on this device.
 
     python -m experiments.bench.gpu_check [--envs 4096] [--runs 64] [--quick]      (or: make gpu-check)
 
-On a CPU it runs too (with ``--quick``: small batches; ``tests/experiments/test_gpu_check.py``, marked slow). Prints a
-table and
-writes JSON (``bench_results/gpu_check.json``). Every case runs under a watchdog."""
+On a CPU it runs too (with ``--quick``: small batches; ``tests/experiments/bench/test_gpu_check.py``, marked
+slow). Prints a table and writes JSON (``bench_results/gpu_check.json``). Every case runs under a watchdog."""
 
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ from typing import Mapping
 import numpy as np
 
 #: the loop's class quorum, ``eieo_jax.ppo.MAJORITY`` (more than half of an evaluation's episodes), here without
-#: importing JAX (``tests/experiments/test_tables.py`` checks that the two agree)
+#: importing JAX (``tests/experiments/tables/test_tables.py`` checks that the two agree)
 MAJORITY = 0.5 + 1.0 / 1024
 
 

@@ -27,8 +27,9 @@ The sweep migrates once: a record found under its schema-1 or schema-2 run id is
 ended (:data:`SCHEMA2_METHODS`): schema 1 and 2 ids did not name the method, so the record of a method changed since
 is retrained, never served. *Removal note* (2026-12-22): no committed result needs either migration (the committed
 tables are summaries, with no ``results.jsonl``); they serve local stores and caches only. Remove them after
-2027-01-31: :mod:`~experiments.pipeline.runkey_v1` and its tests (``tests/experiments/test_runkey.py``'s schema-1
-test, ``tests/experiments/test_table3.py``'s ``rule_text`` test), :func:`run_key_v2`, :data:`SCHEMA2_METHODS`,
+2027-01-31: :mod:`~experiments.pipeline.runkey_v1` and its tests
+(``tests/experiments/pipeline/test_runkey.py``'s schema-1 test, ``tests/experiments/tables/test_table3.py``'s
+``rule_text`` test), :func:`run_key_v2`, :data:`SCHEMA2_METHODS`,
 :func:`migrate_records`, ``GridPlan.renames`` and its users (``plan.plan_grid``, ``plan._migrate_sources``, the
 thresholds copy in ``plan._Phase1.calibration``, ``execute.migrate_store`` and ``reuse_records``' renames).
 """

@@ -7,7 +7,7 @@ Each file of ``experiments/results/bench/*.json`` (what ``experiments.bench_*`` 
 entry: its benchmark, the commit in its name (when it has one), the options it ran with, its machine (backend,
 devices, jax, kernel) and the table it printed. The section lies between two marker lines of
 ``docs/benchmarks.md``; the prose around it (what the numbers say, the trainer's speed history) is written by
-hand. ``tests/experiments/test_results_index.py`` checks that the section is current.
+hand. ``tests/experiments/report/test_results_index.py`` checks that the section is current.
 """
 
 from __future__ import annotations

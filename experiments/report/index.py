@@ -6,7 +6,7 @@
 For every snapshot (``snapshot.py`` writes ``<name>.md`` and ``<name>_summary.json``): its table and protocol, the
 command, commit and wall time that made it, the labels its page opens with ("Stale …", "Since …"), every cell
 (successes and mean steps ×1000, failures at the budget) and its sanity rows. Nothing here is typed by hand, so
-the index cannot drift from the snapshots; ``tests/experiments/test_results_index.py`` checks that it is current.
+the index cannot drift from the snapshots; ``tests/experiments/report/test_results_index.py`` checks that it is current.
 """
 
 from __future__ import annotations

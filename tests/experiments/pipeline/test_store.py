@@ -142,7 +142,7 @@ def test_sigterm_stops_the_sweep_with_one_line_saying_it_resumes(tmp_path):
     cmd = [sys.executable, "-m", "experiments.sweep", "nav1", "--quick", "--devices", "1", "--methods", "random",
            "--sizes", "1", "--out", str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache"), "--no-xla-cache"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=os.path.dirname(os.path.dirname(
-        os.path.dirname(os.path.abspath(__file__)))))
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))))))
     deadline = time.time() + 120
     while time.time() < deadline and not (tmp_path / "out" / "sweep.log").exists():
         time.sleep(0.2)

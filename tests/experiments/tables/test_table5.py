@@ -80,7 +80,7 @@ def test_parsing_the_command_line_does_not_initialise_jax():
     code = ("from experiments import sweep; sweep.parse_args(['ant', '--hp', 'gamma=0.995']); "
             "sweep.parse_args(['lunar']); import jax; "
             "assert not jax._src.xla_bridge.backends_are_initialized(), 'parse_args initialised JAX'")
-    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=True)
+    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[3], check=True)
 
 
 def test_the_standing_policy_holds_hip_1_on_the_target_side_in_the_actuators_order():
