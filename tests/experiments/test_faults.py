@@ -176,7 +176,7 @@ def test_the_xla_cache_is_private_to_the_user(tmp_path, monkeypatch):
 
 
 def _grid(tmp_path, methods, extra=()):
-    from tests.experiments.test_store import _grid as grid
+    from tests.experiments.pipeline.test_store import _grid as grid
 
     return grid(tmp_path, methods, extra)
 
