@@ -92,7 +92,7 @@ def _batch(name: str):
         ("finetune", None, "plain", {}), ("l2sp", None, "plain", dict(target_threshold=-1e9)),
         ("bss", None, "plain", dict(target_threshold=-1e9)),
         ("entropy", None, "plain", {}), ("random", None, "plain", {}),
-        ("random", None, "plain", dict(learning_rate=math.nan)),
+        ("random", None, "plain", dict(nan_learning_rate=True)),
         ("ours", table.with_caps(256), "online", {}), ("ours", table.with_caps(256), "left", {}),
         ("ours", table.with_caps(256), "streak", {}), ("ours", table.with_caps(256), "watch", {}),
         ("ours", early, "threshold", {}), ("ours", table.with_caps(512), "rollback", {}),
@@ -101,9 +101,11 @@ def _batch(name: str):
     runs = []
     for i, (method, table_i, rule, extra) in enumerate(specs):
         extra = {"target_threshold": -40.0, **extra}
-        runs.append(ej.make_run(trainer, jax.random.fold_in(key, i), method, target, source_params=source,
-                                curriculum=table_i, target_class=tgt_code, source_class=src_code, rule=rules[rule],
-                                **extra))
+        diverge = extra.pop("nan_learning_rate", False)
+        run = ej.make_run(trainer, jax.random.fold_in(key, i), method, target, source_params=source,
+                          curriculum=table_i, target_class=tgt_code, source_class=src_code, rule=rules[rule], **extra)
+        # the failed run: make_run refuses a NaN learning rate, so it is set on the built run
+        runs.append(run.replace(hp=run.hp.replace(learning_rate=jnp.float32(math.nan))) if diverge else run)
     keys = jnp.stack([jax.random.fold_in(key, 1000 + i) for i in range(len(specs))])
     return trainer, keys, ej.stack_runs(runs)
 
