@@ -131,9 +131,6 @@ class KinematicArm:
     def n_segments(self) -> int:
         return len(self._seg_from)
 
-    def site_id(self, name: str) -> int:
-        return int(mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, name))
-
     def pose(self, q: jax.Array) -> ArmPose:
         """Forward kinematics (:class:`ArmPose`) at ``q: f[J]``: ``R_j = R_{j−1}·Rot(axis_j, q_j)``, ``p_j = p_{j−1}
         + R_{j−1}·pos_j`` from the mount (identity rotation), the tool at ``p_J + R_J·tool``."""

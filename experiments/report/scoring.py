@@ -13,7 +13,6 @@ The counting rule itself (:func:`steps_to_threshold`, :data:`MAJORITY`) lives be
 from __future__ import annotations
 
 import dataclasses
-import math
 import warnings
 from typing import Iterable, Mapping
 
@@ -198,11 +197,6 @@ def latex(table: dict, methods: list[str], columns: list, column_name, paper=Non
         lines.append(" & ".join(row) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{caption}}}", r"\end{table}"]
     return "\n".join(lines)
-
-
-def mean_or_nan(values) -> float:
-    values = [v for v in values if v is not None and math.isfinite(v)]
-    return float(np.mean(values)) if values else float("nan")
 
 
 # ---- the curriculum's stages, and the reference's own counting ---------------------------------------------
