@@ -387,30 +387,32 @@ def compact_runs(records: list, threshold: float | None, budget: int, column: st
         src = r.get("source_index")
         out.append({"run_id": f"transfer/{column}/{r['method']}/s{r['seed']}", "table": "transfer", "column": column,
                     "method": r["method"], "seed": int(r["seed"]), "source": None if src is None else f"source{src}",
-                    "source_index": src, "budget": int(budget), "threshold": _round(threshold),
+                    "source_index": src, "budget": int(budget), "threshold": round4(threshold),
                     "success": hit is not None, "event": hit is not None, "time": int(time),
                     "diverged": bool(r["failed"]), "stopped_early": False,
-                    "class_fraction": _round(r.get("class_fraction")), "curve": _curve(r["history"], hit)})
+                    "class_fraction": round4(r.get("class_fraction")), "curve": curve(r["history"], hit)})
     return out
 
 
-def _curve(history: dict, hit: int | None) -> dict:
-    """At most :data:`CURVE_POINTS` evaluations, evenly spaced, the first, the last and the first success kept:
-    steps, return and the running best over the full history (4 significant digits)."""
+def curve(history: dict, hit: int | None = None, points: int = CURVE_POINTS) -> dict:
+    """A compact run's learning curve (``experiments.report.runs`` reads and writes the same): at most ``points``
+    evaluations of ``history``, evenly spaced, the first, the last and the first success (env steps ``hit``) kept:
+    ``{"steps": [int], "return": [float | None], "best": [float | None]}`` (the running best over the full
+    history; 4 significant digits)."""
     steps = np.asarray(history["steps"], np.int64)
     rets = np.asarray([np.nan if x is None else x for x in history["target_return"]], float)
     if not steps.size:
         return {"steps": [], "return": [], "best": []}
     best = np.fmax.accumulate(rets)
-    idx = np.unique(np.round(np.linspace(0, len(steps) - 1, min(CURVE_POINTS, len(steps)))).astype(int))
+    idx = np.unique(np.round(np.linspace(0, len(steps) - 1, min(points, len(steps)))).astype(int))
     if hit is not None:
         at = int(np.searchsorted(steps, hit))
         if at < len(steps) and at not in idx:
             inner = np.abs(idx - at) + (idx == 0) * len(steps) + (idx == len(steps) - 1) * len(steps)
             idx[np.argmin(inner)] = at  # never replace the first or the last
             idx = np.unique(idx)
-    return {"steps": steps[idx].tolist(), "return": [_round(x) for x in rets[idx]],
-            "best": [_round(x) for x in best[idx]]}
+    return {"steps": steps[idx].tolist(), "return": [round4(x) for x in rets[idx]],
+            "best": [round4(x) for x in best[idx]]}
 
 
 def write_compact(path: Path, runs: list[dict]) -> Path:
@@ -464,8 +466,8 @@ def _finite(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def _round(x) -> float | None:
-    """4 significant digits; None for None or a non-finite value."""
+def round4(x) -> float | None:
+    """4 significant digits; None for None or a non-finite value (a compact run's numbers)."""
     if x is None or not np.isfinite(x):
         return None
     return float(f"{float(x):.4g}")

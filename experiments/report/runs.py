@@ -28,16 +28,13 @@ import json
 from pathlib import Path
 from typing import Iterable
 
-import numpy as np
 
 from experiments.pipeline.tablespec import column_tag  # noqa: F401  (a column's text: the report reads it here)
+from eieo_jax.transfers import COMPACT_KEYS, CURVE_POINTS, curve, round4  # noqa: F401  (public here too)
 from experiments.report.scoring import steps_to_threshold
 
-#: the most evaluations a compact run's learning curve keeps
-CURVE_POINTS = 32
-#: the keys of a compact run, in file order
-KEYS = ("run_id", "table", "column", "method", "seed", "source", "source_index", "budget", "threshold", "success",
-        "event", "time", "diverged", "stopped_early", "class_fraction", "curve")
+#: the keys of a compact run, in file order (one definition, the library's: eieo_jax.transfers writes them too)
+KEYS = COMPACT_KEYS
 
 
 def success_time(record: dict) -> int | None:
@@ -64,37 +61,11 @@ def compact(record: dict) -> dict:
         "run_id": record["run_id"], "table": record.get("table"), "column": record["column"],
         "method": record["method"], "seed": int(record["seed"]), "source": record.get("source"),
         "source_index": record.get("source_index"), "budget": int(record["budget"]),
-        "threshold": _round(record.get("threshold")), "success": hit is not None, "event": hit is not None,
+        "threshold": round4(record.get("threshold")), "success": hit is not None, "event": hit is not None,
         "time": int(hit) if hit is not None else censor_time(record), "diverged": bool(record.get("failed")),
-        "stopped_early": bool(record.get("stopped_early")), "class_fraction": _round(record.get("class_fraction")),
+        "stopped_early": bool(record.get("stopped_early")), "class_fraction": round4(record.get("class_fraction")),
         "curve": curve(record["history"], hit),
     }
-
-
-def curve(history: dict, hit: int | None = None, points: int = CURVE_POINTS) -> dict:
-    """At most ``points`` evaluations of ``history``, evenly spaced, the first success (env steps ``hit``) kept:
-    ``{"steps": [int], "return": [float | None], "best": [float | None]}``."""
-    steps = np.asarray(history["steps"], np.int64)
-    rets = np.asarray([np.nan if r is None else r for r in history["target_return"]], float)
-    if not steps.size:
-        return {"steps": [], "return": [], "best": []}
-    best = np.fmax.accumulate(rets)
-    idx = np.unique(np.round(np.linspace(0, len(steps) - 1, min(points, len(steps)))).astype(int))
-    if hit is not None:
-        at = int(np.searchsorted(steps, hit))
-        if at < len(steps) and at not in idx:
-            inner = np.abs(idx - at) + (idx == 0) * len(steps) + (idx == len(steps) - 1) * len(steps)
-            idx[np.argmin(inner)] = at  # never replace the first or the last
-            idx = np.unique(idx)
-    return {"steps": steps[idx].tolist(), "return": [_round(x) for x in rets[idx]],
-            "best": [_round(x) for x in best[idx]]}
-
-
-def _round(x) -> float | None:
-    """4 significant digits; None for None or a non-finite value."""
-    if x is None or not np.isfinite(x):
-        return None
-    return float(f"{float(x):.4g}")
 
 
 def is_compact(record: dict) -> bool:
