@@ -112,16 +112,9 @@ class Parts:
         for kind in ("sources", "thresholds"):
             for item in sorted((self.directory / kind).glob("*")):
                 target = cache / kind / item.name
-                if target.exists():
-                    if not _same(item, target):
-                        raise PartsConflict(
-                            f"{target} differs from the parts' {item}: a run id names its {kind[:-1]} by its "
-                            f"settings, so the parts and this cache hold two different ones under one name; move "
-                            f"the cache entry away (mv {target} {target}.local) and rerun")
-                    continue
-                target.parent.mkdir(parents=True, exist_ok=True)
-                (shutil.copytree if item.is_dir() else shutil.copy2)(item, target)
-                n += 1
+                n += _copy_new(item, target, f"{target} differs from the parts' {item}: a run id names its "
+                               f"{kind[:-1]} by its settings, so the parts and this cache hold two different ones "
+                               f"under one name; move the cache entry away (mv {target} {target}.local) and rerun")
         if n:
             log(f"parts {self.directory}: {n} source(s)/threshold file(s) copied into {cache}")
 
@@ -133,18 +126,11 @@ class Parts:
         items = [cache / "sources" / d for d in sorted(source_digests)] + sorted((cache / "thresholds").glob("*.json"))
         for item in items:
             target = self.directory / item.parent.name / item.name
-            if not item.exists():
-                continue
-            if target.exists():
-                if not _same(item, target):
-                    raise PartsConflict(
-                        f"{item} was trained again by this part and differs from the earlier parts' {target}; their "
-                        f"runs would mix two sources under one run id: rerun without the cache entry's replacement "
-                        f"(the parts' copy is authoritative), or start a new parts folder")
-                continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            (shutil.copytree if item.is_dir() else shutil.copy2)(item, target)
-            n += 1
+            if item.exists():
+                n += _copy_new(item, target, f"{item} was trained again by this part and differs from the earlier "
+                               f"parts' {target}; their runs would mix two sources under one run id: rerun without "
+                               f"the cache entry's replacement (the parts' copy is authoritative), or start a new "
+                               f"parts folder")
         if n:
             log(f"parts {self.directory}: {n} source(s)/threshold file(s) saved for later parts")
 
@@ -169,6 +155,18 @@ class PartStore:
 
     def __getattr__(self, name):
         return getattr(self.store, name)
+
+
+def _copy_new(item: Path, target: Path, conflict: str) -> bool:
+    """Copy ``item`` (a file or a folder) to ``target`` unless it is there already; ``PartsConflict(conflict)``
+    where ``target`` holds other contents. Whether it copied."""
+    if target.exists():
+        if not _same(item, target):
+            raise PartsConflict(conflict)
+        return False
+    target.parent.mkdir(parents=True, exist_ok=True)
+    (shutil.copytree if item.is_dir() else shutil.copy2)(item, target)
+    return True
 
 
 def _same(a: Path, b: Path) -> bool:
