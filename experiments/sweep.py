@@ -123,6 +123,7 @@ def _check_values(ap, args) -> None:
     for name, value in (("seeds", args.seeds), ("budget", args.budget), ("source_budget", args.source_budget),
                         ("calibration_runs", args.calibration_runs), ("source_candidates", args.source_candidates),
                         ("sources", args.sources), ("source_rounds", args.source_rounds),
+                        ("source_episodes", args.source_episodes),
                         ("chunk", args.chunk), ("max_batch", args.max_batch), ("devices", args.devices)):
         if value is not None and value < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -365,6 +366,13 @@ def _add_source_args(ap) -> None:
     ap.add_argument("--source-rounds", type=int, default=None,
                     help="rounds of --source-candidates trained until K candidates pass the source-class check "
                          "(3); a task with none after the last round has no source and its transfer cells stay empty")
+    ap.add_argument("--source-episodes", type=int, default=None, metavar="N",
+                    help="score each source candidate over N deterministic episodes (eieo_jax.inference.rollout) "
+                         "and pass it when more than half are on the source side without touching the barrier "
+                         "(eieo_jax.sources.SourceRule, the library's rule); default 1: its one deterministic check "
+                         "episode (the reference's check). Where resets are random (the lander, the Ant, Feeding) "
+                         "one episode can pass a policy that reaches the source side in a minority of them. Part of "
+                         "the sources' cache key when set")
     ap.add_argument("--source-pick", choices=["return", "steerable"], default=None,
                     help="which of the candidates that pass the source-class check become the K sources: return "
                          "(the best returns) or steerable (the least saturated first: the smallest share of steps "

@@ -79,6 +79,8 @@ class Settings:
     n_sources: int = 1
     source_rounds: int = 3
     source_pick: str = "return"
+    #: episodes each source candidate is scored over (--source-episodes; 1: its one deterministic check episode)
+    source_episodes: int = 1
     relax_gate: str = "class+return"
 
 
@@ -139,6 +141,7 @@ def resolve(args, tdef) -> Settings:
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3),
         source_pick=args.source_pick or ("return" if args.protocol == "reference" else tdef.source_pick),
+        source_episodes=getattr(args, "source_episodes", None) or 1,
         relax_gate=args.relax_gate or tdef.relax_gate)
 
 
@@ -264,10 +267,11 @@ class _Phase1:
             trainer = self.src_trainer[arch_key]
             for skey in dict.fromkeys(tdef.source_key(c) for c in s.columns):
                 spec = (self.env, trainer.config, skey, tdef.source_class_name(skey), s.n_src, s.n_sources,
-                        s.source_rounds, tdef.hp, s.source_pick, tdef.source_bar)
-                # schema 1 never had a bar: with one, its digest names no old entry (the bar is part of the v1 text)
-                d1 = runkey_v1.source_digest(*spec[:-1])
+                        s.source_rounds, tdef.hp, s.source_pick, tdef.source_bar, s.source_episodes)
+                # schema 1 never had a bar or scoring episodes: with either, its digest names no old entry
+                d1 = runkey_v1.source_digest(*spec[:-2])
                 d1 += "" if tdef.source_bar is None else f"-bar{tdef.source_bar:g}"
+                d1 += "" if s.source_episodes == 1 else f"-ep{s.source_episodes}"
                 d = runkey.digest(runkey.source_key(*spec))
                 like = trainer.network.init(jax.random.key(0), self.env.obs_size)
                 found = sources.load_sources(s.cache / "sources" / d, like)
@@ -350,11 +354,14 @@ class _Phase1:
                 # on the host, like a cached source: not committed to the phase-1 program's devices
                 params = jax.tree.map(lambda x: np.asarray(x[i]), result.final.best_params)
                 skey = spec.meta["key"]
-                check = sources.policy_check(trainer, params, self.tdef.source_task(self.env, skey),
-                                             self.tdef.class_name)
-                self.candidates[(arch_key, skey)].append(
-                    {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
-                     "best_return": float(result.final.best_return[i]), "diverged": bool(result.final.failed[i])})
+                task = self.tdef.source_task(self.env, skey)
+                check = sources.policy_check(trainer, params, task, self.tdef.class_name)
+                cand = {"seed": spec.meta["seed"], "key": skey, "params": params, "check": check,
+                        "best_return": float(result.final.best_return[i]), "diverged": bool(result.final.failed[i])}
+                if self.s.source_episodes > 1:
+                    cand["score"] = sources.score_episodes(trainer, params, task, self.tdef.class_name,
+                                                           self.tdef.source_class_name(skey), self.s.source_episodes)
+                self.candidates[(arch_key, skey)].append(cand)
             elif bool(result.final.failed[i]) or not np.isfinite(float(result.final.best_return[i])):
                 self.diverged.append(spec.meta["task"])  # a diverged run says nothing about the task's scale
             else:
@@ -387,14 +394,15 @@ class _Phase1:
                 continue
             self.log(f"source {skey} ({hidden}): {passed} of {len(cands)} candidates passed ({rnd + 1} round(s) of "
                      f"{s.n_src}); keeping {len(chosen)} of the {s.n_sources} wanted")
-            summary = [{k: c[k] for k in ("seed", "best_return", "check")} for c in cands]
+            summary = [{k: c[k] for k in ("seed", "best_return", "check", "score") if k in c} for c in cands]
             found = []
             for j, c in enumerate(chosen):
                 # class_ok and quick: a full sweep refuses a cached source that failed the check or came from a
                 # --quick sweep (sources.unusable_for)
                 meta = {"key": _tag(skey), "index": j, "seed": c["seed"], "best_return": c["best_return"],
                         "check": c["check"], "class_ok": c["class_ok"], "quick": s.quick, "digest": f"{d}/s{j}",
-                        "digest_v1": f"{d1}/s{j}", "candidates": summary, "rounds": rnd + 1}
+                        "digest_v1": f"{d1}/s{j}", "candidates": summary, "rounds": rnd + 1,
+                        **({"score": c["score"]} if "score" in c else {})}
                 found.append(sources.Source(c["params"], meta))
                 _log_source(self.log, skey, self.archs[arch_key], j, meta)
             sources.save_sources(s.cache / "sources" / d, found)
@@ -443,6 +451,7 @@ def _log_source(log, skey, net, j: int, meta: dict, cached: str | None = None) -
 
     where = f"cached {cached}, " if cached else ""
     log(f"source {skey} #{j} ({net.hidden}): {where}seed {meta['seed']}, {meta['check']}"
+        + (f", over {meta['score']['episodes']} episodes {meta['score']}" if "score" in meta else "")
         + ("" if meta.get("class_ok", True) else "  [NOT in the source class: quick mode only]"))
     warning = sources.saturation_warning(meta["check"])
     if warning:

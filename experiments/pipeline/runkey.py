@@ -162,13 +162,16 @@ def method_key(method) -> dict:
 
 
 def source_key(env, config, task: str, class_name: str, n_candidates: int, n_sources: int, rounds: int, hp: dict,
-               pick: str, bar: float | None = None) -> dict:
+               pick: str, bar: float | None = None, episodes: int = 1) -> dict:
     """The K sources of one source task (``<cache>/sources/<digest>``); no method: a source is trained from
     scratch with the architecture in ``config``. ``bar`` (``TableDef.source_bar``, the return a candidate's best
-    evaluation must reach) is named only when set, so every key made before it existed stays the same."""
+    evaluation must reach) and ``episodes`` (``sweep --source-episodes``, the episodes each candidate is scored
+    over) are named only when not their defaults (None, 1), so every key made before they existed stays the
+    same."""
     return {"schema": CACHE_SCHEMA, "kind": "source", "env": env_key(env), "config": config_key(config),
             "task": task, "class": class_name, "candidates": n_candidates, "sources": n_sources, "rounds": rounds,
-            "hp": hp, "pick": pick, **({} if bar is None else {"bar": float(bar)})}
+            "hp": hp, "pick": pick, **({} if bar is None else {"bar": float(bar)}),
+            **({} if episodes == 1 else {"episodes": int(episodes)})}
 
 
 def threshold_key(env, config, table: str, n_runs: int, hp: dict) -> dict:

@@ -24,8 +24,9 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from eieo_jax import distributions
-from eieo_jax.inference import STUCK_SIGMA, reduce_saturation, saturation_steps
+from eieo_jax.inference import STUCK_SIGMA, reduce_saturation, rollout, saturation_steps
 from eieo_jax.ppo import MAJORITY, class_fraction
+from eieo_jax.sources import PICKS, SourceRule, select
 from envs.core import CLASS_NAMES, run_episode
 from envs.spaces import Discrete
 
@@ -186,13 +187,37 @@ def save_thresholds(path: Path, payload: dict) -> None:
     tmp.replace(path)
 
 
+def candidate_row(index: int, candidate: dict, want_class: str) -> dict:
+    """The library's candidate row (the fields of :func:`eieo_jax.sources.candidate_rows` that its rule and order
+    read) of a sweep candidate, so that the sweep passes and picks its sources by the library's
+    :class:`~eieo_jax.sources.SourceRule` and :func:`~eieo_jax.sources.select`, not a twin of them.
+
+    ``return``: the run's best training-time evaluation (``best_return``: the table's own evaluation, sampled actions
+    where the table evaluates so). ``class_fraction`` / ``clean_fraction``: over the candidate's scoring episodes
+    (``candidate["score"]``, from :func:`score_episodes`, ``sweep --source-episodes N``) or, by default, its one
+    deterministic check episode (:func:`policy_check`: 0 or 1, the reference's check). ``pinned``: the check's."""
+    check = candidate["check"]
+    score = candidate.get("score")
+    if score is None:
+        in_class = float(check["class"] == want_class)
+        score = {"class_fraction": in_class, "clean_fraction": in_class * float(not check["collided"])}
+    return {"index": index, "diverged": bool(candidate.get("diverged", False)),
+            "return": float(candidate["best_return"]), "class_fraction": score["class_fraction"],
+            "clean_fraction": score["clean_fraction"], "pinned": check.get("pinned")}
+
+
+def source_rule(bar: float | None = None) -> SourceRule:
+    """The sweep's rule: more than half of the scoring episodes (by default the one check episode) on the source
+    side without touching the barrier, and, where the table sets a bar (``TableDef.source_bar``), a best
+    training-time evaluation of at least ``bar``."""
+    return SourceRule(quorum=MAJORITY, min_return=-float("inf") if bar is None else float(bar))
+
+
 def passes(candidate: dict, want_class: str, bar: float | None = None) -> bool:
-    """A candidate passes the source check: it did not diverge, its deterministic episode is in ``want_class``
-    and does not collide, and (where the table sets a bar, ``TableDef.source_bar``) its best training-time
-    evaluation (``best_return``: the table's own evaluation, sampled actions where the table evaluates so) reached
-    ``bar``."""
-    return (not candidate.get("diverged", False) and candidate["check"]["class"] == want_class
-            and not candidate["check"]["collided"] and (bar is None or candidate["best_return"] >= bar))
+    """A candidate passes the source check (:func:`source_rule` on its :func:`candidate_row`): it did not diverge,
+    its check episode (or most of its scoring episodes) is in ``want_class`` without colliding, and its best
+    training-time evaluation reached ``bar`` where the table sets one."""
+    return source_rule(bar).passes(candidate_row(0, candidate, want_class))
 
 
 def pinned_share(candidate: dict) -> float:
@@ -201,32 +226,53 @@ def pinned_share(candidate: dict) -> float:
     return max(candidate["check"].get("pinned") or [0.0])
 
 
-#: how :func:`pick_sources` orders the candidates that pass (``sweep --source-pick``)
-PICK_ORDERS = {"return": lambda c: -c["best_return"], "steerable": lambda c: (pinned_share(c), -c["best_return"])}
+#: how :func:`pick_sources` orders the candidates that pass (``sweep --source-pick``): the library's
+#: :data:`eieo_jax.sources.PICKS`
+PICK_ORDERS = PICKS
 
 
 def pick_sources(candidates: list[dict], want_class: str, k: int, require_class: bool,
                  by: str = "return", bar: float | None = None) -> list[dict]:
-    """Up to ``k`` candidates among those that pass (:func:`passes`), each marked ``class_ok``: ``by="return"``
-    the best returns first; ``by="steerable"`` the least saturated first (:func:`pinned_share`), ties by return.
+    """Up to ``k`` candidates among those that pass (:func:`passes`), each marked ``class_ok``, in the library's
+    order (:func:`eieo_jax.sources.select`): ``by="return"`` the best returns first; ``by="steerable"`` the least
+    saturated first (:func:`pinned_share`), ties by return.
 
-    ``candidates``: dicts with ``seed``, ``best_return`` and ``check`` (from :func:`policy_check`). When none passes:
-    ``RuntimeError`` if ``require_class``, otherwise the ``k`` best returns, marked unverified (quick mode)."""
+    ``candidates``: dicts with ``seed``, ``best_return`` and ``check`` (from :func:`policy_check`; ``score`` from
+    :func:`score_episodes` where the sweep scores over several episodes). When none passes: ``RuntimeError`` if
+    ``require_class``, otherwise the ``k`` best returns, marked unverified (quick mode)."""
     if by not in PICK_ORDERS:
         raise ValueError(f"pick_sources: by must be one of {sorted(PICK_ORDERS)}, got {by!r}")
-    ok = sorted((c for c in candidates if passes(c, want_class, bar)), key=PICK_ORDERS[by])
+    rows = [candidate_row(i, c, want_class) for i, c in enumerate(candidates)]
+    ok = select(rows, source_rule(bar), k, by)
     if ok:
-        return [dict(c, class_ok=True) for c in ok[:k]]
+        return [dict(candidates[i], class_ok=True) for i in ok]
     if require_class:
         seen = [(c["seed"], "diverged" if c.get("diverged") else c["check"]["class"], c["check"]["collided"],
-                 round(c["best_return"], 2)) for c in candidates]
+                 round(c["best_return"], 2)) + ((c["score"]["clean_fraction"],) if "score" in c else ())
+                for c in candidates]
+        fields = "seed, class, collided, best return" + (", clean fraction" if any("score" in c for c in candidates)
+                                                           else "")
         raise RuntimeError(
             f"no source candidate passes on the {want_class} side without colliding"
             + (f" and with a best evaluation >= {bar:g}" if bar is not None else "")
-            + f" (seed, class, collided, best return): {seen}; train more candidates (--source-candidates, "
-            f"--source-rounds) or a longer budget")
+            + f" ({fields}): {seen}; train more candidates (--source-candidates, --source-rounds) or a longer budget")
     usable = [c for c in candidates if not c.get("diverged")] or candidates
     return [dict(c, class_ok=False) for c in sorted(usable, key=lambda c: -c["best_return"])[:k]]
+
+
+def score_episodes(trainer, params: Any, env_params: Any, class_name, want_class: str, episodes: int) -> dict:
+    """``sweep --source-episodes N``: the deterministic policy of ``params`` over ``episodes`` episodes of
+    ``env_params`` (:func:`eieo_jax.inference.rollout`, resets from a fixed key, the same for every candidate):
+    ``episodes``, the mean ``return``, the ``class_fraction`` of episodes whose class (``class_name(codes)``;
+    default: the first barrier's ``CLASS_NAMES``) is ``want_class`` and the ``clean_fraction`` of those that also
+    never touched an active barrier cell."""
+    summary = jax.device_get(rollout(trainer, params, env_params, jax.random.key(1), episodes).summary)
+    names = [class_name([int(c) for c in codes]) if class_name else CLASS_NAMES[int(codes[0])]
+             for codes in np.asarray(summary.homotopy_class)]
+    hit = np.array([n == want_class for n in names])
+    clean = hit & ~np.asarray(summary.collided, bool)
+    return {"episodes": int(episodes), "return": round(float(np.mean(summary.ret)), 4),
+            "class_fraction": round(float(hit.mean()), 4), "clean_fraction": round(float(clean.mean()), 4)}
 
 
 def save_sources(directory: Path, found: list[Source]) -> None:

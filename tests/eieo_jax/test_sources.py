@@ -109,3 +109,21 @@ def test_bad_arguments_are_refused_before_any_work(walk):
         call(rule={"quorum": 0.5})
     with pytest.raises(TypeError, match="progress \\(True, False or a callable\\) must be True or False"):
         call(progress="yes")
+
+
+def test_the_sweeps_scoring_episodes_agree_with_the_librarys_scores(walk, trained):
+    """``sweep --source-episodes N`` scores a candidate by the library's rollout: the same return and fractions as
+    :func:`eieo_jax.sources.score_candidates` over the same episodes."""
+    from experiments.pipeline import sources as sweep_sources
+
+    env, task = walk
+    res, _ = trained
+    trainer = ej.make_train(env, res.config)
+    params = jax.tree.map(lambda x: x[0], res.params)
+    got = sweep_sources.score_episodes(trainer, params, task, None, "left", 8)
+    scores, _ = ej.sources.score_candidates(trainer, jax.tree.map(lambda x: x[None], params), task, "left",
+                                            jax.random.key(1), 8)
+    assert got["episodes"] == 8
+    assert got["return"] == pytest.approx(float(scores.ret[0]), abs=1e-3)
+    assert got["class_fraction"] == pytest.approx(float(scores.class_fraction[0]), abs=1e-3)
+    assert got["clean_fraction"] == pytest.approx(float(scores.clean_fraction[0]), abs=1e-3)

@@ -128,3 +128,39 @@ def test_null_policies_of_a_discrete_space_are_integer_actions():
         assert zero.shape == sample.shape == space.shape and not np.any(np.asarray(zero))
         assert bool(space.contains(sample))
     assert sources._null_policies(Discrete(4))["zero"](obs, None).dtype == jnp.int32
+
+
+def test_the_sweep_passes_and_picks_by_the_librarys_rule_and_order():
+    """The sweep's source check is :class:`eieo_jax.sources.SourceRule` and :func:`eieo_jax.sources.select` on its
+    candidates' rows, not a twin: the same candidates, the same order."""
+    from eieo_jax.sources import select
+
+    cands = [_cand(0, "right", 50.0), _cand(1, "right", 90.0, collided=True), _cand(2, "left", 95.0),
+             _cand(3, "right", 70.0), dict(_cand(4, "right", 99.0), diverged=True), _cand(5, "right", 1250.0)]
+    for bar in (None, 60.0):
+        rows = [sources.candidate_row(i, c, "right") for i, c in enumerate(cands)]
+        want = select(rows, sources.source_rule(bar), 3, "return")
+        assert [c["seed"] for c in sources.pick_sources(cands, "right", 3, True, bar=bar)] == want
+    assert want == [5, 3]
+
+
+def test_scoring_episodes_decide_by_majority_over_the_check_episode():
+    """With ``--source-episodes N`` a candidate passes when more than half of its N episodes are on the source side
+    without colliding, whatever its one check episode says."""
+    few = dict(_cand(0, "right", 50.0), score={"episodes": 8, "class_fraction": 0.5, "clean_fraction": 0.5})
+    most = dict(_cand(1, "left", 40.0), score={"episodes": 8, "class_fraction": 0.75, "clean_fraction": 0.625})
+    assert not sources.passes(few, "right") and sources.passes(most, "right")
+    assert [c["seed"] for c in sources.pick_sources([few, most], "right", 2, True)] == [1]
+    with pytest.raises(RuntimeError, match="clean fraction"):
+        sources.pick_sources([few], "right", 1, True)
+
+
+def test_scoring_episodes_enter_the_source_key_only_when_set():
+    import envs
+    from eieo_jax.ppo import PPOConfig
+    from experiments.pipeline import runkey
+
+    args = (envs.make("nav1"), PPOConfig(), "L", "left", 4, 1, 3, {}, "return")
+    assert runkey.source_key(*args) == runkey.source_key(*args, None, 1)
+    assert runkey.source_key(*args, None, 8)["episodes"] == 8
+    assert runkey.digest(runkey.source_key(*args, None, 8)) != runkey.digest(runkey.source_key(*args))
