@@ -76,13 +76,16 @@ def schedule_for(env, target, source_traj, relaxed_traj, target_class, source_cl
 
 
 def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, max_batch: int) -> list[dict]:
-    env = tdef.make_env(cells=tdef.auto_barrier_cells)
+    # the table's one call: Algorithm 2's finer grid of cells, the pending columns' target tasks and class codes
+    grid = tdef.grid(list(dict.fromkeys(p.column for p in pending)), cells=tdef.auto_barrier_cells)
+    env = grid.env
     budget = base.total_steps
     n = pending[0].plan.n_stages
     relax_cfg = ej.PPOConfig(**{**base.__dict__, "n_stages": 2,
                                 "total_steps": max(base.batch_size, budget // 2 // base.batch_size * base.batch_size)})
     relax_tr = ej.make_train(env, relax_cfg)
-    targets = [tdef.target_task(env, p.column) for p in pending]
+    columns = [grid.spec.column(p.column) for p in pending]
+    targets = [grid.targets[c.tag] for c in columns]
 
     # ---- phase A: relax ----
     digest = hashlib.sha1("|".join(p.run_id for p in pending).encode()).hexdigest()[:12]
@@ -111,7 +114,7 @@ def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, m
     main_cfg = ej.PPOConfig(**{**base.__dict__, "n_stages": n + 1})
     main_tr = ej.make_train(env, main_cfg)
     specs_b, offsets, done = [], {}, {}
-    for i, (p, target, rec) in enumerate(zip(pending, targets, records_a)):
+    for i, (p, col, target, rec) in enumerate(zip(pending, columns, targets, records_a)):
         stages = rec["history"]["stage"]
         if 1 not in stages:
             done[p.run_id] = _fail(rec, p, f"relaxed stage did not converge within {relax_cfg.total_steps} steps",
@@ -122,9 +125,9 @@ def run(tdef, pending: list[Pending], base, out: Path, chunk: int, log, crash, m
         params = jax.tree.map(lambda x: x[i], relaxed)
         try:
             masks, first = schedule_for(env, target, _trajectory(env, relax_tr, p.source.params, target),
-                                        _trajectory(env, relax_tr, params, target), p.target_class or
-                                        tdef.class_codes(p.column)[0], p.source_class or tdef.class_codes(p.column)[1],
-                                        n)
+                                        _trajectory(env, relax_tr, params, target),
+                                        p.target_class or list(col.target_codes),
+                                        p.source_class or list(col.source_codes), n)
         except ValueError as e:
             done[p.run_id] = _fail(rec, p, str(e), budget)
             continue

@@ -478,14 +478,15 @@ class GridPlan:
         return out
 
 
-def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
+def stage_protocol(s: Settings, spec, plan, stage_thr: list, success: float):
     """A curriculum method's stage thresholds, caps, rule and budget under the sweep's protocol.
 
     online: the relaxed stage trains to a plateau (its threshold only gates the plateau, see
     ``StageRule.relax_gate``), the other stages keep theirs; every stage is capped at ``stage_cap × budget``;
     :meth:`~eieo_jax.curriculum.StageRule.online`.
     threshold: every stage ends at its threshold only (earlier versions). reference: fixed steps per stage
-    (``tdef.reference_steps``), no thresholds, the run's budget is their sum. Returns
+    (``spec.reference_steps``, the table's ``reference_steps``), no thresholds, the run's budget is their sum.
+    ``spec``: the :class:`~experiments.pipeline.tablespec.TableSpec`. Returns
     (thresholds, caps, rule, budget)."""
 
     n = len(stage_thr)
@@ -494,7 +495,7 @@ def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
         raise ValueError("the reference protocol has no automatic barrier curriculum (the paper's code has none); "
                          "drop --curriculum auto-barrier or use --protocol online")
     if s.protocol == "reference":
-        caps = tdef.reference_steps(n) if not s.quick else [max(128, s.budget // n // 128 * 128)] * n
+        caps = list(spec.reference_steps[n]) if not s.quick else [max(128, s.budget // n // 128 * 128)] * n
         return [float("inf")] * n, caps, StageRule.reference(scale=scale), int(sum(caps))
     if s.protocol == "threshold":
         gate = "none" if s.return_only else "left"
@@ -508,12 +509,14 @@ def stage_protocol(s: Settings, tdef, plan, stage_thr: list, success: float):
 
 
 def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
-    """Every run of the grid columns × methods × seeds, grouped by compiled program."""
+    """Every run of the grid columns × methods × seeds, grouped by compiled program. The table is called once,
+    for its :class:`~experiments.pipeline.tablespec.TableGrid` (``tdef.grid``: the columns as data, the env, the
+    target tasks, the curriculum-row hook); everything else is planned from that."""
 
-    env = tdef.make_env(reference=s.protocol == "reference")
-    plans = {(c, m): tdef.plan(c, schedule_kind(m), s.budget) for c in s.columns
-             for m in s.methods if ej.get_method(m).curriculum}
-    n_stages = max([p.rows for p in plans.values() if p.kind != "auto-barrier"] or [1])
+    kinds = tuple(dict.fromkeys(schedule_kind(m) for m in s.methods if ej.get_method(m).curriculum))
+    grid = tdef.grid(s.columns, kinds, s.budget, reference=s.protocol == "reference")
+    spec, env = grid.spec, grid.env
+    n_stages = max([p.rows for c in spec.columns for p in c.plans.values() if p.kind != "auto-barrier"] or [1])
     # with several evaluation episodes the class rule needs more than half of them in the class
     # (eieo_jax.ppo.MAJORITY; until 2026-12-22 the last episode's class): another rule, so another id, and no record
     # of the old rule migrates
@@ -524,28 +527,28 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
     for m in s.methods:
         method = ej.get_method(m)
         schedule = schedule_kind(m) if method.curriculum else None
-        for col in s.columns:
-            target = tdef.target_task(env, col)
-            success = prep.threshold[tdef.success_task(col).name] - tdef.margin
+        for col in spec.columns:
+            target = grid.targets[col.tag]
+            success = prep.threshold[col.success.name] - spec.margin
             src_arch = repr(method.network if method.network.kind == "mlp" else ej.NetworkConfig())
-            if method.from_source and (src_arch, tdef.source_key(col)) in prep.missing:
+            if method.from_source and (src_arch, col.source_key) in prep.missing:
                 continue
-            srcs = prep.source_of.get((src_arch, tdef.source_key(col))) if method.from_source else None
-            plan = plans.get((col, m))
-            tgt_code, src_code = (None, None) if s.return_only else tdef.class_codes(col)
+            srcs = prep.source_of.get((src_arch, col.source_key)) if method.from_source else None
+            plan = col.plans[schedule] if schedule else None
+            tgt_code, src_code = (None, None) if s.return_only else (list(col.target_codes), list(col.source_codes))
             budget, rule, caps = s.budget, StageRule.online(scale=max(abs(success), 1e-6), **s.rule), None
             stage_thr, count_thr = None, [success]
             if plan:
-                count_thr = [prep.threshold[n] - tdef.margin for n in plan.threshold_names]
-                stage_thr, caps, rule, budget = stage_protocol(s, tdef, plan, count_thr, success)
-            gname, cfg = _group_of(method, prep.base, n_stages, budget, merge=tdef.merge_groups)
+                count_thr = [prep.threshold[n] - spec.margin for n in plan.threshold_names]
+                stage_thr, caps, rule, budget = stage_protocol(s, spec, plan, count_thr, success)
+            gname, cfg = _group_of(method, prep.base, n_stages, budget, merge=spec.merge_groups)
             if gname not in groups:
                 groups[gname] = (ej.make_train(env, cfg), [])
             trainer, specs = groups[gname]
             for seed in range(s.seeds):
                 src = srcs[seed % len(srcs)] if srcs else None  # seeds spread over the column's sources
-                run_spec = (stage_thr, rule_name, plan, s.protocol, caps, rule, tdef.hp)
-                head = f"{tdef.name}/{_tag(col)}/{m}/s{seed}/{budget}"
+                run_spec = (stage_thr, rule_name, plan, s.protocol, caps, rule, spec.hp)
+                head = f"{spec.name}/{col.tag}/{m}/s{seed}/{budget}"
                 source = src.meta["digest"] if src else None
                 key_data = runkey.canonical(runkey.run_key(env, cfg, method, schedule, source, *run_spec))
                 rid = f"{head}/{runkey.digest(key_data)}"
@@ -555,8 +558,8 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                         v1 = runkey_v1.run_setting(env, cfg, src.meta["digest_v1"] if src else None, *run_spec)
                         renames[f"{head}/{v1}"] = rid
                 wanted.append(rid)
-                key = _key(f"{tdef.name}/{_tag(col)}/s{seed}")  # paired across methods
-                meta = {"table": tdef.name, **tdef.describe_column(col), "column": _tag(col), "method": m,
+                key = _key(f"{spec.name}/{col.tag}/s{seed}")  # paired across methods
+                meta = {"table": spec.name, **col.describe, "column": col.tag, "method": m,
                         "seed": seed, "threshold": success, "target_class": tgt_code, "success_rule": rule_name,
                         "protocol": s.protocol, "stage_thresholds": stage_thr, "stage_caps": caps,
                         "count_thresholds": count_thr,
@@ -568,18 +571,17 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 if cfg.n_updates * cfg.batch_size != budget:
                     meta["requested_budget"] = budget  # the id's budget; the record's "budget" is what it trained
                 if plan and plan.kind == "auto-barrier":
-                    auto_specs.append(autobarrier.Pending(rid, meta, key, col, plan, target, success, src,
+                    auto_specs.append(autobarrier.Pending(rid, meta, key, col.column, plan, target, success, src,
                                                           tgt_code, src_code, rule))
                     continue
                 cur = None
                 if plan:
-                    cur = tdef.stage_rows(_curriculum(plan, target, stage_thr).with_caps(caps), col, plan,
-                                          reference=s.protocol == "reference")
+                    cur = grid.stage_rows(_curriculum(plan, target, stage_thr).with_caps(caps), col, plan)
                 run = ej.make_run(trainer, key, method, target, success,
                                   source_params=src.params if src else None, curriculum=cur,
                                   target_class=tgt_code, source_class=src_code,
                                   stage_budget=plan.stage_budget if plan else 0,
-                                  max_stages=plan.rows if plan else None, rule=rule, base_hp=tdef.hp)
+                                  max_stages=plan.rows if plan else None, rule=rule, base_hp=spec.hp)
                 specs.append(RunSpec(rid, meta, key, run))
     return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted, renames=renames)
 

@@ -81,3 +81,69 @@ class TaskKey:
 
     def __str__(self) -> str:
         return self.name
+
+
+@dataclasses.dataclass(frozen=True)
+class ColumnSpec:
+    """One column of a table as plain data (no JAX), what the pipeline plans a column's runs from.
+
+    column: the table's own value (a size, a ``(source, target)`` pair); tag: its text in run ids
+    (:func:`column_tag`); label: its text in tables. target_codes / source_codes: the homotopy class codes, one per
+    barrier, of the target and of the source. success: the task whose threshold decides success. source_key:
+    columns with one key share their sources; source_class: the class name a source must be in. plans: schedule
+    kind (:data:`SCHEDULE_KINDS`) -> :class:`StagePlan`, for the kinds the sweep runs. describe: the column's
+    metadata in every record."""
+
+    column: object
+    tag: str
+    label: str
+    target_codes: tuple
+    source_codes: tuple
+    success: TaskKey
+    source_key: object
+    source_class: str
+    plans: dict = dataclasses.field(default_factory=dict)
+    describe: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class TableSpec:
+    """A table as plain data for one sweep: its name, the success margin (success at threshold − margin), whether
+    every reference-MLP method shares one program (``merge_groups``), its hyperparameters over the defaults, its
+    columns (:class:`ColumnSpec`, in the sweep's order) and, under the reference protocol, its fixed stage
+    steps."""
+
+    name: str
+    margin: float
+    merge_groups: bool
+    hp: dict
+    columns: tuple
+    #: the reference protocol's fixed steps per stage (relaxed first) by the number of stages, for the plans of a
+    #: ``--protocol reference`` sweep (empty otherwise)
+    reference_steps: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        tags = [c.tag for c in self.columns]
+        if len(set(tags)) != len(tags):
+            raise ValueError(f"TableSpec {self.name}: column tags repeat: {tags}")
+
+    def column(self, column) -> ColumnSpec:
+        """The spec of ``column`` (the table's value or its tag)."""
+        for c in self.columns:
+            if c.column == column or c.tag == column:
+                return c
+        raise KeyError(f"table {self.name} has no column {column!r} in this sweep; columns: "
+                       f"{[c.tag for c in self.columns]}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TableGrid:
+    """What a table hands the pipeline for one sweep, in one call (``TableDef.grid``): the :class:`TableSpec`,
+    the env, the target task of every column (``targets[tag]``: the env's params, a pytree) and the hook that
+    adjusts a curriculum's rows (``stage_rows(curriculum, column_spec, plan)``: the reference's quirks where a
+    table has them; identity otherwise)."""
+
+    spec: TableSpec
+    env: object
+    targets: dict
+    stage_rows: object

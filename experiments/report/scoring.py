@@ -305,6 +305,8 @@ def reference_count(record: dict, margin: float) -> dict:
         in_stage = steps[idx] - start
         keep = in_stage <= (caps[k] if caps[k] > 0 else np.inf)
         idx, in_stage = idx[keep], in_stage[keep]
+        if not idx.size:  # no checkpoint within the stage's steps (a cap shorter than an evaluation period)
+            break
         best = rets[idx].max()
         ok = (rets[idx] > best - margin) | (rets[idx] >= thr[k])
         first = int(in_stage[np.argmax(ok)])
@@ -325,16 +327,28 @@ def reference_counts(records: list[dict], margin: float) -> dict:
     return out
 
 
-def reference_markdown(counts: dict, methods: list[str], columns: list, column_name, paper=None) -> str:
-    """The reference protocol's table: counted steps (its rule) beside the steps actually spent."""
-    def ms(xs):
-        xs = np.asarray(xs, float) / 1000
-        return f"{xs.mean():.1f} ± {xs.std(ddof=1) if len(xs) > 1 else 0.0:.1f}"
+def reference_markdown(counts: dict, methods: list[str], columns: list, column_name, paper=None,
+                       protocol: str = "reference") -> str:
+    """The reference's count (its rule, after the fact) beside the steps actually spent: under ``--protocol
+    reference`` its own table; under another protocol the same count applied to that protocol's runs (the
+    paper's way of counting, to set beside its numbers)."""
+    def ms(xs, of=None):
+        xs = np.asarray([x for x in xs if x is not None], float) / 1000
+        if not xs.size:
+            return "–"
+        text = f"{xs.mean():.1f} ± {xs.std(ddof=1) if len(xs) > 1 else 0.0:.1f}"
+        return text if of is None or len(xs) == of else f"{text} ({len(xs)} of {of})"
 
-    lines = ["", "**The reference's own count** (``--protocol reference``; SPEC §1.3): per stage the first checkpoint "
+    what = ("**The reference's own count** (``--protocol reference``; SPEC §1.3)" if protocol == "reference" else
+            f"**The paper's count, after the fact, of these {protocol}-protocol runs** (the reference's "
+            "``compute_iterations.py`` rule, SPEC §1.3, on each run's history; the cells above count every step "
+            "spent)")
+    lines = ["", what + ": per stage the first checkpoint "
              "within the margin of that stage's maximum or at its threshold, summed over stages (×1000 steps), "
              "beside the env steps actually spent up to that checkpoint of the last stage, and how many runs' last "
-             "stage ever reached the threshold / how many stages did (mean).", "",
+             "stage ever reached the threshold / how many stages did (mean)."
+             + ("" if protocol == "reference" else " An online run that succeeded or stopped before its last stage "
+                "has no checkpoint there: its spent steps are left out (\"k of n\")."), "",
              "| method | column | counted | paper | spent | last stage ≥ threshold | stages ≥ threshold |",
              "|---|---|---|---|---|---|---|"]
     for m in methods:
@@ -345,7 +359,7 @@ def reference_markdown(counts: dict, methods: list[str], columns: list, column_n
             pv = (paper or {}).get(m, {}).get(c, "–") if paper else "–"
             ptxt = "> budget" if pv is None else pv if isinstance(pv, str) else f"{pv[0]:g} ± {pv[1]:g}"
             lines.append(f"| {LABELS.get(m, m)} | {column_name(c)} | {ms([x['counted'] for x in cs])} | {ptxt} | "
-                         f"{ms([x['spent'] for x in cs])} | {sum(x['final_ok'] for x in cs)}/{len(cs)} | "
+                         f"{ms([x['spent'] for x in cs], len(cs))} | {sum(x['final_ok'] for x in cs)}/{len(cs)} | "
                          f"{np.mean([x['stages_ok'] for x in cs]):.1f} of {cs[0]['n_stages']} |")
     return "\n".join(lines) + "\n"
 

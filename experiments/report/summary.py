@@ -49,9 +49,10 @@ def report(s: Settings, tdef, prep: Prepared, plan: GridPlan, store, argv: dict,
     md += "".join(f"\n**Warning**: {w}.\n" for w in prep.warnings)  # suspect thresholds (plan.threshold_warnings)
     md += scoring.stage_summary_markdown(records, s.methods, cols, column_name=lambda c: label[c])
     md += scoring.per_source_markdown(records, s.methods, cols, lambda c: label[c], lambda r: r["threshold"])
-    if s.protocol == "reference":
+    if s.protocol == "reference" or tdef.reference_margin > 0:  # the tables whose reference has a margin rule
         ref = scoring.reference_counts(records, tdef.reference_margin)
-        md += scoring.reference_markdown(ref, s.methods, cols, column_name=lambda c: label[c], paper=paper)
+        md += scoring.reference_markdown(ref, s.methods, cols, column_name=lambda c: label[c], paper=paper,
+                                         protocol=s.protocol)
     for (arch, skey), why in prep.missing.items():
         md += f"\nNo source for {skey} ({arch}): its transfer cells are empty. {why}\n"
     sanity = score_null_policies(s, tdef, prep) if tdef.sanity_rows else {}

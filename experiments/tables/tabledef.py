@@ -25,7 +25,7 @@ from typing import Any, Hashable, Sequence
 
 # the plain data the pipeline plans from lives below it (issue 44), re-exported here for the tables and their tests
 from experiments.pipeline.tablespec import (  # noqa: F401
-    SCHEDULE_KINDS, StagePlan, TaskKey, column_tag, schedule_kind)
+    SCHEDULE_KINDS, ColumnSpec, StagePlan, TableGrid, TableSpec, TaskKey, column_tag, schedule_kind)
 
 
 def reward_plan(target: str, weights: tuple) -> StagePlan:
@@ -186,6 +186,40 @@ class TableDef:
     def describe_column(self, column) -> dict:
         """JSON-able metadata of a column for the records."""
         raise NotImplementedError
+
+    # ---- what the pipeline reads: one call per sweep -------------------------------------------------------
+
+    def spec(self, columns, kinds=(), budget: int = 0, reference: bool = False) -> TableSpec:
+        """The table as plain data for a sweep of ``columns``: every column's tag, label, class codes, success
+        task, source key and class, metadata, and its stage plan for each schedule kind in ``kinds``;
+        ``reference``: also the reference protocol's fixed steps (:meth:`reference_steps`) of those plans."""
+        cols = []
+        for c in columns:
+            target_codes, source_codes = self.class_codes(c)
+            key = self.source_key(c)
+            cols.append(ColumnSpec(
+                column=c, tag=self.tag(c), label=self.column_label(c), target_codes=tuple(target_codes),
+                source_codes=tuple(source_codes), success=self.success_task(c), source_key=key,
+                source_class=self.source_class_name(key), plans={k: self.plan(c, k, budget) for k in kinds},
+                describe=self.describe_column(c)))
+        lengths = {len(p.threshold_names) for c in cols for p in c.plans.values() if p.kind != "auto-barrier"}
+        steps = {n: tuple(self.reference_steps(n)) for n in sorted(lengths)} if reference else {}
+        return TableSpec(name=self.name, margin=self.margin, merge_groups=self.merge_groups, hp=dict(self.hp),
+                         columns=tuple(cols), reference_steps=steps)
+
+    def grid(self, columns, kinds=(), budget: int = 0, reference: bool = False, cells: int = 1) -> TableGrid:
+        """Everything the pipeline plans a sweep's runs from, in one call (:class:`TableGrid`): the
+        :meth:`spec`, the env (:meth:`make_env`), every column's target task (:meth:`target_task`) and the
+        curriculum-row hook (:meth:`stage_rows`, bound to ``reference``). ``cells``: cells per barrier
+        (Algorithm 2's finer grid)."""
+        spec = self.spec(columns, kinds, budget, reference=reference)
+        env = self.make_env(cells=cells, reference=reference)
+        targets = {c.tag: self.target_task(env, c.column) for c in spec.columns}
+
+        def stage_rows(cur, column: ColumnSpec, plan):
+            return self.stage_rows(cur, column.column, plan, reference=reference)
+
+        return TableGrid(spec=spec, env=env, targets=targets, stage_rows=stage_rows)
 
 
 class PairTable(TableDef):

@@ -85,7 +85,8 @@ def test_a_stage_cap_of_0_is_no_cap_not_the_128_step_floor():
     for cap, want in (("0", [0, 0, 0]), ("0.25", [64000] * 3)):
         s = plan.resolve(sweep.parse_args(["nav1", "--stage-cap", cap]), tdef)
         stage_plan = tdef.plan(1, "paper", s.budget)
-        assert plan.stage_protocol(s, tdef, stage_plan, [1.0, 2.0, 3.0], 3.0)[1] == want
+        assert plan.stage_protocol(s, tdef.spec([1], ("paper",), s.budget), stage_plan, [1.0, 2.0, 3.0],
+                                   3.0)[1] == want
 
 
 def test_every_table_runs_every_baseline_and_only_the_curricula_it_plans(monkeypatch, capsys):

@@ -111,6 +111,27 @@ def test_reference_count_sums_the_first_checkpoint_near_each_stage_max():
     assert scoring.reference_count(plain, margin=100.0)["counted"] == 0  # within 100 of the max at once
 
 
+def test_the_papers_count_is_labelled_by_the_protocol_its_runs_used():
+    """Under the online protocol the table shows the reference's count after the fact, beside the steps spent,
+    named as such; under ``--protocol reference`` it is that protocol's own count."""
+    rec = {"method": "ours", "column": "L-R", "budget": 1024, "threshold": 55.0, "count_thresholds": [1e9, 55.0],
+           "stage_caps": [384, 384], "history": {"steps": [0, 128, 256, 384, 512], "stage": [0, 0, 0, 0, 1],
+                                                 "stage_return": [0.0, 30.0, 45.0, 50.0, 60.0]}}
+    counts = scoring.reference_counts([rec], margin=10.0)
+    paper = {"ours": {"L-R": (80.46, 46.58)}}
+    online = scoring.reference_markdown(counts, ["ours"], ["L-R"], str, paper=paper, protocol="online")
+    assert "after the fact, of these online-protocol runs" in online
+    assert "| Ours | L-R | 0.4 ± 0.0 | 80.46 ± 46.58 | 0.5 ± 0.0 | 1/1 | 1.0 of 2 |" in online
+    assert "``--protocol reference``" in scoring.reference_markdown(counts, ["ours"], ["L-R"], str)
+    short = dict(rec, history={k: v[:4] for k, v in rec["history"].items()})  # never reached its last stage
+    both = scoring.reference_markdown(scoring.reference_counts([rec, short], margin=10.0), ["ours"], ["L-R"], str,
+                                      protocol="online")
+    assert "| 0.5 ± 0.0 (1 of 2) |" in both
+    # a stage whose cap is shorter than an evaluation period has no checkpoint: the count stops there
+    tiny = dict(rec, stage_caps=[64, 64], history={**rec["history"], "steps": [128, 256, 384, 512, 640]})
+    assert scoring.reference_count(tiny, margin=10.0)["spent"] is None
+
+
 def test_per_source_table_and_relaxed_crossing():
     recs = []
     for seed, rets in enumerate([[0, 61], [0, 0, 0], [0, 0, 61], [0, 61]]):
