@@ -1,6 +1,7 @@
 """Execute a notebook of ``experiments/notebooks/`` in a fresh kernel (the tests' shared helper)."""
 
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -39,3 +40,8 @@ def text_of(nb) -> str:
 
 def has_figure(nb) -> bool:
     return any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))
+
+
+def reached(text: str) -> dict[str, tuple[int, int]]:
+    """``{method: (successes, runs)}`` from a worked notebook's "<method> reached the target class in k/n" lines."""
+    return {m: (int(k), int(n)) for m, k, n in re.findall(r"(\w+) reached the target class in (\d+)/(\d+)", text)}

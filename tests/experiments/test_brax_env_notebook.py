@@ -4,8 +4,6 @@ analysis) executes end to end and shows Ours reaching the target class. About 5 
 programs compile in about a minute), more than the default suite can spend: marked slow (``make test-slow``); the
 default suite covers the Brax adapter's contract (``tests/envs/test_contract.py``)."""
 
-import re
-
 import pytest
 
 from tests.experiments import notebook_runner
@@ -15,7 +13,7 @@ from tests.experiments import notebook_runner
 def test_brax_env_notebook_reaches_the_target_class_and_tracks():
     nb = notebook_runner.execute("brax_env.ipynb", opt_level=1)
     text = notebook_runner.text_of(nb)
-    reached = {m: (int(k), int(n)) for m, k, n in re.findall(r"(\w+) reached the target class in (\d+)/(\d+)", text)}
+    reached = notebook_runner.reached(text)
     assert set(reached) == {"ours", "finetune", "random"}, text
     assert reached["ours"][0] >= 1, text
     assert "read back:" in text and "scalar series" in text and "log-rank" in text, text

@@ -1,8 +1,6 @@
 """The worked notebook ``experiments/notebooks/own_env.ipynb`` (a gymnax env of one's own through the adapter and
 ``eieo_jax.transfer``) executes at its own budget and shows Ours reaching the target class."""
 
-import re
-
 from tests.experiments import notebook_runner
 
 
@@ -12,7 +10,7 @@ def test_own_env_notebook_reaches_the_target_class():
     # level 1, 37 s at level 2 on 2 cores)
     nb = notebook_runner.execute("own_env.ipynb", opt_level=1)
     text = notebook_runner.text_of(nb)
-    reached = {m: (int(k), int(n)) for m, k, n in re.findall(r"(\w+) reached the target class in (\d+)/(\d+)", text)}
+    reached = notebook_runner.reached(text)
     assert set(reached) == {"ours", "finetune", "random"}, text
     assert reached["ours"][0] >= 1, text
     assert notebook_runner.has_figure(nb)
