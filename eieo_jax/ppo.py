@@ -29,6 +29,7 @@ are not counted. A non-finite loss or gradient marks the run failed and it stops
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -72,7 +73,8 @@ class PPOConfig:
     init_std: the Gaussian's initial σ: ``"box"`` (default) — 1 in the policy's own units (the reference's σ = 1
         for ``"gaussian"``; half the box for the normalised policies) — or ``"reference"``: σ = 1 in the env's
         units for every policy, the reference's exploration (25 half-widths on Navigation 1, whose steering bound
-        is 0.04: nearly every sample at a bound).
+        is 0.04: nearly every sample at a bound) — or a positive number: σ in the policy's own units (so
+        ``"box"`` is 1.0; rl-baselines3-zoo's PPO on the Bullet Ant starts at ``log_std_init = -2``, σ ≈ 0.135).
     lr_decay: decay the learning rate linearly to 0 over the run (update ``u`` of ``n_updates`` trains at
         ``learning_rate · (1 − u / n_updates)``; the Feeding reference's ``--use-linear-lr-decay``, SPEC §7.2,
         a2c_ppo_acktr's ``update_linear_schedule``). Off by default (a constant rate).
@@ -107,7 +109,7 @@ class PPOConfig:
     adam_eps: float = 1e-5
     normalize_obs: bool = False
     policy: str = distributions.DEFAULT_BOX_POLICY
-    init_std: str = "box"
+    init_std: str | float = "box"
     lr_decay: bool = False
     normalize_reward: bool = False
     eval_stochastic: bool = False
@@ -118,8 +120,12 @@ class PPOConfig:
                      "eval_stochastic"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"PPOConfig.{name} must be True or False, got {getattr(self, name)!r}")
-        if self.init_std not in ("box", "reference"):
-            raise ValueError(f"PPOConfig.init_std must be 'box' or 'reference', got {self.init_std!r}")
+        if isinstance(self.init_std, str):
+            if self.init_std not in ("box", "reference"):
+                raise ValueError(f"PPOConfig.init_std must be 'box', 'reference' or a positive σ, got "
+                                 f"{self.init_std!r}")
+        else:
+            validate.number("PPOConfig.init_std", self.init_std, 0.0, lo_open=True)
         if self.policy not in distributions.BOX_POLICIES:
             raise ValueError(f"PPOConfig.policy must be one of {sorted(distributions.BOX_POLICIES)}, got "
                              f"{self.policy!r}")
@@ -524,4 +530,6 @@ def make_ppo(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
     init_log_std = 0.0
     if config.init_std == "reference" and distributions.is_continuous(dist):
         init_log_std = -dist.log_unit()  # σ = 1 env unit, in the policy's units
+    elif not isinstance(config.init_std, str) and distributions.is_continuous(dist):
+        init_log_std = math.log(float(config.init_std))  # σ given in the policy's units
     return Trainer(env=env, config=config, network=make_network(net, dist, init_log_std))

@@ -289,16 +289,30 @@ def _add_grid_args(ap) -> None:
     ap.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not a result)")
 
 
+def _init_std(text: str) -> str | float:
+    """``--init-std``'s value: ``box``, ``reference`` or a positive σ."""
+    if text in ("box", "reference"):
+        return text
+    try:
+        sigma = float(text)
+    except ValueError:
+        sigma = float("nan")
+    if not sigma > 0 or sigma == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected box, reference or a positive number (σ), got {text!r}")
+    return sigma
+
+
 def _add_learner_args(ap) -> None:
     ap.add_argument("--policy", choices=["capg", "tanh", "bounded", "gaussian"], default=None,
                     help="the policy of a continuous action space (eieo_jax.distributions): capg (default: the "
                          "clipped-action likelihood), tanh (tanh-squashed Gaussian), bounded (bounded mean, clipped "
                          "sample) or gaussian (the reference's unbounded Gaussian; --protocol reference's default). "
                          "Ignored by the lander (discrete actions)")
-    ap.add_argument("--init-std", choices=["box", "reference"], default=None,
+    ap.add_argument("--init-std", type=_init_std, default=None, metavar="{box,reference,σ}",
                     help="the Gaussian's initial σ: box (default: 1 in the policy's units, half the box for the "
-                         "bounded policies) or reference (σ = 1 in the env's units, the reference's exploration; "
-                         "--protocol reference's default)")
+                         "bounded policies), reference (σ = 1 in the env's units, the reference's exploration; "
+                         "--protocol reference's default) or a positive number, σ in the policy's units (e.g. "
+                         "0.135, rl-baselines3-zoo's log_std_init = -2 for PPO on the Ant)")
     ap.add_argument("--lr-decay", choices=["on", "off"], default=None,
                     help="decay the learning rate linearly to 0 over each run (PPOConfig.lr_decay; default: the "
                          "table's, on for feeding, its reference's learner, off elsewhere)")

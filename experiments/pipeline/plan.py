@@ -72,7 +72,7 @@ class Settings:
     compile_ahead: bool = False
     tracking: str | None = None  # --tracking DIR: TensorBoard event files of every evaluation (eieo_jax.tracking)
     policy: str = "capg"
-    init_std: str = "box"
+    init_std: str | float = "box"
     #: PPOConfig fields set from the command line over the table's ``ppo_options`` (--lr-decay, --reward-norm,
     #: --eval-group)
     learner: dict = dataclasses.field(default_factory=dict)

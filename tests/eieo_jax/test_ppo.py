@@ -430,8 +430,11 @@ def test_init_std_reference_starts_at_one_env_unit():
     assert log_std(policy="capg") == 0.0  # half the steering box of ±0.04
     assert log_std(policy="capg", init_std="reference") == pytest.approx(math.log(1 / 0.04), rel=1e-6)
     assert log_std(policy="gaussian", init_std="reference") == 0.0  # the reference's own σ = 1
+    assert log_std(policy="capg", init_std=0.135) == pytest.approx(math.log(0.135), rel=1e-6)  # σ, policy units
     with pytest.raises(ValueError, match="init_std must be"):
         ej.PPOConfig(init_std="wide")
+    with pytest.raises(ValueError, match="init_std"):
+        ej.PPOConfig(init_std=0.0)
 
 
 # ---- the Feeding reference's learner options --------------------------------------------------------------------
