@@ -156,6 +156,13 @@ class StageRule:
     relax_streak: i32[] — with a relaxed gate, the relaxed plateau also needs the last ``relax_streak``
         evaluations in a row to pass it (0 = off: the current evaluation alone), a class that the relaxed policy
         holds rather than touches.
+    relax_return: bool[] — with a relaxed gate, the relaxed plateau also needs the stage's best return to have
+        reached the row's threshold (default True); False gates it by the class alone (``sweep --relax-return
+        off``; until 2026-12-25 written as a ``+inf`` relaxed threshold). Without a gate it is not read.
+
+    The sweep's stage-rule flags name these fields one to one (``--plateau-window``, ``--plateau-delta``,
+    ``--rollback-window``, ``--rollback-drop``, ``--from-best``, ``--relax-gate``, ``--stage-gate``,
+    ``--plateau-watch``, ``--relax-streak``, ``--relax-return``); ``scale`` is the table's threshold.
     """
 
     plateau_window: jax.Array
@@ -168,11 +175,14 @@ class StageRule:
     plateau_watch: jax.Array
     scale: jax.Array
     relax_streak: jax.Array
+    #: a default, so that a rule at it keeps every run key made before the field (experiments.pipeline.runkey.lean)
+    relax_return: jax.Array = True
 
     @classmethod
     def make(cls, plateau_window: int = 0, plateau_delta: float = 0.0, rollback_window: int = 0,
              rollback_drop: float = 0.0, from_best: bool = True, relax_gate: str = "none", stage_gate: str = "none",
-             plateau_watch: str = "stage", scale: float = 1.0, relax_streak: int = 0) -> "StageRule":
+             plateau_watch: str = "stage", scale: float = 1.0, relax_streak: int = 0,
+             relax_return: bool = True) -> "StageRule":
         """The rule from host values (gates by name); raises ``ValueError`` naming a bad value."""
         for name, v in (("plateau_window", plateau_window), ("rollback_window", rollback_window),
                         ("relax_streak", relax_streak)):
@@ -180,13 +190,14 @@ class StageRule:
         for name, v in (("plateau_delta", plateau_delta), ("rollback_drop", rollback_drop), ("scale", scale)):
             validate.number(f"StageRule.{name}", v, 0.0)
         validate.boolean("StageRule.from_best", from_best)
+        validate.boolean("StageRule.relax_return", relax_return)
         i, f = (lambda v: jnp.asarray(v, jnp.int32)), (lambda v: jnp.asarray(v, jnp.float32))
         return cls(plateau_window=i(plateau_window), plateau_delta=f(plateau_delta),
                    rollback_window=i(rollback_window), rollback_drop=f(rollback_drop),
                    from_best=jnp.asarray(from_best, bool), relax_gate=_choice("relax_gate", relax_gate, RELAX_GATES),
                    stage_gate=_choice("stage_gate", stage_gate, STAGE_GATES),
                    plateau_watch=_choice("plateau_watch", plateau_watch, PLATEAU_WATCHES), scale=f(scale),
-                   relax_streak=i(relax_streak))
+                   relax_streak=i(relax_streak), relax_return=jnp.asarray(relax_return, bool))
 
     @classmethod
     def online(cls, scale: float = 1.0, **overrides) -> "StageRule":
@@ -317,7 +328,8 @@ def advance(progress: StageProgress, seen: StageEval, spot: StageSpot, rule: Sta
     class_ok = (seen.left_source | (rule.stage_gate == STAGE_ANY)) & (held | ~gated)
     by_threshold = (ret >= spot.threshold) & class_ok & ~gated
     target_flat = (t_since >= rule.plateau_window) | (rule.plateau_watch == WATCH_STAGE)
-    above = (best >= spot.threshold) | ~jnp.isfinite(spot.threshold) | ~gated  # +inf: no threshold, no gate
+    # +inf: no threshold, no gate; relax_return False: the class alone gates the relaxed plateau
+    above = (best >= spot.threshold) | ~jnp.isfinite(spot.threshold) | ~gated | ~rule.relax_return
     by_plateau = (rule.plateau_window > 0) & (since_gain >= rule.plateau_window) & target_flat & class_ok & above
     by_cap = (spot.cap > 0) & (seen.steps - progress.start >= spot.cap)
     reason = jnp.select([by_threshold, by_plateau, by_cap], [END_THRESHOLD, END_PLATEAU, END_CAP], END_NONE)

@@ -174,30 +174,56 @@ def _check_values(ap, args) -> None:
             ap.error(f"cannot write {flag} {path}: {why}")
 
 
-#: the online protocol's stage flags (``--protocol threshold`` and ``reference`` end stages by their own rules);
-#: the rollback flags act on every method's single stage too, so they are not among them
-ONLINE_FLAGS = ("stage_cap", "plateau_window", "plateau_delta", "watch_target", "relax_by_return", "relax_gate",
-                "relax_left", "relax_streak")
+#: the online protocol's stage flags, one per ``StageRule`` field (``--protocol threshold`` and ``reference`` end
+#: stages by their own rules); the rollback flags act on every method's single stage too, so they are not among them
+ONLINE_FLAGS = ("stage_cap", "plateau_window", "plateau_delta", "from_best", "relax_gate", "relax_return",
+                "relax_streak", "stage_gate", "plateau_watch")
 ROLLBACK_FLAGS = ("rollback_window", "rollback_drop")
+#: the spellings before 2026-12-25 (flag, value given -> new flag, its value)
+LEGACY_STAGE_FLAGS = {("watch_target", True): ("plateau_watch", "stage+target"),
+                      ("relax_by_return", True): ("relax_gate", "none"),
+                      ("relax_left", True): ("relax_gate", "left"),
+                      ("relax_gate", "class"): ("relax_return", "off"),
+                      ("relax_gate", "class+return"): ("relax_return", "on")}
 
 
 def _given(args, names) -> list[str]:
-    return [_flag(n) for n in names if getattr(args, n) not in (None, False)]
+    return [_flag(n) for n in names if getattr(args, n, None) not in (None, False)]
+
+
+def _legacy_stage_flags(ap, args) -> None:
+    """Map the stage flags' spellings before 2026-12-25 onto the flags named after ``StageRule``'s fields, with a
+    note naming the new spelling (an error where an old and a new flag disagree)."""
+    gate = args.relax_gate
+    if gate in ("class", "class+return"):  # the old --relax-gate: what the gate needs, now --relax-return
+        args.relax_gate = None
+    for (old, value), (new, new_value) in LEGACY_STAGE_FLAGS.items():
+        given = gate == value if old == "relax_gate" else getattr(args, old) is True
+        if not given:
+            continue
+        spelt = f"{_flag(old)} {value}" if old == "relax_gate" else _flag(old)
+        now = getattr(args, new)
+        if now is not None and now != new_value:
+            ap.error(f"{spelt} (the old spelling of {_flag(new)} {new_value}) contradicts {_flag(new)} {now}: give one")
+        setattr(args, new, new_value)
+        _note(f"{spelt} is now spelt {_flag(new)} {new_value}")
+    for old in ("watch_target", "relax_by_return", "relax_left"):
+        setattr(args, old, False)
 
 
 def _check_stage_flags(ap, args) -> None:
     """Stage flags that contradict each other (one would silently win)."""
-    if args.relax_left and args.relax_by_return:
-        ap.error("--relax-left and --relax-by-return contradict each other: the first makes the relaxed plateau wait "
-                 "until the evaluation has left the source class, the second ends it without; give one")
-    for flag, why in (("return_only", "drops the homotopy class those flags read"),
-                      ("relax_by_return", "takes the gate of the relaxed plateau away")):
-        clash = _given(args, ("relax_left", "relax_gate", "relax_streak") if flag == "return_only"
-                       else ("relax_gate", "relax_streak"))
-        if getattr(args, flag) and clash:
-            verb = "gates" if len(clash) == 1 else "gate"
-            ap.error(f"{' and '.join(clash)} {verb} the relaxed stage's plateau, and {_flag(flag)} {why}: give one or "
-                     f"the other")
+    _legacy_stage_flags(ap, args)
+    gated = _given(args, ("relax_return", "relax_streak"))
+    if args.return_only and (gated or args.relax_gate is not None):
+        clash = gated + _given(args, ("relax_gate",))
+        verb = "gates" if len(clash) == 1 else "gate"
+        ap.error(f"{' and '.join(clash)} {verb} the relaxed stage's plateau, and --return-only drops the homotopy "
+                 f"class those flags read: give one or the other")
+    if args.relax_gate == "none" and gated:
+        verb = "needs" if len(gated) == 1 else "need"
+        ap.error(f"{' and '.join(gated)} {verb} a relaxed gate, and --relax-gate none takes the gate of the relaxed "
+                 f"plateau away: give one or the other")
 
 
 def _check_schedules(ap, args) -> None:
@@ -258,8 +284,8 @@ def _note_ignored(args) -> None:
     if args.rollback_drop is not None and window == 0:
         _note("--rollback-drop is ignored while the rollback window is 0 (off): give --rollback-window too")
     plateau = args.plateau_window if args.plateau_window is not None else tdef.stage_rule.get("plateau_window")
-    if plateau == 0 and (args.plateau_delta is not None or args.watch_target):
-        _note(f"{', '.join(_given(args, ('plateau_delta', 'watch_target')))}: ignored while the plateau window is 0 "
+    if plateau == 0 and (args.plateau_delta is not None or args.plateau_watch is not None):
+        _note(f"{', '.join(_given(args, ('plateau_delta', 'plateau_watch')))}: ignored while the plateau window is 0 "
               f"(off)")
     if args.compile_ahead != "auto" and not args.stop_at_success:
         _note(f"--compile-ahead {args.compile_ahead} is ignored without --stop-at-success (it compiles the next pool)")
@@ -347,19 +373,32 @@ def _add_rule_args(ap) -> None:
                     help="online: evaluations below best − drop that roll back to the stage best (default 0 = off)")
     ap.add_argument("--rollback-drop", type=float, default=None,
                     help="online: the drop as a fraction of |target threshold| (default 0.25)")
-    ap.add_argument("--watch-target", action="store_true",
-                    help="online: a stage plateaus only once the target evaluation has plateaued too")
-    ap.add_argument("--relax-by-return", action="store_true",
-                    help="online: the relaxed stage ends by plateau or cap without first leaving the source class")
-    ap.add_argument("--relax-gate", choices=["class+return", "class"], default=None,
-                    help="online: what the relaxed stage's plateau needs before it may end it: class+return "
-                         "(default: the target class and the relaxed threshold) or class (the target class alone)")
-    ap.add_argument("--relax-left", action="store_true",
-                    help="online: the relaxed plateau needs the evaluation to have left the source class (any other "
-                         "class, through a removed barrier included) instead of being in the target class")
+    ap.add_argument("--from-best", choices=["on", "off"], default=None,
+                    help="online: the next stage starts from the stage-best parameters (on, default) or the last ones "
+                         "(StageRule.from_best)")
+    # "class+return" and "class" are the flag's values before 2026-12-25 (now --relax-return on / off)
+    ap.add_argument("--relax-gate", choices=["none", "target", "left", "class+return", "class"], default=None,
+                    metavar="{none,target,left}",
+                    help="online: what the relaxed stage's plateau waits for (StageRule.relax_gate): target (default: "
+                         "an evaluation in the target class), left (one that has left the source class, through a "
+                         "removed barrier included: the lander and the Ant) or none (it ends by plateau or cap "
+                         "alone)")
+    ap.add_argument("--relax-return", choices=["on", "off"], default=None,
+                    help="online: with a relaxed gate, the relaxed plateau also needs the relaxed threshold reached "
+                         "(on, default) or the class alone (off) (StageRule.relax_return)")
     ap.add_argument("--relax-streak", type=int, default=None, metavar="K",
-                    help="online: the relaxed plateau also needs the last K evaluations in a row in the target class "
-                         "(default 0 = the current one)")
+                    help="online: the relaxed plateau also needs the last K evaluations in a row to pass its gate "
+                         "(default 0 = the current one) (StageRule.relax_streak)")
+    ap.add_argument("--stage-gate", choices=["none", "left"], default=None,
+                    help="online: a non-target stage ends by threshold or plateau always (none, default) or only once "
+                         "its evaluation has left the source class (left) (StageRule.stage_gate)")
+    ap.add_argument("--plateau-watch", choices=["stage", "stage+target"], default=None,
+                    help="online: a plateau is the stage evaluation's alone (stage, default) or needs the target "
+                         "evaluation's too (stage+target) (StageRule.plateau_watch)")
+    # the spellings before 2026-12-25, kept so that the commands of committed snapshots still run
+    # (experiments.report.check); each is mapped onto the flag above by _legacy_stage_flags
+    for name in ("--watch-target", "--relax-by-return", "--relax-left"):
+        ap.add_argument(name, action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--return-only", action="store_true",
                     help="the reference's literal rule: success and stage convergence by return alone (default also "
                          "requires the target homotopy class, and stages to have left the source class)")

@@ -81,7 +81,6 @@ class Settings:
     source_pick: str = "return"
     #: episodes each source candidate is scored over (--source-episodes; 1: its one deterministic check episode)
     source_episodes: int = 1
-    relax_gate: str = "class+return"
 
 
 #: the online protocol's stage cap as a fraction of the budget (``--stage-cap``)
@@ -96,6 +95,22 @@ def _compile_ahead(option: str) -> bool:
     return jax.default_backend() != "cpu" or (os.cpu_count() or 1) > 4
 
 
+#: the sweep's stage-rule flags, one per ``StageRule`` field of the same name (all but ``scale``, which is the
+#: table's threshold); the on/off ones become booleans
+RULE_FLAGS = ("plateau_window", "plateau_delta", "rollback_window", "rollback_drop", "from_best", "relax_gate",
+              "relax_return", "relax_streak", "stage_gate", "plateau_watch")
+
+
+def rule_overrides(args) -> dict:
+    """The ``StageRule`` fields the command line sets, by field name (flags left at None are the table's)."""
+    out = {}
+    for name in RULE_FLAGS:
+        value = getattr(args, name, None)
+        if value is not None:
+            out[name] = value == "on" if name in ("from_best", "relax_return") else value
+    return out
+
+
 def resolve(args, tdef) -> Settings:
     quick = args.quick
     budget = args.budget or (tdef.quick_budget if quick else tdef.budget)
@@ -104,17 +119,10 @@ def resolve(args, tdef) -> Settings:
         dupes = sorted({m for m in given if given.count(m) > 1})
         print(f"note: method(s) {dupes} given more than once; each runs once", file=sys.stderr)
     methods = tdef.run_methods(args.methods, args.curriculum)
-    rule = {**tdef.stage_rule,
-            **{k: v for k, v in (("plateau_window", args.plateau_window), ("plateau_delta", args.plateau_delta),
-                                 ("relax_streak", args.relax_streak),
-                                 ("rollback_window", args.rollback_window), ("rollback_drop", args.rollback_drop))
-               if v is not None}}
-    if args.relax_left:
-        rule["relax_gate"] = "left"
-    if args.relax_by_return or args.return_only:
+    # the table's stage rule, then one command-line flag per StageRule field
+    rule = {**tdef.stage_rule, **rule_overrides(args)}
+    if args.return_only:
         rule["relax_gate"] = "none"
-    if args.watch_target:
-        rule["plateau_watch"] = "stage+target"
     return Settings(
         columns=list(args.columns), methods=methods, seeds=args.seeds or (2 if quick else tdef.seeds),
         budget=budget,
@@ -141,8 +149,7 @@ def resolve(args, tdef) -> Settings:
         n_sources=args.sources or (1 if quick else tdef.n_sources),
         source_rounds=args.source_rounds or (1 if quick else 3),
         source_pick=args.source_pick or ("return" if args.protocol == "reference" else tdef.source_pick),
-        source_episodes=getattr(args, "source_episodes", None) or 1,
-        relax_gate=args.relax_gate or tdef.relax_gate)
+        source_episodes=getattr(args, "source_episodes", None) or 1)
 
 
 @dataclasses.dataclass
@@ -503,8 +510,8 @@ def stage_protocol(s: Settings, spec, plan, stage_thr: list, success: float):
     # --stage-cap 0 is no cap (0 in the table), not the 128-step floor of a small fraction
     cap = max(128, int(s.stage_cap * s.budget) // 128 * 128) if s.stage_cap > 0 else 0
     rule = StageRule.online(scale=scale, **s.rule)
-    gated = int(rule.relax_gate) != RELAX_GATES["none"] and s.relax_gate == "class+return"
-    relax_thr = stage_thr[0] if gated else float("inf")  # a gate of the relaxed plateau, +inf: none
+    gated = int(rule.relax_gate) != RELAX_GATES["none"]
+    relax_thr = stage_thr[0] if gated else float("inf")  # a gate of the relaxed plateau (relax_return), +inf: none
     return [relax_thr] + list(stage_thr[1:]), [cap] * n, rule, s.budget
 
 

@@ -142,7 +142,7 @@ def _protocol_note(s: Settings) -> str:
     if s.protocol == "online" and s.rule.get("relax_streak"):
         note = note.replace("counts only in the target class",
                             f"counts only after {s.rule['relax_streak']} evaluations in a row in the target class")
-    if s.protocol == "online" and s.relax_gate == "class":
+    if s.protocol == "online" and s.rule.get("relax_return") is False:
         note = note.replace(" and at or above its threshold", "")
     return note
 

@@ -83,12 +83,9 @@ class TableDef:
     #: hyperparameters the online and threshold protocols add over ``hp`` (our learner's choices; the reference
     #: protocol leaves them out, ``--hp`` still wins)
     online_hp: dict = {}
-    #: the table's defaults for the online stage rule (:meth:`eieo_jax.curriculum.StageRule.online` overrides;
-    #: the command-line flags override these)
+    #: the table's defaults for the online stage rule: ``StageRule`` fields by name, over
+    #: :meth:`eieo_jax.curriculum.StageRule.online`'s (the command-line flags, one per field, override these)
     stage_rule: dict = {}
-    #: what the online relaxed stage's plateau needs (``sweep --relax-gate``): "class+return" (the target class and
-    #: the relaxed threshold) or "class" (the target class alone)
-    relax_gate: str = "class+return"
     #: run every reference-MLP method in one program (worth it where an update's cost barely grows with the batch)
     merge_groups: bool = False
     #: print and store the sanity rows (the zero-action and uniform-random policies by the table's rule)

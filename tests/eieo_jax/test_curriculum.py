@@ -176,6 +176,20 @@ def test_class_test_on_stages_is_an_option():
     assert _play([5.0, 5.0], left, in_target=True, class_ok=False, relaxed=True)[0] == [END_NONE, END_NONE]
 
 
+def test_relax_return_off_gates_the_relaxed_plateau_by_the_class_alone():
+    both = StageRule.make(relax_gate="target", plateau_window=1)
+    class_only = StageRule.make(relax_gate="target", plateau_window=1, relax_return=False)
+    assert bool(both.relax_return) and not bool(class_only.relax_return)
+    # best 5 below the relaxed threshold 6: the default waits (here for the cap), the class-only gate does not
+    assert _play([5.0, 5.0], both, threshold=6.0, relaxed=True, cap=128)[0] == [END_NONE, END_CAP]
+    assert _play([5.0, 5.0], class_only, threshold=6.0, relaxed=True, cap=128)[0] == [END_NONE, END_PLATEAU]
+    # it is still a gate, never an end by threshold, and the class still counts
+    assert _play([7.0, 7.0], class_only, threshold=6.0, relaxed=True)[0] == [END_NONE, END_PLATEAU]
+    assert _play([5.0, 5.0], class_only, threshold=6.0, relaxed=True, in_target=False)[0] == [END_NONE, END_NONE]
+    with pytest.raises(TypeError, match="relax_return"):
+        StageRule.make(relax_return="off")
+
+
 def test_relax_streak_asks_for_evaluations_in_a_row_in_the_target_class():
     seq = [True, False, True, True, True]
     touch = StageRule.make(relax_gate="target", plateau_window=1)

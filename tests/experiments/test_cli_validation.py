@@ -31,9 +31,16 @@ REFUSED = [
     (["nav1", "--cache-dir", ""], "--cache-dir is empty"),
     (["nav1", "--reuse", ""], "--reuse is empty"),
     (["nav1", "--xla-cache", "x", "--no-xla-cache"], "--xla-cache x and --no-xla-cache contradict each other"),
-    (["nav1", "--relax-left", "--relax-by-return"], "--relax-left and --relax-by-return contradict each other"),
-    (["nav1", "--relax-gate", "class", "--return-only"], "--relax-gate gates the relaxed stage's plateau, and "
+    (["nav1", "--relax-left", "--relax-by-return"],
+     "--relax-left (the old spelling of --relax-gate left) contradicts --relax-gate none"),
+    (["nav1", "--relax-gate", "left", "--watch-target", "--plateau-watch", "stage"],
+     "--watch-target (the old spelling of --plateau-watch stage+target) contradicts --plateau-watch stage"),
+    (["nav1", "--relax-return", "off", "--return-only"], "--relax-return gates the relaxed stage's plateau, and "
                                                          "--return-only drops the homotopy class"),
+    (["nav1", "--relax-gate", "class", "--return-only"], "--relax-return gates the relaxed stage's plateau, and "
+                                                         "--return-only drops the homotopy class"),
+    (["nav1", "--relax-gate", "none", "--relax-streak", "2"],
+     "--relax-streak needs a relaxed gate, and --relax-gate none takes the gate of the relaxed plateau away"),
     (["nav1", "--distributed", "no-such-host.invalid:12355,2,0"], "cannot resolve the host 'no-such-host.invalid'"),
 ]
 
@@ -55,8 +62,9 @@ def test_a_refused_input_is_one_line_and_exit_2_before_any_training(argv, messag
 
 
 NOTED = [
-    (["nav1", "--protocol", "threshold", "--plateau-window", "3", "--relax-left"],
-     "note: --plateau-window, --relax-left: online-protocol stage flags, ignored under --protocol threshold"),
+    (["nav1", "--protocol", "threshold", "--plateau-window", "3", "--relax-gate", "left"],
+     "note: --plateau-window, --relax-gate: online-protocol stage flags, ignored under --protocol threshold"),
+    (["nav1", "--watch-target"], "note: --watch-target is now spelt --plateau-watch stage+target"),
     (["nav1", "--methods", "finetune", "--stage-cap", "0.5"],
      "note: --stage-cap: stage flags, ignored (no method of this sweep has curriculum stages)"),
     (["nav1", "--rollback-drop", "0.1"], "note: --rollback-drop is ignored while the rollback window is 0"),
@@ -78,6 +86,52 @@ def test_accepted_defaults_print_nothing(capsys):
     for argv in (["nav1"], ["fetch", "--quick", "--protocol", "reference"], ["nav1", "--curriculum", "auto-barrier"]):
         sweep.parse_args(argv)
     assert capsys.readouterr().err == ""
+
+
+RULE_ARGS = {"plateau_window": ["--plateau-window", "7"], "plateau_delta": ["--plateau-delta", "0.05"],
+             "rollback_window": ["--rollback-window", "4"], "rollback_drop": ["--rollback-drop", "0.5"],
+             "from_best": ["--from-best", "off"], "relax_gate": ["--relax-gate", "left"],
+             "relax_return": ["--relax-return", "off"], "relax_streak": ["--relax-streak", "3"],
+             "stage_gate": ["--stage-gate", "left"], "plateau_watch": ["--plateau-watch", "stage+target"]}
+
+
+def test_each_stage_rule_flag_sets_its_stagerule_field_and_no_other():
+    """The stage-rule flags map one to one onto ``StageRule``'s fields (all but ``scale``, the table's threshold),
+    and the spellings before 2026-12-25 build the same rule as the new ones."""
+    import dataclasses
+
+    import numpy as np
+
+    from eieo_jax.curriculum import StageRule
+
+    tdef = sweep.table_def("nav1")
+    fields = {f.name for f in dataclasses.fields(StageRule)} - {"scale"}
+    assert set(plan.RULE_FLAGS) == fields == set(RULE_ARGS)
+
+    def rule(argv):
+        return StageRule.online(scale=60.0, **plan.resolve(sweep.parse_args(["nav1", *argv]), tdef).rule)
+
+    base = rule([])
+    for name, argv in RULE_ARGS.items():
+        changed = {f for f in fields if not np.array_equal(getattr(rule(argv), f), getattr(base, f))}
+        assert changed == {name}, (argv, changed)
+    for old, new in ((["--relax-left"], ["--relax-gate", "left"]), (["--relax-by-return"], ["--relax-gate", "none"]),
+                     (["--watch-target"], ["--plateau-watch", "stage+target"]),
+                     (["--relax-gate", "class"], ["--relax-return", "off"])):
+        a, b = rule(old), rule(new)
+        assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in fields), old
+
+
+def test_a_class_only_relaxed_gate_is_a_rule_field_not_an_infinite_threshold():
+    """``--relax-return off`` keeps the relaxed row's threshold and says so in the rule (until 2026-12-25 it was
+    ``+inf`` in curriculum row 0); without a relaxed gate the row is ``+inf`` (no threshold), as before."""
+    tdef = sweep.table_def("nav1")
+    for argv, gate, want in ((["--relax-return", "off"], False, 1.0), ([], True, 1.0),
+                             (["--relax-gate", "none"], True, float("inf"))):
+        s = plan.resolve(sweep.parse_args(["nav1", *argv]), tdef)
+        thr, _, rule, _ = plan.stage_protocol(s, tdef.spec([1], ("paper",), s.budget), tdef.plan(1, "paper", s.budget),
+                                              [1.0, 2.0, 3.0], 3.0)
+        assert thr[0] == want and bool(rule.relax_return) is gate, argv
 
 
 def test_a_stage_cap_of_0_is_no_cap_not_the_128_step_floor():
