@@ -72,7 +72,8 @@ class Settings:
     compile_ahead: bool = False
     tracking: str | None = None  # --tracking DIR: TensorBoard event files of every evaluation (eieo_jax.tracking)
     policy: str = "capg"
-    init_std: str | float = "box"
+    #: --init-std (None: the table's ``ppo_options``, else PPOConfig's default "box")
+    init_std: str | float | None = None
     #: PPOConfig fields set from the command line over the table's ``ppo_options`` (--lr-decay, --reward-norm,
     #: --eval-group)
     learner: dict = dataclasses.field(default_factory=dict)
@@ -142,7 +143,7 @@ def resolve(args, tdef) -> Settings:
         compile_ahead=_compile_ahead(args.compile_ahead),
         tracking=getattr(args, "tracking", None),
         policy=args.policy or ("gaussian" if args.protocol == "reference" else "capg"),
-        init_std=args.init_std or ("reference" if args.protocol == "reference" else "box"),
+        init_std=args.init_std or ("reference" if args.protocol == "reference" else None),
         learner={**{name: value == "on" for name, value in (("lr_decay", args.lr_decay),
                                                             ("normalize_reward", args.reward_norm)) if value},
                  **({"eval_group": args.eval_group} if args.eval_group is not None else {})},
@@ -172,6 +173,15 @@ def _arch_tag(net) -> str:
     return f"{'x'.join(map(str, net.hidden))}{'-drop' if net.dropout else ''}"
 
 
+def base_config(s: Settings, tdef) -> "ej.PPOConfig":
+    """Every run's ``PPOConfig`` before its method: the budget, the table's ``ppo_options`` and, over them, the
+    learner flags given on the command line (``--policy``, ``--init-std``, ``--lr-decay``, ``--reward-norm``,
+    ``--eval-group``)."""
+    return ej.PPOConfig(total_steps=s.budget, with_bss=False,
+                        **{"policy": s.policy, **tdef.ppo_options,
+                           **({} if s.init_std is None else {"init_std": s.init_std}), **s.learner})
+
+
 def prepare(s: Settings, tdef, log, crash) -> Prepared:
     """Phase 1: ``s.n_sources`` source policies per source task and architecture (cached; candidates trained in
     rounds of ``s.n_src`` until enough pass the class check, at most ``s.source_rounds`` rounds) and the success
@@ -179,8 +189,7 @@ def prepare(s: Settings, tdef, log, crash) -> Prepared:
     vmapped program per architecture and round."""
 
     env = tdef.make_env()
-    base = ej.PPOConfig(total_steps=s.budget, with_bss=False,
-                        **{"policy": s.policy, "init_std": s.init_std, **tdef.ppo_options, **s.learner})
+    base = base_config(s, tdef)
     archs = {}
     for m in s.methods:
         method = ej.get_method(m)

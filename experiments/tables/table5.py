@@ -27,7 +27,11 @@ with the reference's γ 0.995 and GAE λ 0.97. Settings otherwise follow the fie
 SB3's Ant configurations) scaled to a CPU: 32 envs × 64 steps per update (2 048), 8 minibatches of 256, 4 epochs,
 Adam 3e-4, clip 0.2, no entropy bonus, running observation normalisation, rewards over the running std of the
 discounted return (``normalize_reward``: SB3 zoo's Ant runs ``VecNormalize`` on rewards, Brax scales them),
-bootstrapping at the 1000-step time limit, the reference's 64×64 tanh towers.
+bootstrapping at the 1000-step time limit, the reference's 64×64 tanh towers, and an initial σ of 0.135
+(``init_std``, log σ = −2: rl-baselines3-zoo's ``log_std_init`` for PPO on the Bullet Ant). The reference starts at
+σ = 1 and TRPO, with its 50 000-step batches, shrinks it over millions of steps; under this PPO at σ = 1 no run
+from scratch reached the sampled bar within 3 M steps (0/5, ``experiments/results/ant_bar.md``), at σ = 0.135 the
+first probe run reached it at 287 k. ``--init-std box`` gives back σ = 1.
 
 Budget: 3 M steps per run and 5 seeds by default (the paper: 10 M, 10 seeds; ``--budget 10000000 --seeds 10`` is
 an accelerator's job); the Down source gets 4 candidates per round × 3 M. Note the paper's counting:
@@ -56,6 +60,8 @@ REWARD_WEIGHTS = (0.001, 0.01, 0.1, 1.0)
 AUTO_REWARD_ROWS = 6
 EVAL_EVERY = 20
 EVAL_EPISODES = 16  # sampled-action episodes per evaluation (the reference: 100)
+#: the policy's initial σ (log σ = −2, rl-baselines3-zoo's PPO on the Bullet Ant); at σ = 1 no run reached the bar
+INIT_STD = 0.135
 
 #: the paper's Table 5, Ant column (thousands of steps; None = "> 10000"); it has one "Ours" row
 PAPER = {
@@ -114,7 +120,7 @@ class Table5Ant(PairTable):
     curve_ylim, stage_ylim, curves_per_row = (-3000.0, 3000.0), (-3000.0, 3000.0), 4
     ppo_options = {"n_envs": 32, "n_steps": 64, "n_minibatches": 8, "n_epochs": 4, "eval_episodes": EVAL_EPISODES,
                    "eval_every": EVAL_EVERY, "normalize_obs": True, "bootstrap_truncation": True,
-                   "normalize_reward": True, "eval_stochastic": True}
+                   "normalize_reward": True, "eval_stochastic": True, "init_std": INIT_STD}
     hp = {"learning_rate": 3e-4, "ent_coef": 0.0, "gamma": 0.995, "gae_lambda": 0.97}
     sanity_rows = True  # zero-action and uniform-random policies by the table's rule, under the table
     quick_budget = 32 * 64 * EVAL_EVERY * 2

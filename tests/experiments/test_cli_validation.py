@@ -156,3 +156,17 @@ def test_every_table_runs_every_baseline_and_only_the_curricula_it_plans(monkeyp
     with pytest.raises(SystemExit):
         sweep.parse_args(["nav1", "--methods", "ours-forward"])  # Navigation 2's barrier-set schedule
     assert "table nav1 has no method(s) ['ours-forward']" in capsys.readouterr().err
+
+
+def test_learner_flags_override_the_tables_options_and_only_when_given():
+    """The Ant table starts at σ 0.135 (its ``ppo_options``); ``--init-std`` wins over it; a table without the
+    option keeps PPOConfig's default."""
+    def config(argv):
+        return plan.base_config(plan.resolve(sweep.parse_args(argv), sweep.table_def(argv[0])),
+                                sweep.table_def(argv[0]))
+
+    assert config(["ant"]).init_std == 0.135 and config(["ant", "--init-std", "box"]).init_std == "box"
+    assert config(["ant", "--init-std", "0.3"]).init_std == 0.3 and config(["nav1"]).init_std == "box"
+    assert config(["nav1", "--protocol", "reference"]).init_std == "reference"
+    with pytest.raises(SystemExit):
+        sweep.parse_args(["nav1", "--init-std", "-1"])
