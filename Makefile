@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sweep test lint test-slow bench bench-physics gpu-check install clean
+.PHONY: sweep test lint test-sweeps test-slow bench bench-physics gpu-check install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,7 +33,12 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check .
 
-## every test, the slow-marked learning tests included
+## the smallest sweep of each MJX table (lander, Ant) end to end, one per worker (CI runs it after `make test`):
+## ~1.5 and ~3.5 min of compiles on this 2-core CPU, which the default suite's 10 minutes cannot hold
+test-sweeps: $(STAMP)
+	$(PY) -m pytest -q --durations=5 -m sweeps $(XDIST)
+
+## every test, the slow-marked learning tests and the MJX sweeps included
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m "slow or not slow" $(XDIST)
 

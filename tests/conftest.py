@@ -37,8 +37,9 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 #: test files of ≥ 20 s on 2 cores (``make test --durations``, 2026-12-21), longest first; the others follow in
-#: collection order
-LONGEST_FIRST = ("tests/eieo_jax/test_ppo.py", "tests/experiments/test_sweep.py",
+#: collection order. The two MJX end-to-end sweeps (marked ``sweeps``: ``make test-sweeps``) lead, one per worker
+LONGEST_FIRST = ("tests/experiments/test_sweep_ant.py", "tests/experiments/test_sweep_lunar.py",
+                 "tests/eieo_jax/test_ppo.py", "tests/experiments/test_sweep.py",
                  "tests/experiments/test_own_env_notebook.py", "tests/envs/test_contract.py",
                  "tests/eieo_jax/test_ppo_physics.py", "tests/experiments/pipeline/test_pool.py",
                  "tests/experiments/test_distributed.py", "tests/experiments/pipeline/test_runner.py",
