@@ -7,7 +7,8 @@ Every variant has the same interface, so one ``train`` signature serves them all
     out = net.apply(params, obs, key=key, train=True)      # -> NetOutput
 
 The policy head emits the distribution's parameters (:mod:`eieo_jax.distributions`: a Gaussian mean with a
-state-independent ``log_std``, or categorical logits). With ``NetworkConfig.normalize_obs`` the params also carry
+state-independent ``log_std``, or categorical logits). With ``normalize_obs`` (``make_network``'s argument, set by
+``PPOConfig.normalize_obs``: a trainer-level option, not part of a method's architecture) the params also carry
 running observation statistics under ``"obs_norm"`` (mean, var, count; updated by the trainer from each rollout,
 never by the optimiser, excluded from the L²-SP and BSS terms, saved and restored with the policy).
 
@@ -50,7 +51,9 @@ class NetworkConfig:
         "after" — ``h_i = tanh(W h_{i−1} + b) + h_i^old`` (the Ant/Feeding reference).
     pnn_freeze_source: True (default, the standard PNN and the Ant/Feeding reference) stops gradients into the
         source column; False trains it too, as the Nav1 reference did by accident (SPEC §8.3).
-    normalize_obs: running mean/variance observation normaliser (Brax-style; off in the reference PPO2 runs).
+
+    The observation normaliser is not an architecture field: it is ``PPOConfig.normalize_obs``, passed to
+    :func:`make_network`, so every method of a program shares it.
     """
 
     hidden: tuple[int, ...] = (64, 64)
@@ -60,7 +63,6 @@ class NetworkConfig:
     dropout_at_eval: bool = False
     pnn_lateral: Literal["inside", "after"] = "inside"
     pnn_freeze_source: bool = True
-    normalize_obs: bool = False
 
     def __post_init__(self):
         if self.kind not in ("mlp", "pnn"):
@@ -71,7 +73,7 @@ class NetworkConfig:
         for h in self.hidden:
             validate.integer(f"NetworkConfig.hidden width (in {self.hidden!r})", h, lo=1)
         validate.number("NetworkConfig.dropout", self.dropout, 0.0, 1.0, hi_open=True)
-        for name in ("dropout_on_input", "dropout_at_eval", "pnn_freeze_source", "normalize_obs"):
+        for name in ("dropout_on_input", "dropout_at_eval", "pnn_freeze_source"):
             validate.boolean(f"NetworkConfig.{name}", getattr(self, name))
         if self.pnn_lateral not in ("inside", "after"):
             raise ValueError(f"NetworkConfig.pnn_lateral must be 'inside' or 'after', got {self.pnn_lateral!r}")
@@ -248,11 +250,13 @@ def trainable(params: Any) -> Any:
 @dataclasses.dataclass(frozen=True)
 class Network:
     """A network factory bound to a static config and policy distribution: ``init`` and ``apply`` on plain param
-    pytrees."""
+    pytrees. ``normalize_obs``: a running mean/variance observation normaliser in front (Brax-style; off in the
+    reference's PPO2 runs), from ``PPOConfig.normalize_obs``."""
 
     config: NetworkConfig
     distribution: Distribution
     init_log_std: float = 0.0  # the state-independent log-std's initial value (0: the reference's)
+    normalize_obs: bool = False
 
     @property
     def action_size(self) -> int:
@@ -273,30 +277,33 @@ class Network:
         params = self.module.init({"params": key}, jnp.zeros((1, obs_size)))["params"]
         if self.init_log_std and "log_std" in params:
             params = {**params, "log_std": jnp.full_like(params["log_std"], self.init_log_std)}
-        if self.config.normalize_obs:
+        if self.normalize_obs:
             params = {**params, OBS_NORM: init_obs_norm(obs_size)}
         return params
 
     def apply(self, params: Any, obs: jax.Array, key: jax.Array | None = None, train: bool = False) -> NetOutput:
         """``obs: f[..., OBS]``. ``key`` is needed only when dropout is active (train or dropout_at_eval)."""
         rngs = {"dropout": key} if (self.uses_rng and key is not None) else None
-        if self.config.normalize_obs:
+        if self.normalize_obs:
             obs = normalize(params[OBS_NORM], obs)
         return self.module.apply({"params": trainable(params)}, obs, train=train, rngs=rngs)
 
     def observe(self, params: Any, obs: jax.Array) -> Any:
         """``params`` with the observation statistics updated by ``obs: f[..., OBS]`` (identity when off)."""
-        if not self.config.normalize_obs:
+        if not self.normalize_obs:
             return params
         return {**params, OBS_NORM: update_obs_norm(params[OBS_NORM], obs)}
 
 
-def make_network(config: NetworkConfig, distribution: Distribution | int, init_log_std: float = 0.0) -> Network:
+def make_network(config: NetworkConfig, distribution: Distribution | int, init_log_std: float = 0.0,
+                 normalize_obs: bool = False) -> Network:
     """``distribution``: a :mod:`eieo_jax.distributions` object, or an int for an unbounded Gaussian;
-    ``init_log_std``: the log-std's initial value in the distribution's own units."""
+    ``init_log_std``: the log-std's initial value in the distribution's own units; ``normalize_obs``: the running
+    observation normaliser (``PPOConfig.normalize_obs``)."""
+    validate.boolean("make_network's normalize_obs", normalize_obs)
     if isinstance(distribution, int):
         distribution = Gaussian(distribution, -float("inf"), float("inf"))
-    return Network(config, distribution, float(init_log_std))
+    return Network(config, distribution, float(init_log_std), bool(normalize_obs))
 
 
 def pnn_from_source(pnn_params: Any, source_params: Any) -> Any:

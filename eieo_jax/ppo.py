@@ -65,7 +65,8 @@ class PPOConfig:
     with_bss: compute the BSS term at all (False drops the eigendecompositions from a program in which no run uses BSS).
     adam_eps: Adam epsilon (1e-5).
     normalize_obs: running observation normaliser (:mod:`eieo_jax.networks`; off in the reference's PPO2 runs).
-        A trainer-level option, not a method's architecture: every method of a program shares it.
+        A trainer-level option, not a method's architecture: every method of a program shares it. Its one place
+        (``NetworkConfig`` has none; :func:`make_ppo` passes it to :func:`~eieo_jax.networks.make_network`).
     policy: the distribution of a ``Box`` action space (:data:`eieo_jax.distributions.BOX_POLICIES`): ``"capg"``
         (default, the clipped-action likelihood), ``"tanh"`` (a tanh-squashed Gaussian), ``"bounded"`` (bounded
         mean, clipped sample) or ``"gaussian"`` (the reference's unbounded Gaussian; ``--protocol reference``).
@@ -526,10 +527,10 @@ def make_ppo(env: Environment, config: PPOConfig = PPOConfig()) -> Trainer:
     if not isinstance(config, PPOConfig):
         raise TypeError(f"the config must be an eieo_jax.PPOConfig, got {config!r}")
     dist = distributions.for_space(env.action_space, config.policy)
-    net = dataclasses.replace(config.network, normalize_obs=config.network.normalize_obs or config.normalize_obs)
     init_log_std = 0.0
     if config.init_std == "reference" and distributions.is_continuous(dist):
         init_log_std = -dist.log_unit()  # σ = 1 env unit, in the policy's units
     elif not isinstance(config.init_std, str) and distributions.is_continuous(dist):
         init_log_std = math.log(float(config.init_std))  # σ given in the policy's units
-    return Trainer(env=env, config=config, network=make_network(net, dist, init_log_std))
+    return Trainer(env=env, config=config, network=make_network(config.network, dist, init_log_std,
+                                                                     config.normalize_obs))

@@ -67,6 +67,11 @@ SCHEMA2_FIELDS: dict[str, tuple[str, ...]] = {
     "Ant": ("max_steps", "contact_forces", "contacts", "integrator", "iterations", "ls_iterations", "eulerdamp"),
 }
 
+#: per class, fields schema-2 keys listed that were removed since, with the one value every schema-2 key had: the
+#: cache keys name them at that value, so their digests stay (``NetworkConfig.normalize_obs``: since 2026-12-25 only
+#: ``PPOConfig.normalize_obs``, no source or table set the network's own)
+SCHEMA2_REMOVED: dict[str, dict[str, Any]] = {"NetworkConfig": {"normalize_obs": False}}
+
 #: ``Method`` fields that describe a method for people (and the report) without changing what it runs: left out
 #: of the run key
 DESCRIPTIVE_FIELDS = ("description", "label", "letter", "colour", "color")
@@ -99,12 +104,16 @@ def canonical(x: Any) -> Any:
 def lean(x: Any, listed: Mapping[str, tuple] | None = None) -> Any:
     """``x`` as :func:`canonical` data with every dataclass field at its declared default left out, at every depth:
     the one rule for fields added later (a new field with a default changes no key). ``listed``: per class name,
-    fields kept whatever their value (:data:`SCHEMA2_FIELDS` for the cache keys)."""
+    fields kept whatever their value (:data:`SCHEMA2_FIELDS` for the cache keys; one removed since is named at its
+    :data:`SCHEMA2_REMOVED` value)."""
     listed = listed or {}
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        keep = listed.get(type(x).__name__, ())
-        return {f.name: lean(getattr(x, f.name), listed) for f in dataclasses.fields(x)
-                if f.name in keep or not _at_default(x, f)}
+        name = type(x).__name__
+        keep = listed.get(name, ())
+        out = {f.name: lean(getattr(x, f.name), listed) for f in dataclasses.fields(x)
+               if f.name in keep or not _at_default(x, f)}
+        gone = SCHEMA2_REMOVED.get(name, {})
+        return {**out, **{n: canonical(v) for n, v in gone.items() if n in keep and n not in out}}
     if isinstance(x, dict):
         return {str(k): lean(v, listed) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

@@ -27,6 +27,8 @@ ENV_QUIET = {"LunarLander": {"iterations": 4, "ls_iterations": 8, "eulerdamp": T
 #: ``PPOConfig`` fields left out of its name at these values
 CONFIG_QUIET = {"init_std": "box", "lr_decay": False, "normalize_reward": False, "eval_stochastic": False,
                 "eval_group": 0}
+#: ``NetworkConfig`` fields removed since, with the value every schema-1 name had (its repr ended with them)
+NETWORK_REMOVED = {"normalize_obs": False}
 #: stage-rule fields (in the rule's first form) left out of run ids at these values
 RULE_QUIET = {"relax_left": False, "relax_streak": 0}
 
@@ -45,7 +47,16 @@ def env_repr(env) -> str:
 def config_repr(config) -> str:
     shown = [f for f in dataclasses.fields(config)
              if not (f.name in CONFIG_QUIET and getattr(config, f.name) == CONFIG_QUIET[f.name])]
-    return f"{type(config).__qualname__}(" + ", ".join(f"{f.name}={getattr(config, f.name)!r}" for f in shown) + ")"
+    return f"{type(config).__qualname__}(" + ", ".join(f"{f.name}={_field_repr(config, f.name)}" for f in shown) + ")"
+
+
+def _field_repr(config, name: str) -> str:
+    value = getattr(config, name)
+    if name != "network":
+        return repr(value)
+    fields = [f"{f.name}={getattr(value, f.name)!r}" for f in dataclasses.fields(value)]
+    fields += [f"{n}={v!r}" for n, v in NETWORK_REMOVED.items()]
+    return f"{type(value).__qualname__}(" + ", ".join(fields) + ")"
 
 
 def hp_text(hp: dict) -> list:

@@ -104,7 +104,7 @@ def test_l2sp_ignores_the_observation_statistics():
 def test_sources_save_and_restore_the_statistics(tmp_path):
     from experiments.pipeline import sources
 
-    net = ej.make_network(ej.NetworkConfig(normalize_obs=True), Gaussian(1, -1.0, 1.0))
+    net = ej.make_network(ej.NetworkConfig(), Gaussian(1, -1.0, 1.0), normalize_obs=True)
     params = net.init(jax.random.key(0), 7)
     params = net.observe(params, jnp.arange(14.0).reshape(2, 7))
     sources.save_source(tmp_path / "src", params, {"check": "ok"})

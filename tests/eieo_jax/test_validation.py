@@ -3,6 +3,7 @@ curriculum builders, ``make_train``, ``make_run``, ``stack_runs``, ``transfer``)
 before anything is traced, naming the argument, the value and what is allowed. Class names are accepted where
 codes are; a method given twice runs once. Nothing here trains."""
 
+import dataclasses
 import warnings
 
 import jax
@@ -49,8 +50,21 @@ def test_network_config_types():
         ej.NetworkConfig(dropout="0.5")
     with pytest.raises(ValueError, match=r"NetworkConfig.dropout must be a finite number in \[0, 1\)"):
         ej.NetworkConfig(dropout=float("nan"))
-    with pytest.raises(TypeError, match="NetworkConfig.normalize_obs must be True or False"):
-        ej.NetworkConfig(normalize_obs=1)
+    with pytest.raises(TypeError, match="make_network's normalize_obs must be True or False"):
+        ej.make_network(ej.NetworkConfig(), 1, normalize_obs=1)
+
+
+def test_the_observation_normaliser_has_one_place_the_trainer_config():
+    """``PPOConfig.normalize_obs`` is the only switch: ``NetworkConfig`` has none, and the trainer's network follows
+    the config."""
+    assert "normalize_obs" not in {f.name for f in dataclasses.fields(ej.NetworkConfig)}
+    with pytest.raises(TypeError):
+        ej.NetworkConfig(normalize_obs=True)
+    env = envs.Navigation1()
+    for on in (False, True):
+        trainer = ej.make_ppo(env, ej.PPOConfig(normalize_obs=on))
+        assert trainer.network.normalize_obs is on
+        assert ("obs_norm" in trainer.network.init(jax.random.key(0), env.obs_size)) is on
 
 
 def test_hyperparameters_are_finite_and_in_range_traced_ones_pass():
