@@ -74,6 +74,18 @@ class Parts:
         return cls(directory, earlier, manifests, stem, manifest)
 
     # -- runs --
+    def adopt_renames(self, renames: dict[str, str]) -> int:
+        """Count an earlier part's run recorded under another id of the same run (``renames``: old id -> the id
+        planned now, :attr:`experiments.pipeline.plan.GridPlan.renames`: a one-time schema migration, or another
+        program padding, :func:`experiments.pipeline.runkey.padding_variants`) as done under the planned id, the
+        old id kept as ``renamed_from``; how many."""
+        n = 0
+        for old, new in renames.items():
+            if old in self.earlier and new not in self.earlier:
+                self.earlier[new] = {**self.earlier[old], "run_id": new, "renamed_from": old}
+                n += 1
+        return n
+
     def done(self, wanted) -> set[str]:
         """The run ids of ``wanted`` that an earlier part recorded."""
         return set(wanted) & set(self.earlier)

@@ -174,9 +174,12 @@ def _run_table(args, tdef, s: Settings, t_start: float, parts=None, report=None)
     migrate_store(store, plan.renames, log)
     reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.renames, expected=plan.metas())
     if parts is not None:
+        renamed = parts.adopt_renames(plan.renames)
         done = parts.done(plan.wanted)
         log(f"parts {parts.directory}: {len(done)} of {len(plan.wanted)} runs recorded by earlier parts "
-            f"({len(parts.manifests)} part(s)); training the others, this process's part is {parts.stem}")
+            f"({len(parts.manifests)} part(s)" + (f"; {renamed} of them under another id of the same run: another "
+                                                 f"program padding or an older schema" if renamed else "") +
+            f"); training the others, this process's part is {parts.stem}")
         store = parts.wrap(store)
     before = store.finished()
     run_grid(s, tdef, plan, store, log, crash, prep.base)

@@ -482,8 +482,10 @@ class GridPlan:
     groups: dict
     auto_specs: list
     wanted: list
-    #: schema-1 or schema-2 run id -> run id, for the runs whose old name can be rebuilt and whose method is
-    #: defined as it was then (the one-time migrations, :func:`experiments.pipeline.runkey.renamable`)
+    #: another id of a planned run -> its id: the schema-1 or schema-2 ids of the runs whose old name can be rebuilt
+    #: and whose method is defined as it was then (the one-time migrations,
+    #: :func:`experiments.pipeline.runkey.renamable`), and its ids in programs of another padding
+    #: (:func:`experiments.pipeline.runkey.padding_variants`: a table built in parts with other methods per part)
     renames: dict = dataclasses.field(default_factory=dict)
 
     def metas(self) -> dict:
@@ -568,6 +570,10 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 source = src.meta["digest"] if src else None
                 key_data = runkey.canonical(runkey.run_key(env, cfg, method, schedule, source, *run_spec))
                 rid = f"{head}/{runkey.digest(key_data)}"
+                for alt in runkey.padding_variants(cfg, plan.rows if plan else 1, bool(method.hp.get("bss_eta"))):
+                    # the same run in a program of another padding (e.g. an earlier part with other methods)
+                    alt_key = runkey.run_key(env, alt, method, schedule, source, *run_spec)
+                    renames[f"{head}/{runkey.digest(alt_key)}"] = rid
                 if runkey.renamable(method, schedule):  # the one-time migrations (their ids did not name the method)
                     renames[f"{head}/{runkey.digest(runkey.run_key_v2(env, cfg, source, *run_spec))}"] = rid
                     if src is None or "digest_v1" in src.meta:

@@ -199,6 +199,31 @@ def run_key(env, config, method, schedule: str | None, source: str | None, stage
             "protocol": protocol, "stage_caps": lean(caps), "rule": lean(rule), "hp": lean(hp)}
 
 
+#: the most curriculum rows a program pads to (:func:`padding_variants`); no table plans more than 6
+MAX_PADDING = 8
+
+
+def padding_variants(config, rows: int, uses_bss: bool) -> list:
+    """``config`` as other programs would have set it for the same run: the fields a program sets for all of its
+    runs (``PPOConfig.n_stages``, its curriculum rows: the longest of its methods'; ``with_bss``: any of its methods
+    uses BSS) at every other value that leaves this run's results unchanged. ``rows``: the run's own curriculum
+    rows (1 without one); ``uses_bss``: whether its method does. A run id names the program's values (the key
+    digests the config), so a run trained beside other methods (a table built in parts, ``--reuse``) has another
+    id than the same run beside these: the sweep takes a record under any of these ids as this run's.
+
+    Why they leave results unchanged: rows past a run's own pad its table and are never reached (insertion stops
+    at the run's ``max_stages``), and the BSS term is multiplied by the run's ``bss_eta`` (0); bit for bit, checked
+    by ``tests/experiments/pipeline/test_padding.py``. One exception is kept apart: a program of one row
+    (``n_stages = 1``) evaluates the target once, any longer one twice (the stage task beside it), so 1 and > 1 are
+    different runs."""
+    import dataclasses
+
+    stages = [config.n_stages] if config.n_stages == 1 else range(max(rows, 2), max(MAX_PADDING, config.n_stages) + 1)
+    bss = [True] if uses_bss else [False, True]
+    return [dataclasses.replace(config, n_stages=n, with_bss=b) for n in stages for b in bss
+            if (n, b) != (config.n_stages, config.with_bss)]
+
+
 # ---- the one-time migrations (see the module's removal note) ----------------------------------------------------
 
 def run_key_v2(env, config, source: str | None, stage_thresholds, success_rule: str, plan, protocol: str, caps,

@@ -76,3 +76,18 @@ def test_a_sweep_without_parts_is_adopted_as_a_part(tmp_path):
     again = Parts.open(tmp_path / "parts", ["t"])
     assert again.done(["t/1/ours/s0", "t/1/ours/s1"]) == {"t/1/ours/s0"}
     assert again.manifests[0]["commit"] == "abc1234" and parts.manifest["runs"] == 1
+
+
+def test_a_run_recorded_under_another_id_of_the_same_run_joins_under_the_planned_one(tmp_path):
+    """A part trained beside other methods pads its program otherwise, so its runs have other ids
+    (``runkey.padding_variants``); the plan's renames map them onto the planned ids, the old one kept."""
+    first = Parts.open(tmp_path / "parts", ["t"])
+    first.wrap(ResultStore(tmp_path / "a" / "results.jsonl")).append([_record("t/1/random/s0/old", "random", 0, 500)])
+    later = Parts.open(tmp_path / "parts", ["t"])
+    wanted = ["t/1/random/s0/new"]
+    assert later.done(wanted) == set()
+    assert later.adopt_renames({"t/1/random/s0/old": "t/1/random/s0/new", "t/1/random/s1/gone": "x"}) == 1
+    assert later.done(wanted) == set(wanted)
+    (joined,) = later.imported(wanted, set())
+    assert joined["run_id"] == "t/1/random/s0/new" and joined["renamed_from"] == "t/1/random/s0/old"
+    assert joined["time"] == 500 and joined["success"]
