@@ -79,8 +79,12 @@ def main(src: str, name: str, command: str, margin: float) -> None:
     for fig in ("stages.png", "learning_curves.png", "trajectories.png", "survival.png"):
         if (src_dir / fig).exists():
             shutil.copy(src_dir / fig, RESULTS / f"{name}_{fig}")
-    # the compact per-run records (experiments.report.runs): enough to recompute the table's verdicts and figures
-    runs.write_runs(RESULTS / f"{name}_runs.jsonl.gz", records)
+    # the compact per-run records (experiments.report.runs): enough to recompute the table's verdicts and figures;
+    # the sweep's own file where it wrote one (a table built in parts: it holds the earlier parts' runs too)
+    if (src_dir / "runs.jsonl.gz").exists():
+        shutil.copy(src_dir / "runs.jsonl.gz", RESULTS / f"{name}_runs.jsonl.gz")
+    else:
+        runs.write_runs(RESULTS / f"{name}_runs.jsonl.gz", records)
     index.main([])  # the folder's README.md lists every snapshot (experiments.report.index)
     glance.main([])  # and the README's results at a glance (experiments.report.glance)
 
