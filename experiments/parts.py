@@ -76,7 +76,7 @@ class Parts:
     # -- runs --
     def adopt_renames(self, renames: dict[str, str]) -> int:
         """Count an earlier part's run recorded under another id of the same run (``renames``: old id -> the id
-        planned now, :attr:`experiments.pipeline.plan.GridPlan.renames`: a one-time schema migration, or another
+        planned now, :attr:`experiments.pipeline.plan.GridPlan.other_ids`: a one-time schema migration, or another
         program padding, :func:`experiments.pipeline.runkey.padding_variants`) as done under the planned id, the
         old id kept as ``renamed_from``; how many."""
         n = 0

@@ -171,10 +171,10 @@ def _run_table(args, tdef, s: Settings, t_start: float, parts=None, report=None)
     if store.torn:
         log(f"WARNING {store.path}: skipped {len(store.torn)} torn or non-record line(s) (line {store.torn}; a crash "
             f"mid-write, or JSON that is not a record): those runs are redone; {n_done} records kept")
-    migrate_store(store, plan.renames, log)
-    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.renames, expected=plan.metas())
+    migrate_store(store, plan.other_ids, log)
+    reuse_records(store, [Path(d) for d in args.reuse], plan.wanted, log, plan.other_ids, expected=plan.metas())
     if parts is not None:
-        renamed = parts.adopt_renames(plan.renames)
+        renamed = parts.adopt_renames(plan.other_ids)
         done = parts.done(plan.wanted)
         log(f"parts {parts.directory}: {len(done)} of {len(plan.wanted)} runs recorded by earlier parts "
             f"({len(parts.manifests)} part(s)" + (f"; {renamed} of them under another id of the same run: another "

@@ -482,11 +482,17 @@ class GridPlan:
     groups: dict
     auto_specs: list
     wanted: list
-    #: another id of a planned run -> its id: the schema-1 or schema-2 ids of the runs whose old name can be rebuilt
-    #: and whose method is defined as it was then (the one-time migrations,
-    #: :func:`experiments.pipeline.runkey.renamable`), and its ids in programs of another padding
-    #: (:func:`experiments.pipeline.runkey.padding_variants`: a table built in parts with other methods per part)
+    #: schema-1 or schema-2 run id -> run id, for the runs whose old name can be rebuilt and whose method is
+    #: defined as it was then (the one-time migrations, :func:`experiments.pipeline.runkey.renamable`)
     renames: dict = dataclasses.field(default_factory=dict)
+    #: the ids a planned run has in programs of another padding -> its id
+    #: (:func:`experiments.pipeline.runkey.padding_variants`: a table built in parts with other methods per part)
+    aliases: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def other_ids(self) -> dict:
+        """Every other id a record of a planned run may carry -> the run's id (:attr:`aliases`, :attr:`renames`)."""
+        return {**self.aliases, **self.renames}
 
     def metas(self) -> dict:
         """Run id -> the metadata its record will carry (its run key included), for every planned run."""
@@ -541,7 +547,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
     rule_name = ("return" if s.return_only else
                  "return+class" if prep.base.eval_episodes == 1 else "return+class-majority")
     groups: dict[str, tuple] = {}
-    auto_specs, wanted, renames = [], [], {}
+    auto_specs, wanted, renames, aliases = [], [], {}, {}
     for m in s.methods:
         method = ej.get_method(m)
         schedule = schedule_kind(m) if method.curriculum else None
@@ -573,7 +579,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                 for alt in runkey.padding_variants(cfg, plan.rows if plan else 1, bool(method.hp.get("bss_eta"))):
                     # the same run in a program of another padding (e.g. an earlier part with other methods)
                     alt_key = runkey.run_key(env, alt, method, schedule, source, *run_spec)
-                    renames[f"{head}/{runkey.digest(alt_key)}"] = rid
+                    aliases[f"{head}/{runkey.digest(alt_key)}"] = rid
                 if runkey.renamable(method, schedule):  # the one-time migrations (their ids did not name the method)
                     renames[f"{head}/{runkey.digest(runkey.run_key_v2(env, cfg, source, *run_spec))}"] = rid
                     if src is None or "digest_v1" in src.meta:
@@ -605,7 +611,7 @@ def plan_grid(s: Settings, tdef, prep: Prepared) -> GridPlan:
                                   stage_budget=plan.stage_budget if plan else 0,
                                   max_stages=plan.rows if plan else None, rule=rule, base_hp=spec.hp)
                 specs.append(RunSpec(rid, meta, key, run))
-    return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted, renames=renames)
+    return GridPlan(groups=groups, auto_specs=auto_specs, wanted=wanted, renames=renames, aliases=aliases)
 
 
 def _tag(column) -> str:

@@ -209,7 +209,8 @@ def padding_variants(config, rows: int, uses_bss: bool) -> list:
     uses BSS) at every other value that leaves this run's results unchanged. ``rows``: the run's own curriculum
     rows (1 without one); ``uses_bss``: whether its method does. A run id names the program's values (the key
     digests the config), so a run trained beside other methods (a table built in parts, ``--reuse``) has another
-    id than the same run beside these: the sweep takes a record under any of these ids as this run's.
+    id than the same run beside these: the sweep takes a record under any of these ids as this run's
+    (``plan.GridPlan.aliases``).
 
     Why they leave results unchanged: rows past a run's own pad its table and are never reached (insertion stops
     at the run's ``max_stages``), and the BSS term is multiplied by the run's ``bss_eta`` (0); bit for bit, checked

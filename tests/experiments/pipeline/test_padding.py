@@ -1,7 +1,7 @@
 """A program's padding is not part of a run: the curriculum rows a program compiles in (``PPOConfig.n_stages``, the
 longest of its methods') and whether it computes the BSS term (``with_bss``) leave every other run's results bit
 for bit the same, so the sweep takes a record made in a program of another padding as the run's own
-(``runkey.padding_variants``, ``GridPlan.renames``): a table built in parts with other methods per part joins."""
+(``runkey.padding_variants``, ``GridPlan.aliases``): a table built in parts with other methods per part joins."""
 
 import dataclasses
 import hashlib
