@@ -208,7 +208,7 @@ def padding_variants(config, rows: int, uses_bss: bool) -> list:
     runs (``PPOConfig.n_stages``, its curriculum rows: the longest of its methods'; ``with_bss``: any of its methods
     uses BSS) at every other value that leaves this run's results unchanged. ``rows``: the run's own curriculum
     rows (1 without one); ``uses_bss``: whether its method does. A run id names the program's values (the key
-    digests the config), so a run trained beside other methods (a table built in parts, ``--reuse``) has another
+    digests the config), so a run trained beside other methods (a table built in parts, a resume) has another
     id than the same run beside these: the sweep takes a record under any of these ids as this run's
     (``plan.GridPlan.aliases``).
 
@@ -217,8 +217,6 @@ def padding_variants(config, rows: int, uses_bss: bool) -> list:
     by ``tests/experiments/pipeline/test_padding.py``. One exception is kept apart: a program of one row
     (``n_stages = 1``) evaluates the target once, any longer one twice (the stage task beside it), so 1 and > 1 are
     different runs."""
-    import dataclasses
-
     stages = [config.n_stages] if config.n_stages == 1 else range(max(rows, 2), max(MAX_PADDING, config.n_stages) + 1)
     bss = [True] if uses_bss else [False, True]
     return [dataclasses.replace(config, n_stages=n, with_bss=b) for n in stages for b in bss
